@@ -1,0 +1,141 @@
+"""``python -m sitl``: the bundled ArduCopter-like SITL with its ARVA peripheral.
+
+    python -m sitl [--world W.yaml] [--out ENDPOINT]... [--speedup K] [--seed N] [--sysid N]
+
+It sends to a ground station on UDP 14550 and to a companion on UDP 14540 unless ``--out`` is
+given, and listens for their replies on the same sockets.
+"""
+
+import argparse
+import logging
+import math
+import pathlib
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from typing import NoReturn
+
+import numpy as np
+
+from avalanche import AvalancheError
+from sitl.mavlink_io import parse_endpoint
+from sitl.sim import SimOptions, Simulation
+from sitl.world import build_world, load_world_config, write_truth
+
+DEFAULT_OUTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"sitl: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m sitl", description=__doc__.split("\n\n")[0])
+    p.add_argument("--world", type=pathlib.Path, help="world file (default configs/world.yaml)")
+    p.add_argument(
+        "--out",
+        action="append",
+        metavar="ENDPOINT",
+        help="MAVLink endpoint, repeatable (default: udpout:127.0.0.1:14550 and :14540)",
+    )
+    p.add_argument(
+        "--speedup", type=float, default=1.0, help="sim seconds per wall second (default 1)"
+    )
+    p.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance only as a companion answers each frame's TIMESYNC (deterministic runs)",
+    )
+    p.add_argument(
+        "--duration", type=float, default=math.inf, help="stop after this much sim time, s"
+    )
+    p.add_argument(
+        "--log-dir", type=pathlib.Path, help="where truth.json goes (default runs/sitl-<time>)"
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log the autopilot's messages")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(name)s: %(message)s",
+    )
+    if not (args.speedup > 0):
+        print(f"sitl: error: --speedup: {args.speedup} must be positive", file=sys.stderr)
+        return EXIT_USAGE
+    if not 1 <= args.sysid <= 255:
+        print(f"sitl: error: --sysid: {args.sysid} outside 1..255", file=sys.stderr)
+        return EXIT_USAGE
+    if not (args.duration > 0):
+        print(f"sitl: error: --duration: {args.duration} must be positive", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        config = load_world_config(args.world)
+        outs = tuple(parse_endpoint(o) for o in (args.out or DEFAULT_OUTS))
+        world = build_world(
+            config, np.random.default_rng(np.random.SeedSequence(args.seed).spawn(1)[0])
+        )
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        log_dir = args.log_dir or pathlib.Path("runs") / f"sitl-{stamp}"
+        log_dir.mkdir(parents=True, exist_ok=True)
+        write_truth(world, log_dir / "truth.json")
+        sim = Simulation(
+            world,
+            SimOptions(
+                outs=outs,
+                seed=args.seed,
+                speedup=args.speedup,
+                lockstep=args.lockstep,
+                sysid=args.sysid,
+            ),
+        )
+    except AvalancheError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    stop = False
+
+    def _stop(signum: int, frame: object) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    print(
+        f"sitl: vehicle {args.sysid} with {len(world.transmitters)} transmitters, "
+        f"links {', '.join(map(str, outs))}, speedup {args.speedup:g}"
+        f"{', lockstep' if args.lockstep else ''}; truth in {log_dir / 'truth.json'}",
+        flush=True,
+    )
+    wall0 = time.monotonic()
+    try:
+        sim.run(args.duration, should_stop=lambda: stop)
+    except AvalancheError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        sim.close()
+    wall = time.monotonic() - wall0
+    t = sim.vehicle.time_s
+    print(
+        f"sitl: stopped at {t:.1f} s sim time ({t / wall if wall > 0 else 0:.1f}× wall), "
+        f"{sim.bad_datagrams} bad datagrams dropped",
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

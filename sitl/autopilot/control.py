@@ -1,0 +1,391 @@
+"""The cascaded flight controller as pure functions: shaping → position → attitude → rate.
+
+Every function takes its state explicitly and returns the new one; nothing here reads a clock.
+The cascade runs at two rates: the outer loops (reference shaping, position and velocity
+control, thrust-vector to attitude) at the autopilot rate (100 Hz), the inner loops (attitude
+and body-rate control, the mixer) at the physics rate (400 Hz), as on a real flight controller.
+
+Frames: references and estimates in local NED; rates and mixer outputs in body FRD.
+"""
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from sitl.airframe import GRAVITY_M_S2, Airframe
+from sitl.physics import RigidBodyState
+
+
+class Reference(NamedTuple):
+    """The kinematic reference the position controller tracks (NED: m, m/s, m/s²)."""
+
+    pn: float
+    pe: float
+    pd: float
+    vn: float = 0.0
+    ve: float = 0.0
+    vd: float = 0.0
+    an: float = 0.0
+    ae: float = 0.0
+    ad: float = 0.0
+
+    @property
+    def pos_ned_m(self) -> tuple[float, float, float]:
+        return self.pn, self.pe, self.pd
+
+    @property
+    def vel_ned_m_s(self) -> tuple[float, float, float]:
+        return self.vn, self.ve, self.vd
+
+    @property
+    def acc_ned_m_s2(self) -> tuple[float, float, float]:
+        return self.an, self.ae, self.ad
+
+    def at_rest(self) -> "Reference":
+        return Reference(self.pn, self.pe, self.pd)
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Limits of shaped motion (SI): horizontal norm, vertical up/down separately."""
+
+    speed_xy_m_s: float
+    speed_up_m_s: float
+    speed_down_m_s: float
+    accel_xy_m_s2: float
+    accel_z_m_s2: float
+    jerk_xy_m_s3: float
+    jerk_z_m_s3: float
+
+
+def sqrt_controller(error: float, p: float, accel_max: float) -> float:
+    """ArduPilot's square-root controller: linear near zero, constant deceleration far away.
+
+    Returns the velocity that brings ``error`` to zero while never needing more than
+    ``accel_max`` to stop.
+    """
+    if accel_max <= 0.0 or p <= 0.0:
+        return error * p
+    linear = accel_max / (p * p)
+    if abs(error) <= linear:
+        return error * p
+    return math.copysign(math.sqrt(2.0 * accel_max * (abs(error) - 0.5 * linear)), error)
+
+
+def _approach(value: float, target: float, max_step: float) -> float:
+    if target > value + max_step:
+        return value + max_step
+    if target < value - max_step:
+        return value - max_step
+    return target
+
+
+def shape_reference(
+    ref: Reference,
+    pos_target_ned: tuple[float, float, float] | None,
+    vel_target_ned: tuple[float, float, float],
+    limits: MotionLimits,
+    pos_p: float,
+    dt_s: float,
+) -> Reference:
+    """Move the reference one step toward a target, within speed, acceleration and jerk.
+
+    With a position target the reference flies to it and stops there (``vel_target_ned`` is
+    added as feed-forward); without one it reaches ``vel_target_ned`` and keeps it. This is the
+    kinematic shaping ArduCopter applies to position-only and velocity-only GUIDED targets.
+    """
+    pn, pe, pd, vn, ve, vd, an, ae, ad = ref
+    vtn, vte, vtd = vel_target_ned
+    amax_xy, amax_z = limits.accel_xy_m_s2, limits.accel_z_m_s2
+    # Decelerate with some margin below the limit: the jerk limit delays the braking onset.
+    if pos_target_ned is not None:
+        en, ee = pos_target_ned[0] - pn, pos_target_ned[1] - pe
+        dist = math.hypot(en, ee)
+        if dist > 1e-9:
+            speed = sqrt_controller(dist, pos_p, 0.7 * amax_xy) / dist
+            vtn += en * speed
+            vte += ee * speed
+        vtd += sqrt_controller(pos_target_ned[2] - pd, pos_p, 0.7 * amax_z)
+    speed_xy = math.hypot(vtn, vte)
+    if speed_xy > limits.speed_xy_m_s:
+        k = limits.speed_xy_m_s / speed_xy
+        vtn, vte = vtn * k, vte * k
+    vtd = min(max(vtd, -limits.speed_up_m_s), limits.speed_down_m_s)
+
+    # Acceleration toward the wanted velocity, then jerk-limited.
+    kv_xy = limits.jerk_xy_m_s3 / amax_xy
+    kv_z = limits.jerk_z_m_s3 / amax_z
+    wan, wae = (vtn - vn) * kv_xy, (vte - ve) * kv_xy
+    acc_xy = math.hypot(wan, wae)
+    if acc_xy > amax_xy:
+        k = amax_xy / acc_xy
+        wan, wae = wan * k, wae * k
+    wad = min(max((vtd - vd) * kv_z, -amax_z), amax_z)
+    step_xy = limits.jerk_xy_m_s3 * dt_s
+    an = _approach(an, wan, step_xy)
+    ae = _approach(ae, wae, step_xy)
+    ad = _approach(ad, wad, limits.jerk_z_m_s3 * dt_s)
+    vn += an * dt_s
+    ve += ae * dt_s
+    vd += ad * dt_s
+    return Reference(pn + vn * dt_s, pe + ve * dt_s, pd + vd * dt_s, vn, ve, vd, an, ae, ad)
+
+
+def advance_reference(ref: Reference, dt_s: float) -> Reference:
+    """Propagate a full-state reference (position, velocity, acceleration targets) by dt."""
+    pn, pe, pd, vn, ve, vd, an, ae, ad = ref
+    h = 0.5 * dt_s * dt_s
+    return Reference(
+        pn + vn * dt_s + an * h,
+        pe + ve * dt_s + ae * h,
+        pd + vd * dt_s + ad * h,
+        vn + an * dt_s,
+        ve + ae * dt_s,
+        vd + ad * dt_s,
+        an,
+        ae,
+        ad,
+    )
+
+
+@dataclass(frozen=True)
+class PositionGains:
+    pos_xy_p: float
+    vel_xy_p: float
+    vel_xy_i: float
+    vel_xy_d: float
+    vel_xy_imax: float
+    pos_z_p: float
+    vel_z_p: float
+    vel_z_i: float
+    angle_max_rad: float
+
+
+class PositionState(NamedTuple):
+    """Integrators and the previous velocity error (for the D term) of the position loop."""
+
+    i_n: float = 0.0
+    i_e: float = 0.0
+    i_d: float = 0.0
+    prev_en: float = 0.0
+    prev_ee: float = 0.0
+
+
+def position_control(
+    ref: Reference,
+    pos_ned: tuple[float, float, float],
+    vel_ned: tuple[float, float, float],
+    state: PositionState,
+    gains: PositionGains,
+    dt_s: float,
+) -> tuple[tuple[float, float, float], PositionState]:
+    """Acceleration command (NED, m/s²) that tracks the reference, with feed-forward.
+
+    Position error → velocity correction (P), velocity error → acceleration (PID); the
+    reference's velocity and acceleration are fed forward. Horizontal acceleration is limited
+    to the lean angle; the integrators stop winding up at their limits.
+    """
+    vcn = ref.vn + gains.pos_xy_p * (ref.pn - pos_ned[0])
+    vce = ref.ve + gains.pos_xy_p * (ref.pe - pos_ned[1])
+    vcd = ref.vd + gains.pos_z_p * (ref.pd - pos_ned[2])
+    en, ee, ed = vcn - vel_ned[0], vce - vel_ned[1], vcd - vel_ned[2]
+    imax = gains.vel_xy_imax
+    i_n = min(max(state.i_n + gains.vel_xy_i * en * dt_s, -imax), imax)
+    i_e = min(max(state.i_e + gains.vel_xy_i * ee * dt_s, -imax), imax)
+    i_d = min(max(state.i_d + gains.vel_z_i * ed * dt_s, -0.5 * GRAVITY_M_S2), 0.5 * GRAVITY_M_S2)
+    dn = (en - state.prev_en) / dt_s
+    de = (ee - state.prev_ee) / dt_s
+    acn = ref.an + gains.vel_xy_p * en + i_n + gains.vel_xy_d * dn
+    ace = ref.ae + gains.vel_xy_p * ee + i_e + gains.vel_xy_d * de
+    acd = ref.ad + gains.vel_z_p * ed + i_d
+    # Keep enough thrust to hold altitude: vertical acceleration is limited to ±0.75 g here,
+    # horizontal acceleration to what the lean angle allows at that thrust.
+    acd = min(max(acd, -0.75 * GRAVITY_M_S2), 0.75 * GRAVITY_M_S2)
+    a_xy = math.hypot(acn, ace)
+    a_xy_max = (GRAVITY_M_S2 - acd) * math.tan(gains.angle_max_rad)
+    if a_xy > a_xy_max:
+        k = a_xy_max / a_xy
+        acn, ace = acn * k, ace * k
+    return (acn, ace, acd), PositionState(i_n, i_e, i_d, en, ee)
+
+
+def thrust_vector_to_attitude(
+    accel_cmd_ned: tuple[float, float, float], yaw_rad: float, mass_kg: float
+) -> tuple[tuple[float, float, float, float], float]:
+    """Attitude quaternion (body→NED) and total thrust (N) that produce an acceleration.
+
+    The body z axis is pointed against the wanted specific force; the heading is ``yaw_rad``.
+    """
+    fx, fy, fz = accel_cmd_ned[0], accel_cmd_ned[1], accel_cmd_ned[2] - GRAVITY_M_S2
+    f = math.sqrt(fx * fx + fy * fy + fz * fz)
+    zx, zy, zz = -fx / f, -fy / f, -fz / f
+    # Body y = z × heading, body x = y × z (the heading vector need not be perpendicular to z).
+    cx, cy = math.cos(yaw_rad), math.sin(yaw_rad)
+    yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
+    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / ny, yy / ny, yz / ny
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    return quat_from_axes((xx, xy, xz), (yx, yy, yz), (zx, zy, zz)), mass_kg * f
+
+
+def quat_from_axes(
+    x: tuple[float, float, float], y: tuple[float, float, float], z: tuple[float, float, float]
+) -> tuple[float, float, float, float]:
+    """Quaternion of the rotation whose matrix has columns x, y, z (body axes in NED)."""
+    m00, m10, m20 = x
+    m01, m11, m21 = y
+    m02, m12, m22 = z
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    if m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    if m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
+    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """ZYX (yaw, pitch, roll) Euler angles in radians to a body→NED quaternion."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def euler_from_quat(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (rad, ZYX) of a body→NED quaternion."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+@dataclass(frozen=True)
+class AttitudeGains:
+    ang_p: tuple[float, float, float]
+    """Attitude P per body axis: rad/s of rate per rad of error."""
+    rate_p: tuple[float, float, float]
+    rate_i: tuple[float, float, float]
+    rate_d: tuple[float, float, float]
+    rate_imax: tuple[float, float, float]
+    rate_max_rad_s: tuple[float, float, float]
+
+
+class AttitudeTarget(NamedTuple):
+    """What the outer loops ask of the inner loops."""
+
+    qw: float
+    qx: float
+    qy: float
+    qz: float
+    thrust_n: float
+    yaw_rate_ff_rad_s: float = 0.0
+
+
+class RateState(NamedTuple):
+    """Rate-loop integrators and the previous measured rates (for D on measurement)."""
+
+    i_p: float = 0.0
+    i_q: float = 0.0
+    i_r: float = 0.0
+    prev_p: float = 0.0
+    prev_q: float = 0.0
+    prev_r: float = 0.0
+
+
+InnerLoop = Callable[
+    [RigidBodyState, AttitudeTarget, RateState, bool],
+    tuple[tuple[float, float, float, float], RateState],
+]
+
+
+def make_inner_loop(gains: AttitudeGains, af: Airframe, spin_min: float, dt_s: float) -> InnerLoop:
+    """The 400 Hz attitude → rate → mixer loop, with its gains bound once.
+
+    Returns ``inner(state, target, rate_state, armed) -> (motor_cmd, rate_state)``. The
+    attitude error is the quaternion rotating the current attitude onto the target, in body
+    axes; rates follow it through PIDs whose outputs are the mixer's roll/pitch/yaw commands
+    (1.0 = half of every rotor's full thrust differentially). The mixer keeps each motor in
+    [spin_min, 1], giving up yaw first, then collective thrust, to keep roll and pitch.
+    """
+    kar, kap, kay = gains.ang_p
+    prr, prp, pry = gains.rate_p
+    irr, irp, iry = gains.rate_i
+    drr, drp, dry = gains.rate_d
+    imr, imp, imy = gains.rate_imax
+    mr, mp, my = gains.rate_max_rad_s
+    thrust_scale = 1.0 / (4.0 * af.thrust_max_n)
+    rate_hz = 1.0 / dt_s
+    headroom = 1.0 - spin_min
+    new = tuple.__new__
+
+    def inner(
+        s: RigidBodyState, t: AttitudeTarget, rs: RateState, armed: bool
+    ) -> tuple[tuple[float, float, float, float], RateState]:
+        if not armed:
+            return (0.0, 0.0, 0.0, 0.0), RateState()
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        p, q, r = s[10], s[11], s[12]
+        tw, tx, ty, tz, thrust, yaw_ff = t
+        # e = q⁻¹ ⊗ target: the rotation still to go, in body axes.
+        ew = qw * tw + qx * tx + qy * ty + qz * tz
+        ex = qw * tx - qx * tw - qy * tz + qz * ty
+        ey = qw * ty + qx * tz - qy * tw - qz * tx
+        ez = qw * tz - qx * ty + qy * tx - qz * tw
+        if ew < 0.0:
+            ex, ey, ez = -ex, -ey, -ez
+        # Conditionals rather than min()/max(): this runs 400 times a simulated second.
+        rc_p = 2.0 * kar * ex
+        rc_p = rc_p if -mr < rc_p < mr else (mr if rc_p > 0.0 else -mr)
+        rc_q = 2.0 * kap * ey
+        rc_q = rc_q if -mp < rc_q < mp else (mp if rc_q > 0.0 else -mp)
+        rc_r = 2.0 * kay * ez + yaw_ff
+        rc_r = rc_r if -my < rc_r < my else (my if rc_r > 0.0 else -my)
+        e_p, e_q, e_r = rc_p - p, rc_q - q, rc_r - r
+        i_p = rs[0] + irr * e_p * dt_s
+        i_p = i_p if -imr < i_p < imr else (imr if i_p > 0.0 else -imr)
+        i_q = rs[1] + irp * e_q * dt_s
+        i_q = i_q if -imp < i_q < imp else (imp if i_q > 0.0 else -imp)
+        i_r = rs[2] + iry * e_r * dt_s
+        i_r = i_r if -imy < i_r < imy else (imy if i_r > 0.0 else -imy)
+        roll = prr * e_p + i_p - drr * (p - rs[3]) * rate_hz
+        pitch = prp * e_q + i_q - drp * (q - rs[4]) * rate_hz
+        yaw = pry * e_r + i_r - dry * (r - rs[5]) * rate_hz
+
+        # Mixer (QUAD/X): motor 1 FR, 2 RL, 3 FL, 4 RR; 1 and 2 counter-clockwise.
+        thr = thrust * thrust_scale
+        rp1 = 0.5 * (pitch - roll)
+        rp3 = 0.5 * (pitch + roll)
+        rp2, rp4 = -rp1, -rp3
+        rp_span = 2.0 * (abs(rp1) if abs(rp1) > abs(rp3) else abs(rp3))
+        if rp_span > headroom:
+            k = headroom / rp_span
+            rp1, rp2, rp3, rp4 = rp1 * k, rp2 * k, rp3 * k, rp4 * k
+            rp_span = headroom
+        y = 0.5 * yaw
+        y_room = 0.5 * (headroom - rp_span)
+        y = y if -y_room < y < y_room else (y_room if y > 0.0 else -y_room)
+        m1, m2, m3, m4 = thr + rp1 + y, thr + rp2 + y, thr + rp3 - y, thr + rp4 - y
+        hi = m1 if m1 > m2 else m2
+        hi = hi if hi > m3 else m3
+        hi = hi if hi > m4 else m4
+        lo = m1 if m1 < m2 else m2
+        lo = lo if lo < m3 else m3
+        lo = lo if lo < m4 else m4
+        shift = 1.0 - hi if hi > 1.0 else (spin_min - lo if lo < spin_min else 0.0)
+        cmd = (m1 + shift, m2 + shift, m3 + shift, m4 + shift)
+        return cmd, new(RateState, (i_p, i_q, i_r, p, q, r))
+
+    return inner

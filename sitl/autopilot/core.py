@@ -1,0 +1,676 @@
+"""The autopilot: arming, flight modes, GUIDED targets, failsafes and the control cascade.
+
+It behaves as ArduCopter does where a companion computer or a ground station can tell: the
+mode numbers and their meaning, the pre-arm checks and their messages, GUIDED's dispatch of
+setpoints and its GUID_TIMEOUT brake, take-off, LAND ending disarmed, RTL's climb-return-land,
+the GCS, battery and fence failsafes. It knows nothing of MAVLink encoding (the adapter in
+``sitl.mavlink_io`` turns messages into these calls) and reads no clock: every call carries
+the simulation time.
+"""
+
+import logging
+import math
+from collections.abc import Callable
+from enum import Enum
+from typing import NamedTuple
+
+from sitl.airframe import Airframe
+from sitl.autopilot import control as ctl
+from sitl.autopilot.control import AttitudeTarget, PositionState, RateState, Reference
+from sitl.autopilot.fence import FenceLimits, breach
+from sitl.autopilot.guided import GuidedTarget, TargetKind
+from sitl.autopilot.modes import (
+    ACCEPTED,
+    ARMABLE,
+    FLYABLE,
+    NEEDS_POSITION,
+    CommandResult,
+    LandedState,
+    Mode,
+    Outcome,
+    Severity,
+)
+from sitl.autopilot.params import ParamStore
+from sitl.battery import BatteryState
+from sitl.physics import RigidBodyState
+
+log = logging.getLogger(__name__)
+
+FORCE_ARM_MAGIC = 2989.0
+FORCE_DISARM_MAGIC = 21196.0
+LANDED_CONFIRM_S = 0.5
+TAKEOFF_DONE_M = 0.5
+
+
+class Estimate(NamedTuple):
+    """The navigation estimate the autopilot flies on (local NED from the EKF origin)."""
+
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    yaw_rad: float
+    on_ground: bool
+    """Ground contact as the land detector sees it."""
+    position_ok: bool
+    """GPS fix and EKF position estimate available."""
+
+
+class RtlPhase(Enum):
+    CLIMB = "climb"
+    RETURN = "return"
+    LOITER = "loiter"
+    LAND = "land"
+    FINAL = "final"
+
+
+class Autopilot:
+    """One vehicle's flight controller; ``update`` at the outer rate, ``motors`` at 400 Hz."""
+
+    def __init__(
+        self,
+        params: ParamStore,
+        airframe: Airframe,
+        *,
+        physics_dt_s: float,
+        outer_dt_s: float,
+        terrain_down_m: Callable[[float, float], float],
+    ) -> None:
+        self.params = params
+        self.af = airframe
+        self.physics_dt_s = physics_dt_s
+        self.outer_dt_s = outer_dt_s
+        self.terrain_down_m = terrain_down_m
+        self.mode = Mode.STABILIZE
+        self.armed = False
+        self.landed = True
+        self.landed_state = LandedState.ON_GROUND
+        self.home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.home_changed = True
+        self.messages: list[tuple[Severity, str]] = []
+        self.fence_polygon_ne_m: tuple[tuple[float, float], ...] = ()
+
+        self.ref = Reference(0.0, 0.0, 0.0)
+        self.pos_target: tuple[float, float, float] | None = None
+        self.vel_target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.acc_target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.guided: GuidedTarget | None = None
+        self.guided_time_s = 0.0
+        self.guided_timed_out = False
+        self.taking_off = False
+        self.speed_override_m_s: float | None = None
+        self.yaw_target_rad = 0.0
+        self.yaw_rate_target_rad_s = 0.0
+        self.yaw_hold = True
+        self.rtl_phase = RtlPhase.CLIMB
+        self.rtl_phase_time_s = 0.0
+        self.rtl_d = 0.0
+        self.battery = BatteryState()
+
+        self.pos_state = PositionState()
+        self.rate_state = RateState()
+        self.att_target = AttitudeTarget(1.0, 0.0, 0.0, 0.0, 0.0)
+        self.armed_time_s = 0.0
+        self.ground_since_s: float | None = 0.0
+        self.last_est: Estimate | None = None
+
+        self.last_gcs_heartbeat_s: float | None = None
+        self.gcs_failsafe = False
+        self.battery_failsafe = 0  # 0 none, 1 low, 2 critical
+        self.low_voltage_since_s: float | None = None
+        self.fence_breached: str | None = None
+
+        self._gains_dirty = True
+        self._limits: ctl.MotionLimits | None = None
+        params.on_change(self._on_param)
+        self._rebuild_gains()
+
+    # --- parameters -----------------------------------------------------------------------
+
+    def _on_param(self, name: str, value: float) -> None:
+        self._gains_dirty = True
+        self._limits = None
+
+    def _rebuild_gains(self) -> None:
+        p = self.params
+        self.pos_gains = ctl.PositionGains(
+            pos_xy_p=p["PSC_POSXY_P"],
+            vel_xy_p=p["PSC_VELXY_P"],
+            vel_xy_i=p["PSC_VELXY_I"],
+            vel_xy_d=p["PSC_VELXY_D"],
+            vel_xy_imax=p["PSC_VELXY_IMAX"] / 100.0,
+            pos_z_p=p["PSC_POSZ_P"],
+            vel_z_p=p["PSC_VELZ_P"],
+            vel_z_i=p["PSC_VELZ_I"],
+            angle_max_rad=math.radians(p["ANGLE_MAX"] / 100.0),
+        )
+        yaw_max = math.radians(p["ATC_SLEW_YAW"] / 100.0)
+        gains = ctl.AttitudeGains(
+            ang_p=(p["ATC_ANG_RLL_P"], p["ATC_ANG_PIT_P"], p["ATC_ANG_YAW_P"]),
+            rate_p=(p["ATC_RAT_RLL_P"], p["ATC_RAT_PIT_P"], p["ATC_RAT_YAW_P"]),
+            rate_i=(p["ATC_RAT_RLL_I"], p["ATC_RAT_PIT_I"], p["ATC_RAT_YAW_I"]),
+            rate_d=(p["ATC_RAT_RLL_D"], p["ATC_RAT_PIT_D"], 0.0),
+            rate_imax=(p["ATC_RAT_RLL_IMAX"], p["ATC_RAT_PIT_IMAX"], p["ATC_RAT_YAW_IMAX"]),
+            rate_max_rad_s=(math.radians(360.0), math.radians(360.0), yaw_max),
+        )
+        self.inner = ctl.make_inner_loop(gains, self.af, p["MOT_SPIN_ARM"], self.physics_dt_s)
+        self._gains_dirty = False
+
+    def limits(self, speed_xy_m_s: float | None = None) -> ctl.MotionLimits:
+        if speed_xy_m_s is None and not self._gains_dirty and self._limits is not None:
+            return self._limits
+        p = self.params
+        limits = ctl.MotionLimits(
+            speed_xy_m_s=speed_xy_m_s or self.speed_override_m_s or p["WPNAV_SPEED"] / 100.0,
+            speed_up_m_s=p["WPNAV_SPEED_UP"] / 100.0,
+            speed_down_m_s=p["WPNAV_SPEED_DN"] / 100.0,
+            accel_xy_m_s2=p["WPNAV_ACCEL"] / 100.0,
+            accel_z_m_s2=p["WPNAV_ACCEL_Z"] / 100.0,
+            jerk_xy_m_s3=p["PSC_JERK_XY"],
+            jerk_z_m_s3=p["PSC_JERK_Z"],
+        )
+        if speed_xy_m_s is None:
+            self._limits = limits
+        return limits
+
+    # --- messages -----------------------------------------------------------------------
+
+    def say(self, severity: Severity, text: str) -> None:
+        log.info("%s", text)
+        self.messages.append((severity, text[:50]))
+
+    def refuse(self, text: str, result: CommandResult = CommandResult.DENIED) -> Outcome:
+        self.say(
+            Severity.CRITICAL if text.startswith(("PreArm", "Arm")) else Severity.WARNING, text
+        )
+        return Outcome(result, text)
+
+    # --- commands -----------------------------------------------------------------------
+
+    def set_mode(self, mode_number: int, now_s: float) -> Outcome:
+        """Switch flight mode (MAV_CMD_DO_SET_MODE / SET_MODE)."""
+        try:
+            mode = Mode(mode_number)
+        except ValueError:
+            return self.refuse(
+                f"Mode change failed: unknown mode {mode_number}", CommandResult.UNSUPPORTED
+            )
+        if mode not in FLYABLE:
+            return self.refuse(f"Mode change failed: {mode.name} not available")
+        est = self.last_est
+        if mode in NEEDS_POSITION and (est is None or not est.position_ok):
+            return self.refuse(f"Mode change failed: {mode.name} requires position")
+        if mode is self.mode:
+            return ACCEPTED
+        self._enter(mode, now_s)
+        return ACCEPTED
+
+    def _enter(self, mode: Mode, now_s: float) -> None:
+        self.mode = mode
+        self.guided = None
+        self.taking_off = False
+        self.speed_override_m_s = None
+        self._limits = None
+        self.yaw_rate_target_rad_s = 0.0
+        est = self.last_est
+        if est is not None:
+            self.yaw_target_rad = est.yaw_rad
+        self.yaw_hold = True
+        if mode in {Mode.GUIDED, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}:
+            self._hold_here()
+        elif mode is Mode.RTL:
+            self.rtl_phase = RtlPhase.CLIMB
+            self.rtl_phase_time_s = now_s
+        elif mode is Mode.LAND:
+            self.pos_target = None
+        self.say(Severity.INFO, f"Mode {mode.name}")
+
+    def _hold_here(self) -> None:
+        """Brake and hold: the reference stops where its motion can stop."""
+        self.pos_target = None
+        self.vel_target = (0.0, 0.0, 0.0)
+        self.acc_target = (0.0, 0.0, 0.0)
+
+    def arm(self, now_s: float, force: bool = False) -> Outcome:
+        if self.armed:
+            return ACCEPTED
+        if self.mode not in ARMABLE:
+            return self.refuse("Arm: Mode not armable")
+        if not force and self.params["ARMING_CHECK"]:
+            failure = self._prearm_failure()
+            if failure:
+                return self.refuse(f"PreArm: {failure}")
+        self.armed = True
+        self.armed_time_s = now_s
+        self.landed = True
+        est = self.last_est
+        if est is not None:
+            self.home_ned_m = est.pos_ned_m
+            self.home_changed = True
+            self.ref = Reference(*est.pos_ned_m)
+            self.yaw_target_rad = est.yaw_rad
+        self.pos_state = PositionState()
+        self.rate_state = RateState()
+        self.say(Severity.INFO, "Arming motors")
+        return ACCEPTED
+
+    def _prearm_failure(self) -> str | None:
+        est = self.last_est
+        if est is None or not est.position_ok:
+            return "GPS 1: Waiting for 3D fix"
+        if not est.on_ground:
+            return "Vehicle is not on the ground"
+        if self.battery.voltage_v < self.params["BATT_LOW_VOLT"]:
+            return f"Battery 1 below minimum arming voltage ({self.battery.voltage_v:.1f} V)"
+        if self.params["FENCE_ENABLE"]:
+            where = breach(self.fence_limits(), est.pos_ned_m, est.pos_ned_m)
+            if where:
+                return f"Vehicle outside {where} fence"
+        return None
+
+    def disarm(self, now_s: float, force: bool = False, reason: str = "") -> Outcome:
+        if not self.armed:
+            return ACCEPTED
+        if not self.landed and not force:
+            return self.refuse("Disarm: vehicle is flying")
+        self.armed = False
+        self.taking_off = False
+        self.guided = None
+        self.say(Severity.INFO, f"Disarming motors{': ' + reason if reason else ''}")
+        return ACCEPTED
+
+    def takeoff(self, alt_m: float, now_s: float) -> Outcome:
+        """MAV_CMD_NAV_TAKEOFF in GUIDED: climb to ``alt_m`` above home."""
+        if self.mode is not Mode.GUIDED:
+            return self.refuse("Takeoff: only in GUIDED", CommandResult.DENIED)
+        if not self.armed:
+            return self.refuse("Takeoff: vehicle not armed")
+        if not self.landed:
+            return self.refuse("Takeoff: already flying")
+        if not math.isfinite(alt_m) or not 0.5 <= alt_m <= 1000.0:
+            return self.refuse(f"Takeoff: altitude {alt_m} m rejected")
+        est = self.last_est
+        if est is None:
+            return self.refuse("Takeoff: no position estimate")
+        self.taking_off = True
+        self.landed = False
+        self.landed_state = LandedState.TAKEOFF
+        self.guided = None
+        self.pos_target = (est.pos_ned_m[0], est.pos_ned_m[1], self.home_ned_m[2] - alt_m)
+        self.vel_target = (0.0, 0.0, 0.0)
+        self.say(Severity.INFO, f"Takeoff to {alt_m:.1f} m")
+        return ACCEPTED
+
+    def set_guided_target(self, target: GuidedTarget, now_s: float) -> bool:
+        """A decoded SET_POSITION_TARGET_*; ignored (False) outside GUIDED, like ArduCopter."""
+        if self.mode is not Mode.GUIDED:
+            return False
+        self.guided = target
+        self.guided_time_s = now_s
+        self.guided_timed_out = False
+        if self.taking_off and target.kind is not TargetKind.STOP:
+            self.taking_off = False
+            self.landed_state = LandedState.IN_AIR
+        self._apply_guided(target)
+        if target.yaw_rad is not None:
+            self.yaw_target_rad = target.yaw_rad
+            self.yaw_hold = False
+        self.yaw_rate_target_rad_s = target.yaw_rate_rad_s or 0.0
+        return True
+
+    def _apply_guided(self, t: GuidedTarget) -> None:
+        if t.kind is TargetKind.POSITION:
+            self.pos_target = t.pos_ned_m
+            self.vel_target = (0.0, 0.0, 0.0)
+            self.acc_target = (0.0, 0.0, 0.0)
+        elif t.kind is TargetKind.POS_VEL_ACCEL and t.pos_ned_m is not None:
+            self.pos_target = None
+            self.ref = Reference(*t.pos_ned_m, *t.vel_ned_m_s, *t.acc_ned_m_s2)
+        elif t.kind is TargetKind.VELOCITY:
+            self.pos_target = None
+            self.vel_target = t.vel_ned_m_s
+            self.acc_target = t.acc_ned_m_s2
+        elif t.kind is TargetKind.ACCELERATION:
+            self.pos_target = None
+            self.acc_target = t.acc_ned_m_s2
+        else:
+            self._hold_here()
+
+    def condition_yaw(
+        self, angle_deg: float, rate_dps: float, direction: float, relative: bool
+    ) -> Outcome:
+        """MAV_CMD_CONDITION_YAW: face a heading (absolute, or relative to the current one)."""
+        if self.mode is not Mode.GUIDED or not self.armed:
+            return self.refuse("Yaw: only in GUIDED while armed")
+        if not all(math.isfinite(v) for v in (angle_deg, rate_dps, direction)):
+            return self.refuse("Yaw: invalid parameters")
+        est = self.last_est
+        current = est.yaw_rad if est is not None else 0.0
+        if relative:
+            sign = -1.0 if direction < 0 else 1.0
+            self.yaw_target_rad = current + sign * math.radians(angle_deg)
+        else:
+            self.yaw_target_rad = math.radians(angle_deg)
+        self.yaw_hold = False
+        return ACCEPTED
+
+    def change_speed(self, speed_m_s: float) -> Outcome:
+        """MAV_CMD_DO_CHANGE_SPEED: horizontal speed to position targets."""
+        if not math.isfinite(speed_m_s) or not 0.2 <= speed_m_s <= 20.0:
+            return self.refuse(f"Change speed: {speed_m_s} m/s rejected")
+        self.speed_override_m_s = speed_m_s
+        self._limits = None
+        return ACCEPTED
+
+    def gcs_heartbeat(self, sysid: int, now_s: float) -> None:
+        if sysid == int(self.params["SYSID_MYGCS"]):
+            self.last_gcs_heartbeat_s = now_s
+
+    def fence_limits(self) -> FenceLimits:
+        p = self.params
+        return FenceLimits(
+            types=int(p["FENCE_TYPE"]),
+            alt_max_m=p["FENCE_ALT_MAX"],
+            radius_m=p["FENCE_RADIUS"],
+            polygon_ne_m=self.fence_polygon_ne_m,
+        )
+
+    # --- the outer loop -------------------------------------------------------------------
+
+    def update(self, now_s: float, est: Estimate, battery: BatteryState) -> None:
+        """One outer-loop step (modes, failsafes, reference, position control)."""
+        self.last_est = est
+        self.battery = battery
+        if self._gains_dirty:
+            self._rebuild_gains()
+        if not self.armed:
+            self.ref = Reference(*est.pos_ned_m)
+            self.yaw_target_rad = est.yaw_rad
+            self.landed = est.on_ground
+            self.landed_state = LandedState.ON_GROUND if est.on_ground else LandedState.IN_AIR
+            self.att_target = AttitudeTarget(1.0, 0.0, 0.0, 0.0, 0.0)
+            return
+        self._land_detector(now_s, est)
+        if not self.armed:
+            return
+        self._failsafes(now_s, est)
+        if self.landed and not self.taking_off:
+            # On the ground, motors at idle: nothing to control, nothing to wind up.
+            self.ref = Reference(*est.pos_ned_m)
+            self.pos_state = PositionState()
+            self.rate_state = RateState()
+            self.att_target = AttitudeTarget(*_yaw_quat(est.yaw_rad), 0.0)
+            return
+        self._run_mode(now_s, est)
+        self._yaw_step(est)
+        dt = self.outer_dt_s
+        if self.mode is Mode.STABILIZE:
+            # No pilot: throttle at zero, wings level.
+            self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), 0.0)
+            return
+        acc, self.pos_state = ctl.position_control(
+            self.ref, est.pos_ned_m, est.vel_ned_m_s, self.pos_state, self.pos_gains, dt
+        )
+        if self.mode is Mode.ALT_HOLD:
+            acc = (0.0, 0.0, acc[2])
+        q, thrust = ctl.thrust_vector_to_attitude(acc, self.yaw_target_rad, self.af.mass_kg)
+        self.att_target = AttitudeTarget(*q, thrust, self.yaw_rate_target_rad_s)
+
+    def _land_detector(self, now_s: float, est: Estimate) -> None:
+        if est.on_ground and not self.taking_off:
+            if self.ground_since_s is None:
+                self.ground_since_s = now_s
+            if not self.landed and now_s - self.ground_since_s >= LANDED_CONFIRM_S:
+                self.landed = True
+                self.landed_state = LandedState.ON_GROUND
+                if self.mode in {Mode.LAND, Mode.RTL}:
+                    self.say(Severity.INFO, "Land complete")
+                    self.disarm(now_s, reason="landed")
+                    return
+        else:
+            self.ground_since_s = None
+            if self.taking_off and self.pos_target is not None:
+                if abs(est.pos_ned_m[2] - self.pos_target[2]) < TAKEOFF_DONE_M:
+                    self.taking_off = False
+                    self.landed_state = LandedState.IN_AIR
+            elif not est.on_ground and self.landed_state is LandedState.ON_GROUND:
+                self.landed_state = LandedState.IN_AIR
+        if (
+            self.landed
+            and not self.taking_off
+            and self.params["DISARM_DELAY"] > 0
+            and now_s - max(self.armed_time_s, self.ground_since_s or 0.0)
+            >= self.params["DISARM_DELAY"]
+        ):
+            self.disarm(now_s, reason="landed, no take-off")
+
+    def _run_mode(self, now_s: float, est: Estimate) -> None:
+        dt = self.outer_dt_s
+        mode = self.mode
+        limits = self.limits()
+        if mode is Mode.GUIDED:
+            self._guided_step(now_s)
+            if (
+                self.guided is not None
+                and self.guided.kind is TargetKind.POS_VEL_ACCEL
+                and not self.guided_timed_out
+            ):
+                self.ref = ctl.advance_reference(self.ref, dt)
+                return
+            if (
+                self.guided is not None
+                and self.guided.kind is TargetKind.ACCELERATION
+                and not self.guided_timed_out
+            ):
+                self.ref = _integrate_accel(self.ref, self.acc_target, limits, dt)
+                return
+            self.ref = ctl.shape_reference(
+                self.ref, self.pos_target, self.vel_target, limits, self.pos_gains.pos_xy_p, dt
+            )
+        elif mode in {Mode.LOITER, Mode.POSHOLD, Mode.BRAKE, Mode.ALT_HOLD}:
+            if mode is Mode.BRAKE:
+                limits = _brake_limits(limits)
+            self.ref = ctl.shape_reference(
+                self.ref, None, (0.0, 0.0, 0.0), limits, self.pos_gains.pos_xy_p, dt
+            )
+        elif mode is Mode.RTL:
+            self._rtl_step(now_s, est, limits)
+        elif mode is Mode.LAND:
+            self._land_step(est, limits)
+
+    def _guided_step(self, now_s: float) -> None:
+        g = self.guided
+        if g is None or self.guided_timed_out:
+            return
+        streamed = g.kind in {
+            TargetKind.VELOCITY,
+            TargetKind.ACCELERATION,
+            TargetKind.POS_VEL_ACCEL,
+        }
+        if streamed and now_s - self.guided_time_s > self.params["GUID_TIMEOUT"]:
+            # ArduCopter zeroes velocity and acceleration targets; a position stays.
+            self.guided_timed_out = True
+            self.vel_target = (0.0, 0.0, 0.0)
+            self.acc_target = (0.0, 0.0, 0.0)
+            self.yaw_rate_target_rad_s = 0.0
+            self.pos_target = self.ref.pos_ned_m if g.kind is TargetKind.POS_VEL_ACCEL else None
+            self.say(Severity.WARNING, "Guided: setpoint timeout, braking")
+
+    def _rtl_step(self, now_s: float, est: Estimate, limits: ctl.MotionLimits) -> None:
+        p = self.params
+        dt = self.outer_dt_s
+        home = self.home_ned_m
+        rtl_d = home[2] - max(p["RTL_ALT"] / 100.0, home[2] - est.pos_ned_m[2])
+        speed = p["RTL_SPEED"] / 100.0 or None
+        lim = self.limits(speed)
+        phase = self.rtl_phase
+        if phase is RtlPhase.CLIMB:
+            self.pos_target = (self.ref.pn, self.ref.pe, rtl_d)
+            if abs(est.pos_ned_m[2] - rtl_d) < 1.0:
+                self._rtl_next(RtlPhase.RETURN, now_s)
+                self.rtl_d = rtl_d
+        elif phase is RtlPhase.RETURN:
+            self.pos_target = (home[0], home[1], self.rtl_d)
+            if math.hypot(est.pos_ned_m[0] - home[0], est.pos_ned_m[1] - home[1]) < 2.0 and (
+                math.hypot(est.vel_ned_m_s[0], est.vel_ned_m_s[1]) < 0.5
+            ):
+                self._rtl_next(RtlPhase.LOITER, now_s)
+        elif (
+            phase is RtlPhase.LOITER and now_s - self.rtl_phase_time_s >= p["RTL_LOIT_TIME"] / 1000
+        ):
+            final = p["RTL_ALT_FINAL"] / 100.0
+            self._rtl_next(RtlPhase.FINAL if final > 0 else RtlPhase.LAND, now_s)
+            if final > 0:
+                self.pos_target = (home[0], home[1], home[2] - final)
+        if self.rtl_phase is RtlPhase.LAND:
+            self._land_step(est, limits)
+            return
+        self.ref = ctl.shape_reference(
+            self.ref, self.pos_target, (0.0, 0.0, 0.0), lim, self.pos_gains.pos_xy_p, dt
+        )
+
+    def _rtl_next(self, phase: RtlPhase, now_s: float) -> None:
+        self.rtl_phase = phase
+        self.rtl_phase_time_s = now_s
+        if phase is RtlPhase.LAND:
+            self.pos_target = None
+            self.landed_state = LandedState.LANDING
+
+    def _land_step(self, est: Estimate, limits: ctl.MotionLimits) -> None:
+        p = self.params
+        height = self.terrain_down_m(est.pos_ned_m[0], est.pos_ned_m[1]) - est.pos_ned_m[2]
+        fast = p["LAND_SPEED_HIGH"] / 100.0 or p["WPNAV_SPEED_DN"] / 100.0
+        speed = fast if height > p["LAND_ALT_LOW"] / 100.0 else p["LAND_SPEED"] / 100.0
+        self.landed_state = LandedState.LANDING
+        lim = ctl.MotionLimits(
+            limits.speed_xy_m_s,
+            limits.speed_up_m_s,
+            max(speed, 0.1),
+            limits.accel_xy_m_s2,
+            limits.accel_z_m_s2,
+            limits.jerk_xy_m_s3,
+            limits.jerk_z_m_s3,
+        )
+        self.ref = ctl.shape_reference(
+            self.ref, None, (0.0, 0.0, speed), lim, self.pos_gains.pos_xy_p, self.outer_dt_s
+        )
+
+    def _yaw_step(self, est: Estimate) -> None:
+        dt = self.outer_dt_s
+        slew = math.radians(self.params["ATC_SLEW_YAW"] / 100.0)
+        if self.yaw_rate_target_rad_s:
+            self.yaw_target_rad += max(-slew, min(slew, self.yaw_rate_target_rad_s)) * dt
+        self.yaw_target_rad = _wrap_pi(self.yaw_target_rad)
+
+    # --- failsafes --------------------------------------------------------------------------
+
+    def _failsafes(self, now_s: float, est: Estimate) -> None:
+        p = self.params
+        if self.landed:
+            return
+        # GCS (or companion) heartbeat loss.
+        if p["FS_GCS_ENABLE"] and self.last_gcs_heartbeat_s is not None:
+            lost = now_s - self.last_gcs_heartbeat_s > p["FS_GCS_TIMEOUT"]
+            if lost and not self.gcs_failsafe:
+                self.gcs_failsafe = True
+                action = Mode.LAND if p["FS_GCS_ENABLE"] >= 4 else Mode.RTL
+                self.say(Severity.CRITICAL, f"GCS Failsafe: {action.name}")
+                self._failsafe_mode(action, now_s)
+            elif not lost and self.gcs_failsafe:
+                self.gcs_failsafe = False
+                self.say(Severity.INFO, "GCS Failsafe Cleared")
+        # Battery.
+        cap = p["BATT_CAPACITY"]
+        remaining_mah = cap - self.battery.consumed_mah
+        level = 0
+        if self.battery.voltage_v < p["BATT_CRT_VOLT"] or remaining_mah < p["BATT_CRT_MAH"]:
+            level = 2
+        elif self.battery.voltage_v < p["BATT_LOW_VOLT"] or remaining_mah < p["BATT_LOW_MAH"]:
+            level = 1
+        if level > self.battery_failsafe:
+            self.battery_failsafe = level
+            act = p["BATT_FS_CRT_ACT"] if level == 2 else p["BATT_FS_LOW_ACT"]
+            name = "Critical" if level == 2 else "Low"
+            self.say(
+                Severity.CRITICAL, f"Battery 1 is {name.lower()} {self.battery.voltage_v:.2f}V"
+            )
+            if act:
+                self._failsafe_mode(Mode.LAND if act == 1 else Mode.RTL, now_s)
+        # Geofence.
+        if p["FENCE_ENABLE"]:
+            where = breach(self.fence_limits(), est.pos_ned_m, self.home_ned_m)
+            if where and self.fence_breached is None:
+                self.fence_breached = where
+                fence_action = int(p["FENCE_ACTION"])
+                self.say(Severity.CRITICAL, f"Fence Breach: {where}")
+                if fence_action in {1, 3}:
+                    self._failsafe_mode(Mode.RTL, now_s)
+                elif fence_action == 2:
+                    self._failsafe_mode(Mode.LAND, now_s)
+                elif fence_action == 4:
+                    self._failsafe_mode(Mode.BRAKE, now_s)
+            elif not where and self.fence_breached is not None:
+                self.fence_breached = None
+                self.say(Severity.INFO, "Fence breach cleared")
+
+    def _failsafe_mode(self, mode: Mode, now_s: float) -> None:
+        if self.mode is Mode.LAND or (self.mode is Mode.RTL and mode is Mode.RTL):
+            return
+        self._enter(mode, now_s)
+
+    # --- the inner loop ----------------------------------------------------------------------
+
+    def motors(self, s: RigidBodyState) -> tuple[float, float, float, float]:
+        """Motor thrust fractions for this physics tick (attitude → rate → mixer)."""
+        cmd, self.rate_state = self.inner(s, self.att_target, self.rate_state, self.armed)
+        return cmd
+
+    # --- what telemetry reports ------------------------------------------------------------
+
+    @property
+    def target_in_use(self) -> tuple[Reference, int, int]:
+        """(target, type_mask, frame) for POSITION_TARGET_LOCAL_NED: what GUIDED flies to."""
+        g = self.guided
+        yaw_bits = 0
+        if g is None:
+            mask = 3576 if self.pos_target is not None else 3527
+            frame = 1
+        else:
+            mask, frame = g.type_mask, g.frame
+        if self.pos_target is not None and (g is None or g.kind is TargetKind.POSITION):
+            n, e, d = self.pos_target
+            return Reference(n, e, d), mask | yaw_bits, frame
+        return self.ref, mask | yaw_bits, frame
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _brake_limits(limits: ctl.MotionLimits) -> ctl.MotionLimits:
+    """BRAKE stops as hard as the lean angle allows (ArduCopter's BRAKE_MODE_DECEL_RATE)."""
+    return ctl.MotionLimits(
+        limits.speed_xy_m_s,
+        limits.speed_up_m_s,
+        limits.speed_down_m_s,
+        max(limits.accel_xy_m_s2, 7.5),
+        limits.accel_z_m_s2,
+        max(limits.jerk_xy_m_s3, 15.0),
+        limits.jerk_z_m_s3,
+    )
+
+
+def _integrate_accel(
+    ref: Reference, acc: tuple[float, float, float], limits: ctl.MotionLimits, dt: float
+) -> Reference:
+    """An acceleration target: velocity integrates within the speed limits, position follows."""
+    an, ae, ad = acc
+    vn, ve, vd = ref.vn + an * dt, ref.ve + ae * dt, ref.vd + ad * dt
+    sp = math.hypot(vn, ve)
+    if sp > limits.speed_xy_m_s:
+        k = limits.speed_xy_m_s / sp
+        vn, ve = vn * k, ve * k
+    vd = min(max(vd, -limits.speed_up_m_s), limits.speed_down_m_s)
+    return Reference(ref.pn + vn * dt, ref.pe + ve * dt, ref.pd + vd * dt, vn, ve, vd, an, ae, ad)

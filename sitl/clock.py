@@ -1,0 +1,55 @@
+"""The simulation clock: an integer tick count at the physics rate.
+
+Seconds are derived, never accumulated, so that a mission of any length lands on exactly the
+same instants whatever the wall clock does. Every other rate (controllers, sensors, telemetry)
+is an integer divisor of the physics rate.
+"""
+
+from dataclasses import dataclass
+
+from sitl.errors import ConfigError
+
+
+@dataclass
+class SimClock:
+    """Ticks since boot at ``rate_hz``."""
+
+    rate_hz: int = 400
+    tick: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rate_hz <= 0:
+            raise ConfigError("physics rate", f"{self.rate_hz} Hz must be positive")
+
+    @property
+    def dt_s(self) -> float:
+        """One tick in seconds."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def time_s(self) -> float:
+        """Simulation time since boot, seconds."""
+        return self.tick / self.rate_hz
+
+    @property
+    def time_us(self) -> int:
+        return self.tick * 1_000_000 // self.rate_hz
+
+    @property
+    def time_ms(self) -> int:
+        return self.tick * 1000 // self.rate_hz
+
+    def ticks(self, seconds: float) -> int:
+        """The whole number of ticks nearest ``seconds`` (at least one)."""
+        return max(1, round(seconds * self.rate_hz))
+
+    def divisor(self, rate_hz: float, what: str) -> int:
+        """Ticks per period of a rate that must divide the physics rate exactly."""
+        if rate_hz <= 0:
+            raise ConfigError(what, f"{rate_hz} Hz must be positive")
+        n = round(self.rate_hz / rate_hz)
+        if n < 1 or abs(self.rate_hz / n - rate_hz) > 1e-9 * rate_hz:
+            raise ConfigError(
+                what, f"{rate_hz} Hz does not divide the {self.rate_hz} Hz physics rate"
+            )
+        return n

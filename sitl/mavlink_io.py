@@ -1,0 +1,308 @@
+"""MAVLink endpoints of the simulator: sockets, framing, per-link encoders and parsers.
+
+An endpoint string is a pymavlink connection string: ``udpout:HOST:PORT`` sends to a listener
+(QGroundControl on 14550, a companion on 14540) and hears its replies on the same socket;
+``udpin:HOST:PORT`` (or ``udp:``) listens and answers whoever spoke last; ``tcpin:HOST:PORT``
+accepts TCP clients (as ArduPilot's SITL does on 5760); ``tcp:HOST:PORT`` connects to one.
+
+Every link has its own MAVLink encoder per component (so sequence numbers count per link, as
+receivers expect) and its own parser. Datagrams are parsed one at a time from a clean parser:
+a corrupt datagram is dropped and counted, and cannot swallow the next one.
+"""
+
+import errno
+import logging
+import socket
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+KINDS = {"udpout", "udpin", "udp", "tcpin", "tcp"}
+MAX_UDP_PEERS = 8
+
+
+@dataclass(frozen=True)
+class EndpointSpec:
+    kind: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_endpoint(text: str, field_name: str = "--out") -> EndpointSpec:
+    """Parse ``KIND:HOST:PORT``; a malformed string is a ConfigError naming it."""
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in KINDS:
+        raise ConfigError(
+            field_name,
+            f"{text!r} is not udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT or tcp:HOST:PORT",
+        )
+    kind, host, port_text = parts
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ConfigError(field_name, f"{text!r}: port {port_text!r} is not a number") from None
+    if not 0 < port < 65536:
+        raise ConfigError(field_name, f"{text!r}: port {port} outside 1..65535")
+    if not host:
+        raise ConfigError(field_name, f"{text!r}: no host")
+    return EndpointSpec("udpin" if kind == "udp" else kind, host, port)
+
+
+Peer = tuple[str, int] | int
+
+
+class Endpoint:
+    """A non-blocking socket endpoint that moves bytes; framing is the Link's job."""
+
+    stream = False
+
+    def __init__(self, spec: EndpointSpec) -> None:
+        self.spec = spec
+
+    def sockets(self) -> list[socket.socket]:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def receive(self) -> list[tuple[Peer, bytes]]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        for s in self.sockets():
+            s.close()
+
+
+class UdpEndpoint(Endpoint):
+    def __init__(self, spec: EndpointSpec) -> None:
+        super().__init__(spec)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.peers: list[tuple[str, int]] = []
+        try:
+            if spec.kind == "udpin":
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self.sock.bind((spec.host, spec.port))
+            else:
+                self.sock.bind(("127.0.0.1" if spec.host.startswith("127.") else "0.0.0.0", 0))
+                self.peers = [(socket.gethostbyname(spec.host), spec.port)]
+        except OSError as exc:
+            self.sock.close()
+            raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
+
+    def sockets(self) -> list[socket.socket]:
+        return [self.sock]
+
+    def send(self, data: bytes) -> None:
+        for peer in self.peers:
+            try:
+                self.sock.sendto(data, peer)
+            except OSError as exc:
+                # Nobody listening yet (ICMP port unreachable), or a full buffer: UDP drops.
+                if exc.errno not in (errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN):
+                    log.debug("send to %s failed: %s", peer, exc)
+
+    def receive(self) -> list[tuple[Peer, bytes]]:
+        out: list[tuple[Peer, bytes]] = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError as exc:
+                if exc.errno == errno.ECONNREFUSED:
+                    continue
+                return out
+            if self.spec.kind == "udpin" and addr not in self.peers:
+                self.peers.append(addr)
+                del self.peers[:-MAX_UDP_PEERS]
+            out.append((addr, data))
+
+
+class TcpServerEndpoint(Endpoint):
+    stream = True
+
+    def __init__(self, spec: EndpointSpec) -> None:
+        super().__init__(spec)
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind((spec.host, spec.port))
+            self.listener.listen(4)
+        except OSError as exc:
+            self.listener.close()
+            raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
+        self.listener.setblocking(False)
+        self.clients: dict[int, socket.socket] = {}
+
+    def sockets(self) -> list[socket.socket]:
+        return [self.listener, *self.clients.values()]
+
+    def send(self, data: bytes) -> None:
+        for key, c in list(self.clients.items()):
+            try:
+                c.sendall(data)
+            except OSError:
+                self._drop(key)
+
+    def _drop(self, key: int) -> None:
+        sock = self.clients.pop(key, None)
+        if sock is not None:
+            sock.close()
+
+    def receive(self) -> list[tuple[Peer, bytes]]:
+        while True:
+            try:
+                conn, _ = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.clients[conn.fileno()] = conn
+        out: list[tuple[Peer, bytes]] = []
+        for key, c in list(self.clients.items()):
+            while True:
+                try:
+                    data = c.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    self._drop(key)
+                    break
+                if not data:
+                    self._drop(key)
+                    break
+                out.append((key, data))
+        return out
+
+    def close(self) -> None:
+        for key in list(self.clients):
+            self._drop(key)
+        self.listener.close()
+
+
+class TcpClientEndpoint(TcpServerEndpoint):
+    def __init__(self, spec: EndpointSpec) -> None:
+        Endpoint.__init__(self, spec)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            sock.connect((spec.host, spec.port))
+        except OSError as exc:
+            sock.close()
+            raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
+        sock.setblocking(False)
+        self.clients = {sock.fileno(): sock}
+        self.listener = socket.socket()  # placeholder so close() and sockets() stay uniform
+        self.listener.close()
+
+    def sockets(self) -> list[socket.socket]:
+        return list(self.clients.values())
+
+    def receive(self) -> list[tuple[Peer, bytes]]:
+        out: list[tuple[Peer, bytes]] = []
+        for key, c in list(self.clients.items()):
+            while True:
+                try:
+                    data = c.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    self._drop(key)
+                    break
+                if not data:
+                    self._drop(key)
+                    break
+                out.append((key, data))
+        return out
+
+
+def open_endpoint(spec: EndpointSpec) -> Endpoint:
+    if spec.kind in ("udpout", "udpin"):
+        return UdpEndpoint(spec)
+    if spec.kind == "tcpin":
+        return TcpServerEndpoint(spec)
+    return TcpClientEndpoint(spec)
+
+
+def _fresh_parser() -> mavlink.MAVLink:
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    return p
+
+
+def _reset(parser: mavlink.MAVLink) -> None:
+    """Forget any partial message: a datagram never continues in the next one."""
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+
+
+@dataclass
+class LinkStats:
+    received: int = 0
+    sent: int = 0
+    bad: int = 0
+
+
+@dataclass
+class Link:
+    """One endpoint with its encoders (one per component), parsers and stream rates."""
+
+    endpoint: Endpoint
+    system_id: int
+    encoders: dict[int, mavlink.MAVLink] = field(default_factory=dict)
+    parsers: dict[Peer, mavlink.MAVLink] = field(default_factory=dict)
+    intervals: dict[int, int] = field(default_factory=dict)
+    """Message id → interval in ticks (0: off)."""
+    next_due: dict[int, int] = field(default_factory=dict)
+    stats: LinkStats = field(default_factory=LinkStats)
+
+    def encoder(self, component: int) -> mavlink.MAVLink:
+        enc = self.encoders.get(component)
+        if enc is None:
+            enc = mavlink.MAVLink(None, self.system_id, component)
+            self.encoders[component] = enc
+        return enc
+
+    def send(self, msg: mavlink.MAVLink_message, component: int = 1) -> None:
+        enc = self.encoder(component)
+        self.endpoint.send(msg.pack(enc))
+        enc.seq = (enc.seq + 1) % 256
+        self.stats.sent += 1
+
+    def receive(self) -> Iterable[mavlink.MAVLink_message]:
+        """Every message that arrived since the last call, in arrival order."""
+        for peer, data in self.endpoint.receive():
+            key = peer if self.endpoint.stream else 0
+            parser = self.parsers.get(key)
+            if parser is None:
+                parser = self.parsers[key] = _fresh_parser()
+            try:
+                msgs = parser.parse_buffer(data) or []
+            except Exception:
+                self.stats.bad += 1
+                _reset(parser)
+                continue
+            if not self.endpoint.stream and parser.buf_len() > 0:
+                self.stats.bad += 1  # a datagram ending in a partial message
+                _reset(parser)
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.stats.bad += 1
+                    continue
+                self.stats.received += 1
+                yield m
+
+    def close(self) -> None:
+        self.endpoint.close()

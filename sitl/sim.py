@@ -1,0 +1,825 @@
+"""The simulator process: the vehicle, its ARVA peripheral and its MAVLink links, in one loop.
+
+The loop runs in I/O frames of 1/50 s of simulation time: read every link and handle what
+arrived, advance the vehicle eight physics ticks, take ARVA readings, send the telemetry that
+is due. Pacing against the wall clock (``speedup``) and lockstep with a companion live here
+and nowhere else; the models below never see the wall clock.
+
+Lockstep: the simulator waits, at the end of every frame, for the companion to answer a
+TIMESYNC request stamped with the frame's simulation time. Everything the companion sent
+before that answer is handled before the next frame, so a run depends only on its seed.
+"""
+
+import logging
+import math
+import selectors
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from avalanche import ned_from_geodetic
+from avalanche.geodesy import Geodetic
+from sitl.arva import ArvaReceiver
+from sitl.autopilot import guided
+from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
+from sitl.autopilot.params import ParamError, ParamType
+from sitl.errors import SitlError
+from sitl.mavlink_io import EndpointSpec, Link, open_endpoint
+from sitl.peripheral import COMPONENT_ID as ARVA_COMPONENT
+from sitl.peripheral import ArvaPeripheral
+from sitl.telemetry import Telemetry
+from sitl.vehicle import NoiseModel, Vehicle
+from sitl.world import World
+
+log = logging.getLogger(__name__)
+
+FRAME_RATE_HZ = 50
+AUTOPILOT_COMPONENT = 1
+LOCKSTEP_RESEND_S = 0.2
+LOCKSTEP_PATIENCE_S = 30.0
+
+# Default streams of every link, Hz (ArduPilot's SRn defaults for a SITL, roughly).
+DEFAULT_RATES_HZ: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 4.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 4.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 4.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 2.0,
+    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+}
+
+# REQUEST_DATA_STREAM groups (MAV_DATA_STREAM_*), as ArduPilot files its messages.
+STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+        mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    ),
+    mavlink.MAV_DATA_STREAM_POSITION: (
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    ),
+    mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
+    mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How to run: links, pacing, identity."""
+
+    outs: tuple[EndpointSpec, ...]
+    seed: int = 1
+    speedup: float = 1.0
+    """Simulation seconds per wall second; ``math.inf`` runs as fast as the CPU allows."""
+    lockstep: bool = False
+    sysid: int = 1
+
+
+@dataclass
+class MissionUpload:
+    """An upload in progress (mission, fence or rally list)."""
+
+    mission_type: int
+    count: int
+    items: list[mavlink.MAVLink_mission_item_int_message]
+    link: Link
+    sysid: int
+    compid: int
+    last_request_s: float
+
+
+class Simulation:
+    """One vehicle in one world, on MAVLink."""
+
+    def __init__(self, world: World, options: SimOptions) -> None:
+        self.world = world
+        self.options = options
+        rng = np.random.default_rng(options.seed)
+        vehicle_rng, arva_rng = rng.spawn(2)
+        noise = NoiseModel(
+            gps_horizontal_m=world.gps.horizontal_m,
+            gps_vertical_m=world.gps.vertical_m,
+            gps_tau_s=world.gps.tau_s,
+            wind_speed_m_s=world.wind.speed_m_s,
+            wind_from_deg=world.wind.from_deg,
+            gust_m_s=world.wind.gust_m_s,
+            gust_tau_s=world.wind.gust_tau_s,
+        )
+        self.vehicle = Vehicle(
+            terrain=world.terrain, home_alt_m=world.home.alt_m, rng=vehicle_rng, noise=noise
+        )
+        self.params = self.vehicle.params
+        self.params.set("SYSID_THISMAV", options.sysid)
+        self.autopilot = self.vehicle.autopilot
+        self.arva = ArvaPeripheral(ArvaReceiver(world.transmitters, world.arva, arva_rng))
+        self.telemetry = Telemetry(self.vehicle, world.home, boot_unix_us=int(time.time() * 1e6))
+        self.frame_ticks = self.vehicle.clock.divisor(FRAME_RATE_HZ, "I/O frame rate")
+        self.links: list[Link] = []
+        try:
+            for spec in options.outs:
+                self.links.append(Link(open_endpoint(spec), options.sysid))
+        except Exception:
+            self.close()
+            raise
+        for link in self.links:
+            self._default_streams(link)
+        self.selector = selectors.DefaultSelector()
+        tm = self.telemetry
+        self.builders: dict[int, Callable[[], mavlink.MAVLink_message]] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.telemetry.heartbeat,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.telemetry.sys_status,
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: self.telemetry.gps_raw_int,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.telemetry.global_position_int,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.telemetry.local_position_ned,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: self.telemetry.attitude,
+            mavlink.MAVLINK_MSG_ID_VFR_HUD: self.telemetry.vfr_hud,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self.telemetry.battery_status,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.telemetry.extended_sys_state,
+            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: self.telemetry.system_time,
+            mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: tm.position_target_local_ned,
+            mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.telemetry.ekf_status_report,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.telemetry.home_position,
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.telemetry.autopilot_version,
+        }
+        self.handlers: dict[str, Callable[[Link, mavlink.MAVLink_message], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_COUNT": self._on_mission_count,
+            "MISSION_ITEM_INT": self._on_mission_item,
+            "MISSION_ITEM": self._on_mission_item,
+            "MISSION_REQUEST_INT": self._on_mission_request,
+            "MISSION_REQUEST": self._on_mission_request,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "TIMESYNC": self._on_timesync,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+        }
+        self.missions: dict[int, list[mavlink.MAVLink_mission_item_int_message]] = {
+            0: [],
+            1: [],
+            2: [],
+        }
+        self.upload: MissionUpload | None = None
+        self.lockstep_reply_ns: int | None = None
+        self.unhandled = 0
+        self._rejected_at: dict[str, float] = {}
+        self._last_home_sent: tuple[float, float, float] | None = None
+
+    # --- lifecycle -------------------------------------------------------------------------
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+        self.links = []
+
+    @property
+    def bad_datagrams(self) -> int:
+        return sum(link.stats.bad for link in self.links)
+
+    def run(
+        self, duration_s: float = math.inf, should_stop: Callable[[], bool] = lambda: False
+    ) -> None:
+        """Run until ``duration_s`` of simulation time has passed or ``should_stop()``."""
+        for link in self.links:
+            for sock in link.endpoint.sockets():
+                self.selector.register(sock, selectors.EVENT_READ)
+        try:
+            self._loop(duration_s, should_stop)
+        finally:
+            self.selector.close()
+
+    def _loop(self, duration_s: float, should_stop: Callable[[], bool]) -> None:
+        clock = self.vehicle.clock
+        end_tick = math.inf if math.isinf(duration_s) else clock.ticks(duration_s)
+        speedup = self.options.speedup
+        wall0 = time.monotonic()
+        sim0 = clock.time_s
+        if self.options.lockstep:
+            self._lockstep_handshake()
+        while clock.tick < end_tick and not should_stop():
+            self._poll()
+            for _ in range(self.frame_ticks):
+                self.vehicle.tick()
+            self._sense()
+            self._send_due()
+            if self.options.lockstep:
+                self._lockstep_wait()
+            elif math.isfinite(speedup):
+                wall_due = wall0 + (clock.time_s - sim0) / speedup
+                delay = wall_due - time.monotonic()
+                if delay > 0:
+                    self._wait_input(delay)
+
+    def _wait_input(self, timeout_s: float) -> None:
+        if self.selector.get_map():
+            self.selector.select(timeout_s)
+        else:
+            time.sleep(timeout_s)
+
+    # --- lockstep --------------------------------------------------------------------------
+
+    def _timesync_request(self, ts_ns: int) -> None:
+        msg = mavlink.MAVLink_timesync_message(0, ts_ns)
+        for link in self.links:
+            link.send(msg)
+
+    def _lockstep_handshake(self) -> None:
+        """Announce frame 0 until the companion answers; nothing else is sent before that."""
+        self._lockstep_until(0, first=True)
+
+    def _lockstep_wait(self) -> None:
+        self._lockstep_until(self.vehicle.clock.time_us * 1000)
+
+    def _lockstep_until(self, ts_ns: int, first: bool = False) -> None:
+        self.lockstep_reply_ns = None
+        self._timesync_request(ts_ns)
+        started = last_sent = time.monotonic()
+        while self.lockstep_reply_ns != ts_ns:
+            self.selector.select(LOCKSTEP_RESEND_S)
+            self._poll(lockstep_ts_ns=ts_ns)
+            if self.lockstep_reply_ns == ts_ns:
+                return
+            now = time.monotonic()
+            if first and now - last_sent >= LOCKSTEP_RESEND_S:
+                self._timesync_request(ts_ns)
+                last_sent = now
+            if now - started > LOCKSTEP_PATIENCE_S and not first:
+                raise SitlError(f"lockstep: no TIMESYNC answer for {LOCKSTEP_PATIENCE_S:.0f} s")
+
+    # --- per frame ---------------------------------------------------------------------------
+
+    def _poll(self, lockstep_ts_ns: int | None = None) -> None:
+        for link in self.links:
+            for msg in link.receive():
+                handler = self.handlers.get(msg.get_type())
+                if handler is None:
+                    self.unhandled += 1
+                    continue
+                try:
+                    handler(link, msg)
+                except Exception:  # a malformed message must never stop the vehicle
+                    log.exception("handling %s failed", msg.get_type())
+                    link.stats.bad += 1
+        self._flush_statustext()
+        if self.upload is not None and self.vehicle.time_s - self.upload.last_request_s > 2.0:
+            self._request_next_item()
+
+    def _sense(self) -> None:
+        v = self.vehicle
+        s = v.state
+        readings = self.arva.receiver.update(v.time_s, s.pos_ned_m, _rotation(s.quat))
+        for r in readings:
+            msg = self.arva.message(r)
+            for link in self.links:
+                link.send(msg, ARVA_COMPONENT)
+
+    def _send_due(self) -> None:
+        tick = self.vehicle.clock.tick
+        home = self.autopilot.home_ned_m
+        home_changed = home != self._last_home_sent
+        self._last_home_sent = home
+        built: dict[int, mavlink.MAVLink_message] = {}
+        for link in self.links:
+            for msg_id, interval in link.intervals.items():
+                if interval <= 0 or tick < link.next_due.get(msg_id, 0):
+                    continue
+                link.next_due[msg_id] = tick + interval
+                msg = built.get(msg_id)
+                if msg is None:
+                    msg = built[msg_id] = self.builders[msg_id]()
+                link.send(msg)
+                if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                    link.send(self.arva.heartbeat(), ARVA_COMPONENT)
+            if home_changed and self.autopilot.armed:
+                link.send(self.telemetry.home_position())
+
+    def _flush_statustext(self) -> None:
+        for severity, text in self.autopilot.messages:
+            self._broadcast(mavlink.MAVLink_statustext_message(int(severity), text.encode()))
+        self.autopilot.messages.clear()
+
+    def _broadcast(
+        self, msg: mavlink.MAVLink_message, component: int = AUTOPILOT_COMPONENT
+    ) -> None:
+        for link in self.links:
+            link.send(msg, component)
+
+    # --- streams -------------------------------------------------------------------------------
+
+    def _default_streams(self, link: Link) -> None:
+        for msg_id, hz in DEFAULT_RATES_HZ.items():
+            link.intervals[msg_id] = self._interval_ticks(hz)
+        link.next_due = {msg_id: 0 for msg_id in link.intervals}
+
+    def _interval_ticks(self, hz: float) -> int:
+        """Ticks between sends, a whole number of I/O frames (at most one per frame)."""
+        if hz <= 0:
+            return 0
+        frames = max(1, round(FRAME_RATE_HZ / hz))
+        return frames * self.frame_ticks
+
+    def _set_interval(self, link: Link, msg_id: int, interval_us: float) -> Outcome:
+        if msg_id not in self.builders or msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return Outcome(CommandResult.UNSUPPORTED, f"Message {msg_id} cannot be streamed")
+        if interval_us == -1:
+            link.intervals[msg_id] = 0
+        elif interval_us == 0:
+            link.intervals[msg_id] = self._interval_ticks(DEFAULT_RATES_HZ.get(msg_id, 0.0))
+        elif interval_us > 0 and math.isfinite(interval_us):
+            link.intervals[msg_id] = self._interval_ticks(1e6 / interval_us)
+        else:
+            return Outcome(CommandResult.DENIED, f"Interval {interval_us} rejected")
+        link.next_due[msg_id] = self.vehicle.clock.tick
+        return ACCEPTED
+
+    def _on_request_data_stream(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        groups = STREAM_GROUPS.keys() if msg.req_stream_id == 0 else [msg.req_stream_id]
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for g in groups:
+            for msg_id in STREAM_GROUPS.get(g, ()):
+                link.intervals[msg_id] = self._interval_ticks(hz)
+                link.next_due[msg_id] = self.vehicle.clock.tick
+
+    # --- addressing ----------------------------------------------------------------------------
+
+    def _for_me(
+        self, target_system: int, target_component: int, component: int = AUTOPILOT_COMPONENT
+    ) -> bool:
+        return target_system in (0, self.options.sysid) and target_component in (0, component)
+
+    # --- handlers: heartbeat, time ----------------------------------------------------------
+
+    def _on_heartbeat(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        self.autopilot.gcs_heartbeat(msg.get_srcSystem(), self.vehicle.time_s)
+
+    def _on_timesync(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if msg.tc1 == 0:
+            link.send(mavlink.MAVLink_timesync_message(self.vehicle.clock.time_us * 1000, msg.ts1))
+        else:
+            self.lockstep_reply_ns = msg.ts1
+
+    def _on_ftp(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        """MAVFTP: NAK everything, so that ground stations fall back to the parameter protocol."""
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        payload = bytes(msg.payload)
+        seq = int.from_bytes(payload[0:2], "little")
+        session, opcode = payload[2], payload[3]
+        nak = bytearray(251)
+        nak[0:2] = ((seq + 1) % 65536).to_bytes(2, "little")
+        nak[2] = session
+        nak[3] = 129  # NAK
+        nak[4] = 1  # size: one error byte
+        nak[5] = opcode
+        nak[12] = 10 if opcode in (4, 6) else 7  # FileNotFound for opens, else UnknownCommand
+        link.send(
+            mavlink.MAVLink_file_transfer_protocol_message(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), list(nak)
+            )
+        )
+
+    # --- handlers: commands ------------------------------------------------------------------
+
+    def _ack(
+        self,
+        link: Link,
+        msg: mavlink.MAVLink_message,
+        command: int,
+        outcome: Outcome,
+        component: int,
+    ) -> None:
+        link.send(
+            mavlink.MAVLink_command_ack_message(
+                command, int(outcome.result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+            component,
+        )
+        if outcome.text and outcome.result is not CommandResult.ACCEPTED:
+            # The autopilot has queued its own refusals; the peripheral's are sent here.
+            if component != AUTOPILOT_COMPONENT:
+                link.send(
+                    mavlink.MAVLink_statustext_message(
+                        int(Severity.WARNING), outcome.text.encode()[:50]
+                    ),
+                    component,
+                )
+            elif outcome.result is CommandResult.UNSUPPORTED:
+                link.send(
+                    mavlink.MAVLink_statustext_message(
+                        int(Severity.DEBUG), outcome.text.encode()[:50]
+                    )
+                )
+        self._flush_statustext()
+
+    def _on_command_long(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        params = (
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.param5,
+            msg.param6,
+            msg.param7,
+        )
+        self._command(link, msg, msg.command, params, None)
+
+    def _on_command_int(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command(link, msg, msg.command, params, msg.frame)
+
+    def _command(
+        self,
+        link: Link,
+        msg: mavlink.MAVLink_message,
+        command: int,
+        params: tuple[float, ...],
+        int_frame: int | None,
+    ) -> None:
+        if (
+            self._for_me(msg.target_system, msg.target_component, ARVA_COMPONENT)
+            and msg.target_component == ARVA_COMPONENT
+        ):
+            self._ack(link, msg, command, self.arva.command(command, params), ARVA_COMPONENT)
+            return
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        try:
+            outcome = self._autopilot_command(link, command, params, int_frame)
+        except Exception:
+            log.exception("command %s failed", command)
+            outcome = Outcome(CommandResult.FAILED, f"Command {command} failed")
+        self._ack(link, msg, command, outcome, AUTOPILOT_COMPONENT)
+
+    def _autopilot_command(
+        self, link: Link, command: int, p: tuple[float, ...], int_frame: int | None
+    ) -> Outcome:
+        ap = self.autopilot
+        now = self.vehicle.time_s
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return ap.refuse("Mode change failed: custom mode flag not set")
+            return ap.set_mode(_int_param(p[1]), now)
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                return ap.arm(now, force=p[1] == 2989.0)
+            if p[0] == 0.0:
+                return ap.disarm(now, force=p[1] == 21196.0)
+            return ap.refuse(f"Arm: param1 {p[0]} is neither 0 nor 1")
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            return ap.takeoff(p[6], now)
+        if command == mavlink.MAV_CMD_NAV_LAND:
+            return ap.set_mode(Mode.LAND, now)
+        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return ap.set_mode(Mode.RTL, now)
+        if command == mavlink.MAV_CMD_CONDITION_YAW:
+            return ap.condition_yaw(p[0], p[1], p[2], p[3] != 0.0)
+        if command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            return ap.change_speed(p[1])
+        if command == mavlink.MAV_CMD_DO_FENCE_ENABLE:
+            if p[0] not in (0.0, 1.0):
+                return ap.refuse(f"Fence: param1 {p[0]} is neither 0 nor 1")
+            self.params.set("FENCE_ENABLE", p[0])
+            return ACCEPTED
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(link, _int_param(p[0]), p[1])
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(link, _int_param(p[0]))
+        if command == mavlink.MAV_CMD_GET_HOME_POSITION:
+            return self._request_message(link, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request_message(link, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        if command == mavlink.MAV_CMD_DO_REPOSITION:
+            return self._reposition(p, int_frame)
+        return Outcome(CommandResult.UNSUPPORTED, f"Command {command} unsupported")
+
+    def _request_message(self, link: Link, msg_id: int) -> Outcome:
+        if msg_id == mavlink.MAVLINK_MSG_ID_PARAM_VALUE:
+            return Outcome(CommandResult.DENIED, "Use PARAM_REQUEST_READ for parameters")
+        builder = self.builders.get(msg_id)
+        if builder is None:
+            return Outcome(CommandResult.UNSUPPORTED, f"Message {msg_id} not available")
+        link.send(builder())
+        return ACCEPTED
+
+    def _reposition(self, p: tuple[float, ...], int_frame: int | None) -> Outcome:
+        """MAV_CMD_DO_REPOSITION (COMMAND_INT): fly to a lat/lon/alt in GUIDED."""
+        ap = self.autopilot
+        if ap.mode is not Mode.GUIDED or int_frame is None:
+            return ap.refuse("Reposition: only as COMMAND_INT in GUIDED")
+        try:
+            pos = self._global_to_ned(int(p[4]), int(p[5]), p[6], int_frame)
+            target = guided.decode_global(
+                type_mask=3576,
+                frame=int_frame,
+                pos_ned_m=pos,
+                vel=(0.0, 0.0, 0.0),
+                acc=(0.0, 0.0, 0.0),
+                yaw=0.0,
+                yaw_rate=0.0,
+                current_pos_ned_m=self.vehicle.estimate.pos_ned_m,
+                current_yaw_rad=self.vehicle.estimate.yaw_rad,
+            )
+        except guided.SetpointError as exc:
+            return ap.refuse(str(exc))
+        ap.set_guided_target(target, self.vehicle.time_s)
+        return ACCEPTED
+
+    def _on_set_mode(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if msg.target_system in (0, self.options.sysid):
+            self.autopilot.set_mode(msg.custom_mode, self.vehicle.time_s)
+
+    # --- handlers: setpoints -----------------------------------------------------------------
+
+    def _on_set_position_target_local(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if (
+            not self._for_me(msg.target_system, msg.target_component)
+            or self.autopilot.mode is not Mode.GUIDED
+        ):
+            return
+        est = self.vehicle.estimate
+        try:
+            target = guided.decode_local(
+                type_mask=msg.type_mask,
+                frame=msg.coordinate_frame,
+                pos=(msg.x, msg.y, msg.z),
+                vel=(msg.vx, msg.vy, msg.vz),
+                acc=(msg.afx, msg.afy, msg.afz),
+                yaw=msg.yaw,
+                yaw_rate=msg.yaw_rate,
+                current_pos_ned_m=est.pos_ned_m,
+                current_yaw_rad=est.yaw_rad,
+            )
+        except guided.SetpointError as exc:
+            self._reject_setpoint(str(exc))
+            return
+        self.autopilot.set_guided_target(target, self.vehicle.time_s)
+
+    def _on_set_position_target_global(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if (
+            not self._for_me(msg.target_system, msg.target_component)
+            or self.autopilot.mode is not Mode.GUIDED
+        ):
+            return
+        est = self.vehicle.estimate
+        try:
+            pos = (0.0, 0.0, 0.0)
+            if (msg.type_mask & guided.POS_IGNORE) != guided.POS_IGNORE:
+                pos = self._global_to_ned(msg.lat_int, msg.lon_int, msg.alt, msg.coordinate_frame)
+            target = guided.decode_global(
+                type_mask=msg.type_mask,
+                frame=msg.coordinate_frame,
+                pos_ned_m=pos,
+                vel=(msg.vx, msg.vy, msg.vz),
+                acc=(msg.afx, msg.afy, msg.afz),
+                yaw=msg.yaw,
+                yaw_rate=msg.yaw_rate,
+                current_pos_ned_m=est.pos_ned_m,
+                current_yaw_rad=est.yaw_rad,
+            )
+        except guided.SetpointError as exc:
+            self._reject_setpoint(str(exc))
+            return
+        self.autopilot.set_guided_target(target, self.vehicle.time_s)
+
+    def _global_to_ned(
+        self, lat_e7: int, lon_e7: int, alt_m: float, frame: int
+    ) -> tuple[float, float, float]:
+        if not (
+            -900_000_000 <= lat_e7 <= 900_000_000 and -1_800_000_000 <= lon_e7 <= 1_800_000_000
+        ):
+            raise guided.SetpointError("Guided: latitude/longitude out of range")
+        if not math.isfinite(alt_m) or abs(alt_m) > 100_000:
+            raise guided.SetpointError(f"Guided: altitude {alt_m!r} rejected")
+        if frame not in guided.GLOBAL_FRAMES:
+            raise guided.SetpointError(f"Guided: frame {frame} not supported")
+        home = self.world.home
+        point = Geodetic(lat_e7 * 1e-7, lon_e7 * 1e-7, home.alt_m)
+        n, e, _ = ned_from_geodetic(home, point)
+        if frame in (guided.Frame.GLOBAL, guided.Frame.GLOBAL_INT):
+            d = home.alt_m - alt_m
+        elif frame in (guided.Frame.GLOBAL_RELATIVE_ALT, guided.Frame.GLOBAL_RELATIVE_ALT_INT):
+            d = self.autopilot.home_ned_m[2] - alt_m
+        else:
+            d = self.vehicle.ground_down_m(n, e) - alt_m
+        return n, e, d
+
+    def _reject_setpoint(self, text: str) -> None:
+        # Rejections of a 25 Hz stream would flood the link: announce each reason once a second.
+        now = self.vehicle.time_s
+        last = self._rejected_at.get(text)
+        if last is None or now - last >= 1.0:
+            self._rejected_at[text] = now
+            self.autopilot.say(Severity.WARNING, text)
+
+    # --- handlers: parameters ----------------------------------------------------------------
+
+    def _param_value(self, name: str) -> mavlink.MAVLink_message:
+        spec = self.params.spec(name)
+        return mavlink.MAVLink_param_value_message(
+            name.encode(),
+            float(self.params[name]),
+            int(spec.ptype),
+            len(self.params),
+            self.params.index(name),
+        )
+
+    def _on_param_request_list(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        for name in self.params:
+            link.send(self._param_value(name))
+
+    def _on_param_request_read(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        name = _param_name(msg.param_id)
+        if msg.param_index >= 0:
+            name = self.params.name_at(msg.param_index) or ""
+        if name in self.params:
+            link.send(self._param_value(name))
+        else:
+            self.autopilot.say(Severity.WARNING, f"Param {name or msg.param_index} not found")
+
+    def _on_param_set(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        name = _param_name(msg.param_id)
+        try:
+            self.params.set(name, float(msg.param_value))
+        except ParamError as exc:
+            self.autopilot.say(Severity.WARNING, f"Param set failed: {exc}")
+            if name not in self.params:
+                return
+        # ArduPilot answers a set on every link, with the value now in force.
+        self._broadcast(self._param_value(name))
+
+    # --- handlers: mission protocol (mission, fence, rally lists) ---------------------------
+
+    def _on_mission_request_list(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        mtype = getattr(msg, "mission_type", 0)
+        items = self.missions.get(mtype)
+        if items is None:
+            link.send(_mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
+            return
+        link.send(
+            mavlink.MAVLink_mission_count_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), len(items), mtype
+            )
+        )
+
+    def _on_mission_request(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        mtype = getattr(msg, "mission_type", 0)
+        items = self.missions.get(mtype, [])
+        if not 0 <= msg.seq < len(items):
+            link.send(_mission_ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype))
+            return
+        item = items[msg.seq]
+        item.target_system, item.target_component = msg.get_srcSystem(), msg.get_srcComponent()
+        link.send(item)
+
+    def _on_mission_count(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        mtype = getattr(msg, "mission_type", 0)
+        if mtype not in self.missions:
+            link.send(_mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
+            return
+        if not 0 <= msg.count <= 700:
+            link.send(_mission_ack(msg, mavlink.MAV_MISSION_NO_SPACE, mtype))
+            return
+        if msg.count == 0:
+            self._store_mission(mtype, [])
+            link.send(_mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED, mtype))
+            return
+        self.upload = MissionUpload(
+            mtype,
+            msg.count,
+            [],
+            link,
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
+            self.vehicle.time_s,
+        )
+        self._request_next_item()
+
+    def _request_next_item(self) -> None:
+        up = self.upload
+        if up is None:
+            return
+        up.last_request_s = self.vehicle.time_s
+        up.link.send(
+            mavlink.MAVLink_mission_request_int_message(
+                up.sysid, up.compid, len(up.items), up.mission_type
+            )
+        )
+
+    def _on_mission_item(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        up = self.upload
+        if up is None or not self._for_me(msg.target_system, msg.target_component):
+            return
+        if getattr(msg, "mission_type", 0) != up.mission_type or msg.seq != len(up.items):
+            return
+        if msg.get_type() == "MISSION_ITEM":
+            x, y = round(msg.x * 1e7), round(msg.y * 1e7)
+        else:
+            x, y = msg.x, msg.y
+        item = mavlink.MAVLink_mission_item_int_message(
+            0, 0, msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
+            msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, up.mission_type,
+        )  # fmt: skip
+        up.items.append(item)
+        if len(up.items) < up.count:
+            self._request_next_item()
+            return
+        self.upload = None
+        result = self._store_mission(up.mission_type, up.items)
+        link.send(mavlink.MAVLink_mission_ack_message(up.sysid, up.compid, result, up.mission_type))
+
+    def _store_mission(
+        self, mtype: int, items: list[mavlink.MAVLink_mission_item_int_message]
+    ) -> int:
+        if mtype == mavlink.MAV_MISSION_TYPE_FENCE:
+            polygon = []
+            for it in items:
+                if it.command != mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
+                    continue
+                n, e, _ = ned_from_geodetic(
+                    self.world.home, Geodetic(it.x * 1e-7, it.y * 1e-7, 0.0)
+                )
+                polygon.append((n, e))
+            if items and len(polygon) < 3:
+                self.autopilot.say(Severity.WARNING, "Fence: only inclusion polygons are supported")
+                return int(mavlink.MAV_MISSION_UNSUPPORTED)
+            self.autopilot.fence_polygon_ne_m = tuple(polygon)
+            self.autopilot.say(Severity.INFO, f"Fence: polygon of {len(polygon)} vertices")
+        self.missions[mtype] = items
+        return int(mavlink.MAV_MISSION_ACCEPTED)
+
+    def _on_mission_clear_all(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        mtype = getattr(msg, "mission_type", 0)
+        if mtype in self.missions:
+            self._store_mission(mtype, [])
+        link.send(_mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED, mtype))
+
+
+def _mission_ack(msg: mavlink.MAVLink_message, result: int, mtype: int) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_mission_ack_message(
+        msg.get_srcSystem(), msg.get_srcComponent(), result, mtype
+    )
+
+
+def _param_name(raw: object) -> str:
+    text = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\x00", 1)[0]
+
+
+def _int_param(value: float) -> int:
+    if not math.isfinite(value) or abs(value) > 2**31:
+        return -1
+    return int(value)
+
+
+def _rotation(q: tuple[float, float, float, float]) -> Sequence[Sequence[float]]:
+    """Rotation matrix body→NED of a unit quaternion (rows)."""
+    w, x, y, z = q
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+__all__ = ["ParamType", "SimOptions", "Simulation"]

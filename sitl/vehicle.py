@@ -1,0 +1,154 @@
+"""One simulated vehicle: clock → sensors → autopilot → physics, composed once.
+
+This is the simulator without any MAVLink: tests and benchmarks drive it directly, and
+``sitl.sim`` wraps it with the MAVLink endpoints and the ARVA peripheral. Everything advances
+on the integer tick clock; every random draw comes from the generators handed in.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from avalanche import TerrainPlane
+from sitl.airframe import Airframe
+from sitl.autopilot.core import Autopilot, Estimate
+from sitl.autopilot.params import ParamStore
+from sitl.battery import BatteryState, battery_step
+from sitl.clock import SimClock
+from sitl.physics import RigidBodyState, make_step
+from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
+
+PHYSICS_RATE_HZ = 400
+OUTER_RATE_HZ = 50
+SENSOR_RATE_HZ = 10
+GPS_FIX_AFTER_S = 2.0
+"""Sim time from boot until GPS fix and EKF position, as on a real vehicle's start."""
+ON_GROUND_TOLERANCE_M = 0.02
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Estimation errors and weather (SI; sigmas are 1-σ)."""
+
+    gps_horizontal_m: float = 0.0
+    gps_vertical_m: float = 0.0
+    gps_tau_s: float = 60.0
+    wind_speed_m_s: float = 0.0
+    wind_from_deg: float = 0.0
+    gust_m_s: float = 0.0
+    gust_tau_s: float = 2.0
+
+
+class Vehicle:
+    """The simulated quadrotor with its autopilot, advanced one physics tick at a time."""
+
+    def __init__(
+        self,
+        *,
+        terrain: TerrainPlane,
+        home_alt_m: float,
+        rng: np.random.Generator,
+        noise: NoiseModel | None = None,
+        params: ParamStore | None = None,
+        airframe: Airframe | None = None,
+    ) -> None:
+        self.airframe = airframe or Airframe()
+        self.params = params or ParamStore()
+        self.noise = noise or NoiseModel()
+        self.clock = SimClock(PHYSICS_RATE_HZ)
+        dt = self.clock.dt_s
+        self._step = make_step(self.airframe, dt)
+        self.outer_every = self.clock.divisor(OUTER_RATE_HZ, "autopilot rate")
+        self.sensor_every = self.clock.divisor(SENSOR_RATE_HZ, "sensor rate")
+        # Terrain under the vehicle in NED down: d = c0 - gn·n - ge·e (the plane is linear).
+        self._ground_c0 = home_alt_m - terrain.alt0_m
+        self._ground_gn = terrain.grad_n
+        self._ground_ge = terrain.grad_e
+        self.state = RigidBodyState.at_rest((0.0, 0.0, self.ground_down_m(0.0, 0.0)))
+        self.autopilot = Autopilot(
+            self.params,
+            self.airframe,
+            physics_dt_s=dt,
+            outer_dt_s=dt * self.outer_every,
+            terrain_down_m=self.ground_down_m,
+        )
+        self.battery = BatteryState()
+        self._rng_gps, self._rng_wind = rng.spawn(2)
+        self.gps_error = GaussMarkov3()
+        self.gust = GaussMarkov3()
+        p = self.params
+        for name, value in (
+            ("SIM_WIND_SPD", self.noise.wind_speed_m_s),
+            ("SIM_WIND_DIR", self.noise.wind_from_deg % 360.0),
+            ("SIM_WIND_TURB", self.noise.gust_m_s),
+        ):
+            p.set(name, value)
+        self.wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._update_wind(0.0)
+        self.estimate = self._estimate()
+
+    def ground_down_m(self, north_m: float, east_m: float) -> float:
+        """NED down of the terrain under a point."""
+        return self._ground_c0 - self._ground_gn * north_m - self._ground_ge * east_m
+
+    @property
+    def time_s(self) -> float:
+        return self.clock.time_s
+
+    def _update_wind(self, dt_s: float) -> None:
+        p = self.params
+        sigma = p["SIM_WIND_TURB"]
+        self.gust = gauss_markov_step(
+            self.gust, (sigma, sigma, 0.3 * sigma), self.noise.gust_tau_s, dt_s, self._rng_wind
+        )
+        wn, we, wd = mean_wind_ned(p["SIM_WIND_SPD"], p["SIM_WIND_DIR"])
+        self.wind_ned_m_s = (wn + self.gust.x, we + self.gust.y, wd + self.gust.z)
+
+    def _estimate(self) -> Estimate:
+        s = self.state
+        err = self.gps_error
+        yaw = math.atan2(2.0 * (s.qw * s.qz + s.qx * s.qy), 1.0 - 2.0 * (s.qy * s.qy + s.qz * s.qz))
+        on_ground = s.pos_d_m >= self.ground_down_m(s.pos_n_m, s.pos_e_m) - ON_GROUND_TOLERANCE_M
+        return Estimate(
+            pos_ned_m=(s.pos_n_m + err.x, s.pos_e_m + err.y, s.pos_d_m + err.z),
+            vel_ned_m_s=(s.vel_n_m_s, s.vel_e_m_s, s.vel_d_m_s),
+            yaw_rad=yaw,
+            on_ground=on_ground and abs(s.vel_d_m_s) < 0.1,
+            position_ok=self.clock.time_s >= GPS_FIX_AFTER_S,
+        )
+
+    def tick(self) -> None:
+        """Advance one physics tick (1/400 s)."""
+        clock = self.clock
+        k = clock.tick
+        if k % self.outer_every == 0:
+            if k % self.sensor_every == 0:
+                dt = clock.dt_s * self.sensor_every
+                nz = self.noise
+                self.gps_error = gauss_markov_step(
+                    self.gps_error,
+                    (nz.gps_horizontal_m, nz.gps_horizontal_m, nz.gps_vertical_m),
+                    nz.gps_tau_s,
+                    dt,
+                    self._rng_gps,
+                )
+                self._update_wind(dt)
+                self.battery = battery_step(
+                    self.battery,
+                    self.state.thrusts_n(self.airframe),
+                    self.params["BATT_CAPACITY"],
+                    dt,
+                )
+            self.estimate = self._estimate()
+            self.autopilot.update(clock.time_s, self.estimate, self.battery)
+        s = self.state
+        ap = self.autopilot
+        cmd, ap.rate_state = ap.inner(s, ap.att_target, ap.rate_state, ap.armed)
+        ground = self._ground_c0 - self._ground_gn * s[0] - self._ground_ge * s[1]
+        self.state = self._step(s, cmd, self.wind_ned_m_s, ground)
+        clock.tick = k + 1
+
+    def run_for(self, seconds: float) -> None:
+        for _ in range(self.clock.ticks(seconds)):
+            self.tick()

@@ -1,0 +1,537 @@
+"""The search configuration (``search.yaml``): what the rescue team knows, parsed once.
+
+:func:`load_search_config` reads the YAML file and :func:`parse_search_config` validates the
+loaded document into a :class:`SearchConfig` of frozen dataclasses; code below this module
+receives those objects, never raw dicts. Every dataclass validates itself in
+``__post_init__``, so that code building one directly gets the same checks as the file. Every
+refusal is a :class:`~avalanche.ConfigError` naming the dotted field
+(``sensor.overlap_m: 100 must be less than 2·range_m (100)``).
+
+Units: SI, written in every name (``_m``, ``_m_s``, ``_m_s2``, ``_m_s3``, ``_s``, ``_hz``,
+``_deg``). Frames: the area's corners are local (north, east) metres from home, or WGS84
+latitude/longitude; altitudes are AMSL metres; the pattern altitude is metres above the
+terrain plane.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import pathlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import yaml
+
+from avalanche import ConfigError, Geodetic, Parallelogram, TerrainPlane, ned_from_geodetic
+
+__all__ = [
+    "ApproachSpec",
+    "AreaSpec",
+    "Limits",
+    "PatternSpec",
+    "SearchConfig",
+    "SensorSpec",
+    "default_search_path",
+    "load_search_config",
+    "parse_search_config",
+]
+
+Corner = tuple[float, float]
+
+# The flat-earth lat/lon conversion (avalanche.geodesy) is centimetre-accurate over a few km.
+MAX_LATLON_CORNER_DISTANCE_M = 20_000.0
+# ArduCopter streams guided setpoints at up to ~50 Hz; above 100 Hz MAVLink itself saturates.
+MAX_CONTROL_RATE_HZ = 100.0
+# A guard against typos such as `expected: 4000`.
+MAX_EXPECTED_VICTIMS = 1000
+
+
+def _require(ok: bool, field: str, reason: str) -> None:
+    if not ok:
+        raise ConfigError(field, reason)
+
+
+def _positive(value: float, field: str) -> None:
+    _require(value > 0.0, field, f"must be > 0, got {value:g}")
+
+
+# ---------------------------------------------------------------------------------------------
+# The configuration objects
+
+
+@dataclass(frozen=True)
+class AreaSpec:
+    """The search area as the file gives it: the same ``area`` block as the world file.
+
+    Exactly one of ``corners_ne_m`` (local (north, east) metres from home) and
+    ``corners_latlon_deg`` (WGS84 (lat, lon) degrees) is set: four corners in order around a
+    parallelogram. ``corner_alt_m``: the corners' altitudes AMSL in metres (the terrain is the
+    plane through them), or ``None`` for flat terrain at the home altitude.
+    """
+
+    corners_ne_m: tuple[Corner, Corner, Corner, Corner] | None = None
+    corners_latlon_deg: tuple[Corner, Corner, Corner, Corner] | None = None
+    corner_alt_m: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        ne, latlon = self.corners_ne_m, self.corners_latlon_deg
+        if (ne is None) == (latlon is None):
+            raise ConfigError(
+                "area",
+                "give exactly one of corners_ne_m (metres from home) and corners_latlon_deg"
+                + (", not both" if ne is not None else ""),
+            )
+        if ne is not None:
+            # Local corners need no home: check the shape and the terrain now, at the edge.
+            area = Parallelogram.from_corners(ne, "area.corners_ne_m")
+            if self.corner_alt_m is not None:
+                TerrainPlane.through_corners(area, self.corner_alt_m, "area.corner_alt_m")
+        elif latlon is not None:
+            name = "area.corners_latlon_deg"
+            _require(
+                len(latlon) == 4,
+                name,
+                f"expected 4 corners [[lat, lon], ...], got {len(latlon)}",
+            )
+            for i, (lat, lon) in enumerate(latlon):
+                _require(
+                    -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0,
+                    f"{name}[{i}]",
+                    f"latitude/longitude out of range: {lat}, {lon}",
+                )
+            if self.corner_alt_m is not None:
+                _require(
+                    len(self.corner_alt_m) == 4,
+                    "area.corner_alt_m",
+                    f"expected 4 altitudes, one a corner, got {len(self.corner_alt_m)}",
+                )
+
+    def resolve(self, home: Geodetic) -> tuple[Parallelogram, TerrainPlane]:
+        """The area and terrain in the local frame of ``home`` (the vehicle's home position).
+
+        Latitude/longitude corners become local (north, east) metres around ``home``; without
+        corner altitudes the terrain is flat at ``home.alt_m``.
+
+        Raises:
+            ConfigError: the corners are not a parallelogram in the local frame, lie more than
+                20 km from home, or their altitudes are not on one plane.
+        """
+        if self.corners_latlon_deg is None:
+            area = Parallelogram.from_corners(self.corners_ne_m, "area.corners_ne_m")
+        else:
+            name = "area.corners_latlon_deg"
+            corners = []
+            for i, (lat, lon) in enumerate(self.corners_latlon_deg):
+                n, e, _ = ned_from_geodetic(home, Geodetic(lat, lon, home.alt_m))
+                _require(
+                    math.hypot(n, e) <= MAX_LATLON_CORNER_DISTANCE_M,
+                    f"{name}[{i}]",
+                    f"{math.hypot(n, e) / 1000:.1f} km from home: corners must lie within "
+                    f"{MAX_LATLON_CORNER_DISTANCE_M / 1000:.0f} km",
+                )
+                corners.append((n, e))
+            area = Parallelogram.from_corners(corners, name)
+        if self.corner_alt_m is None:
+            return area, TerrainPlane.flat(home.alt_m)
+        if len(set(self.corner_alt_m)) == 1:
+            # Equal corners: exactly flat, without the least-squares fit's 1e-13 m round-off.
+            return area, TerrainPlane.flat(self.corner_alt_m[0])
+        return area, TerrainPlane.through_corners(area, self.corner_alt_m, "area.corner_alt_m")
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """The avalanche transceiver (ARVA) receiver's ranges, horizontal metres.
+
+    ``range_m``: a transmitter is heard within this distance (seed eq. 2).
+    ``overlap_m``: overlap of neighbouring search strips; line spacing = 2·range − overlap
+    (seed eq. 1). ``track_range_m``: from this distance the flux direction is tracked while the
+    pattern continues. ``approach_range_m``: from this distance the pattern is left and the flux
+    is followed. ``found_range_m``: at this distance the victim counts as found.
+    """
+
+    range_m: float = 50.0
+    overlap_m: float = 20.0
+    track_range_m: float = 50.0
+    approach_range_m: float = 35.0
+    found_range_m: float = 2.5
+
+    def __post_init__(self) -> None:
+        _positive(self.range_m, "sensor.range_m")
+        _require(self.overlap_m >= 0.0, "sensor.overlap_m", f"must be >= 0, got {self.overlap_m:g}")
+        _require(
+            self.overlap_m < 2.0 * self.range_m,
+            "sensor.overlap_m",
+            f"{self.overlap_m:g} must be less than 2·range_m ({2.0 * self.range_m:g}): "
+            "the line spacing 2·range − overlap would not be positive",
+        )
+        _positive(self.track_range_m, "sensor.track_range_m")
+        _require(
+            self.track_range_m <= self.range_m,
+            "sensor.track_range_m",
+            f"{self.track_range_m:g} must not exceed range_m ({self.range_m:g}): "
+            "nothing is heard beyond the range",
+        )
+        _positive(self.approach_range_m, "sensor.approach_range_m")
+        _require(
+            self.approach_range_m <= self.track_range_m,
+            "sensor.approach_range_m",
+            f"{self.approach_range_m:g} must not exceed track_range_m ({self.track_range_m:g})",
+        )
+        _positive(self.found_range_m, "sensor.found_range_m")
+        _require(
+            self.found_range_m < self.approach_range_m,
+            "sensor.found_range_m",
+            f"{self.found_range_m:g} must be less than approach_range_m "
+            f"({self.approach_range_m:g})",
+        )
+
+    @property
+    def line_spacing_m(self) -> float:
+        """Distance between neighbouring pattern lines, metres (seed eq. 1)."""
+        return 2.0 * self.range_m - self.overlap_m
+
+
+@dataclass(frozen=True)
+class PatternSpec:
+    """The boustrophedon's shape.
+
+    ``step_m``: waypoint spacing along the path, metres (the seed's ``stepSize``; also the
+    trajectory planner's grid). ``altitude_m``: height above the terrain plane, metres.
+    ``turn_radius_m``: radius of the arcs that replace the pattern's corners, metres.
+    ``fence_margin_m``: the geofence is the area grown by this, metres.
+    """
+
+    step_m: float = 5.0
+    altitude_m: float = 10.0
+    turn_radius_m: float = 10.0
+    fence_margin_m: float = 15.0
+
+    def __post_init__(self) -> None:
+        _positive(self.step_m, "pattern.step_m")
+        _positive(self.altitude_m, "pattern.altitude_m")
+        _positive(self.turn_radius_m, "pattern.turn_radius_m")
+        _positive(self.fence_margin_m, "pattern.fence_margin_m")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Kinematic limits, ArduPilot style: the horizontal norm and the vertical separately.
+
+    ``speed_m_s``: horizontal speed (WPNAV_SPEED); ``climb_m_s`` / ``descent_m_s``: up and down
+    speed (WPNAV_SPEED_UP / _DN); ``accel_m_s2``: horizontal acceleration norm (WPNAV_ACCEL);
+    ``vertical_accel_m_s2``: |vertical acceleration| (WPNAV_ACCEL_Z); ``jerk_m_s3`` /
+    ``vertical_jerk_m_s3``: horizontal jerk norm and |vertical jerk| (PSC_JERK_XY / _Z).
+    """
+
+    speed_m_s: float = 5.0
+    climb_m_s: float = 2.5
+    descent_m_s: float = 1.5
+    accel_m_s2: float = 2.0
+    vertical_accel_m_s2: float = 1.0
+    jerk_m_s3: float = 4.0
+    vertical_jerk_m_s3: float = 2.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _positive(getattr(self, f.name), f"limits.{f.name}")
+
+
+@dataclass(frozen=True)
+class ApproachSpec:
+    """The approach to a heard victim (seed §VII, eq. 8–10).
+
+    ``offset_to_plane_m``: never closer to the terrain plane than this, metres (eq. 10).
+    Approach speed = clip(``speed_gain_per_s`` · distance, ``min_speed_m_s``,
+    ``max_speed_m_s``) (eq. 8: distance/5 with the distance in metres). ``signal_hold_s``: a
+    lost signal is bridged with the last reliable reading this long, seconds.
+    ``fine_search_half_width_m`` / ``fine_search_speed_m_s``: the final bracketing search for
+    the strongest reading at constant height: half its width in metres, its speed in m/s.
+    """
+
+    offset_to_plane_m: float = 1.5
+    speed_gain_per_s: float = 0.2
+    min_speed_m_s: float = 0.5
+    max_speed_m_s: float = 2.0
+    signal_hold_s: float = 3.0
+    fine_search_half_width_m: float = 3.0
+    fine_search_speed_m_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _positive(getattr(self, f.name), f"approach.{f.name}")
+        _require(
+            self.min_speed_m_s <= self.max_speed_m_s,
+            "approach.min_speed_m_s",
+            f"{self.min_speed_m_s:g} must not exceed max_speed_m_s ({self.max_speed_m_s:g})",
+        )
+
+    def speed_m_s(self, distance_m: float) -> float:
+        """Approach speed at an estimated distance to the victim, m/s (seed eq. 8)."""
+        return min(max(self.speed_gain_per_s * distance_m, self.min_speed_m_s), self.max_speed_m_s)
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The whole search configuration; cross-section rules are checked here.
+
+    ``expected_victims``: the mission ends once this many are found (0: search the whole
+    area). ``control_rate_hz``: setpoint rate, Hz. ``takeoff_alt_m``: take-off height above
+    home, metres.
+    """
+
+    area: AreaSpec
+    sensor: SensorSpec = SensorSpec()
+    pattern: PatternSpec = PatternSpec()
+    limits: Limits = Limits()
+    approach: ApproachSpec = ApproachSpec()
+    expected_victims: int = 4
+    control_rate_hz: float = 25.0
+    takeoff_alt_m: float = 10.0
+
+    def __post_init__(self) -> None:
+        _require(
+            not isinstance(self.expected_victims, bool)
+            and isinstance(self.expected_victims, int)
+            and 0 <= self.expected_victims <= MAX_EXPECTED_VICTIMS,
+            "victims.expected",
+            f"must be a whole number in [0, {MAX_EXPECTED_VICTIMS}], got {self.expected_victims!r}",
+        )
+        _require(
+            0.0 < self.control_rate_hz <= MAX_CONTROL_RATE_HZ,
+            "control.rate_hz",
+            f"must be in (0, {MAX_CONTROL_RATE_HZ:g}] Hz, got {self.control_rate_hz:g}",
+        )
+        _positive(self.takeoff_alt_m, "takeoff.altitude_m")
+        sensor, pattern = self.sensor, self.pattern
+        _require(
+            pattern.altitude_m < sensor.range_m,
+            "pattern.altitude_m",
+            f"{pattern.altitude_m:g} must be below sensor.range_m ({sensor.range_m:g}): "
+            "nothing on the ground would be in range",
+        )
+        # The receiver hears a slant range: at height h a line covers a ground swath of
+        # 2·sqrt(range² − h²); wider spacing leaves unsearched stripes between the lines.
+        swath = 2.0 * math.sqrt(sensor.range_m**2 - pattern.altitude_m**2)
+        _require(
+            sensor.line_spacing_m <= swath,
+            "sensor.overlap_m",
+            f"{sensor.overlap_m:g} is too small: line spacing 2·range − overlap = "
+            f"{sensor.line_spacing_m:g} m exceeds the ground swath {swath:.2f} m at "
+            f"pattern.altitude_m {pattern.altitude_m:g} (overlap must be >= "
+            f"{2.0 * sensor.range_m - swath:.2f})",
+        )
+        _require(
+            self.approach.offset_to_plane_m < pattern.altitude_m,
+            "approach.offset_to_plane_m",
+            f"{self.approach.offset_to_plane_m:g} must be below pattern.altitude_m "
+            f"({pattern.altitude_m:g}): the approach descends from the pattern",
+        )
+        for name in ("max_speed_m_s", "fine_search_speed_m_s"):
+            value = getattr(self.approach, name)
+            _require(
+                value <= self.limits.speed_m_s,
+                f"approach.{name}",
+                f"{value:g} exceeds limits.speed_m_s ({self.limits.speed_m_s:g})",
+            )
+
+    @property
+    def setpoint_period_s(self) -> float:
+        """Time between two setpoints, seconds (1 / control rate)."""
+        return 1.0 / self.control_rate_hz
+
+
+# ---------------------------------------------------------------------------------------------
+# Parsing: raw YAML -> SearchConfig
+
+
+def default_search_path() -> pathlib.Path:
+    """``<repo>/configs/search.yaml``, found from this file's location."""
+    return pathlib.Path(__file__).resolve().parent.parent / "configs" / "search.yaml"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe loader that refuses a key given twice (PyYAML silently keeps the last)."""
+
+
+def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    seen: set[object] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"found the key {key!r} twice", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping
+)
+
+
+def load_search_config(path: pathlib.Path | None = None) -> SearchConfig:
+    """Read and validate a search file (``None``: :func:`default_search_path`).
+
+    Raises:
+        ConfigError: the file is missing, unreadable, not YAML, or a value is refused.
+    """
+    path = default_search_path() if path is None else pathlib.Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), f"cannot read it: {exc}") from None
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(str(path), f"not valid YAML: {problem}{where}") from None
+    return parse_search_config(data, source=str(path))
+
+
+def _join(section: str, key: str) -> str:
+    return f"{section}.{key}" if section else key
+
+
+def _mapping(value: object, name: str, allowed: Sequence[str]) -> Mapping[str, object]:
+    # A section whose keys are all commented out reads as null: the defaults.
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ConfigError(name, f"expected a mapping of {', '.join(allowed)}, got {value!r}")
+    for key in value:
+        if not isinstance(key, str) or key not in allowed:
+            raise ConfigError(
+                _join(name, str(key)), f"unknown key (expected one of: {', '.join(allowed)})"
+            )
+    return value
+
+
+def _number(value: object, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        hint = ""
+        if isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                float(value)
+                hint = " (YAML reads 1e-3 as text: write 1.0e-3)"
+        raise ConfigError(name, f"expected a number, got {value!r}{hint}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise ConfigError(name, f"expected a finite number, got {value!r}")
+    return out
+
+
+def _numbers(value: object, name: str, what: str) -> tuple[float, ...]:
+    if not isinstance(value, Sequence) or isinstance(value, str):
+        raise ConfigError(name, f"expected {what}, got {value!r}")
+    return tuple(_number(v, f"{name}[{i}]") for i, v in enumerate(value))
+
+
+def _corners(value: object, name: str, what: str) -> tuple[Corner, Corner, Corner, Corner]:
+    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 4:
+        got = len(value) if isinstance(value, Sequence) else type(value).__name__
+        raise ConfigError(name, f"expected 4 corners [{what}], ...], got {got}")
+    out = []
+    for i, corner in enumerate(value):
+        pair = _numbers(corner, f"{name}[{i}]", f"[{what}]")
+        if len(pair) != 2:
+            raise ConfigError(f"{name}[{i}]", f"expected [{what}], got {corner!r}")
+        out.append((pair[0], pair[1]))
+    return out[0], out[1], out[2], out[3]
+
+
+def _parse_area(value: object) -> AreaSpec:
+    keys = ("corners_ne_m", "corners_latlon_deg", "corner_alt_m")
+    if value is None:
+        raise ConfigError("area", "missing: give corners_ne_m or corners_latlon_deg")
+    area = _mapping(value, "area", keys)
+    ne = area.get("corners_ne_m")
+    ll = area.get("corners_latlon_deg")
+    alts = area.get("corner_alt_m")
+    corner_alt = None
+    if alts is not None:
+        parsed = _numbers(alts, "area.corner_alt_m", "4 altitudes in metres")
+        if len(parsed) != 4:
+            raise ConfigError(
+                "area.corner_alt_m", f"expected 4 altitudes, one a corner, got {len(parsed)}"
+            )
+        corner_alt = (parsed[0], parsed[1], parsed[2], parsed[3])
+    return AreaSpec(
+        corners_ne_m=None if ne is None else _corners(ne, "area.corners_ne_m", "north, east"),
+        corners_latlon_deg=(
+            None if ll is None else _corners(ll, "area.corners_latlon_deg", "lat, lon")
+        ),
+        corner_alt_m=corner_alt,
+    )
+
+
+_Section = TypeVar("_Section", SensorSpec, PatternSpec, Limits, ApproachSpec)
+
+
+def _parse_section(value: object, name: str, cls: type[_Section]) -> _Section:
+    keys = tuple(f.name for f in dataclasses.fields(cls))
+    section = _mapping(value, name, keys)
+    return cls(**{key: _number(section[key], f"{name}.{key}") for key in section})
+
+
+def _single(value: object, name: str, key: str) -> object | None:
+    """The one value of a one-key section (``victims: {expected: 4}``), or None if absent."""
+    section = _mapping(value, name, (key,))
+    return section.get(key)
+
+
+def parse_search_config(data: object, source: str = "search.yaml") -> SearchConfig:
+    """Validate an already-loaded YAML document (see ``configs/search.yaml``) into a config.
+
+    Sections: ``area`` (required), ``sensor``, ``pattern``, ``limits``, ``approach``,
+    ``victims: {expected}``, ``control: {rate_hz}``, ``takeoff: {altitude_m}``; an absent
+    section or key takes the documented default.
+
+    Raises:
+        ConfigError: naming the dotted field (``sensor.overlap_m``) and the reason; ``source``
+            names the document itself when it is empty or not a mapping.
+    """
+    sections = (
+        "area",
+        "sensor",
+        "pattern",
+        "limits",
+        "approach",
+        "victims",
+        "control",
+        "takeoff",
+    )
+    if data is None:
+        raise ConfigError(source, f"empty: expected the sections {', '.join(sections)}")
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, f"expected a mapping of {', '.join(sections)}, got {data!r}")
+    top = _mapping(data, "", sections)
+    if "area" not in top:
+        raise ConfigError("area", "missing: give corners_ne_m or corners_latlon_deg")
+    kwargs: dict[str, Any] = {
+        "area": _parse_area(top["area"]),
+        "sensor": _parse_section(top.get("sensor"), "sensor", SensorSpec),
+        "pattern": _parse_section(top.get("pattern"), "pattern", PatternSpec),
+        "limits": _parse_section(top.get("limits"), "limits", Limits),
+        "approach": _parse_section(top.get("approach"), "approach", ApproachSpec),
+    }
+    expected = _single(top.get("victims"), "victims", "expected")
+    if expected is not None:
+        if isinstance(expected, bool) or not isinstance(expected, int):
+            raise ConfigError("victims.expected", f"expected a whole number, got {expected!r}")
+        kwargs["expected_victims"] = expected
+    rate = _single(top.get("control"), "control", "rate_hz")
+    if rate is not None:
+        kwargs["control_rate_hz"] = _number(rate, "control.rate_hz")
+    takeoff = _single(top.get("takeoff"), "takeoff", "altitude_m")
+    if takeoff is not None:
+        kwargs["takeoff_alt_m"] = _number(takeoff, "takeoff.altitude_m")
+    return SearchConfig(**kwargs)

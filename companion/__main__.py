@@ -1,0 +1,182 @@
+"""``python -m companion``: search an avalanche for transceivers, over MAVLink.
+
+    python -m companion fly  --connect ENDPOINT [--search S.yaml]
+    python -m companion sim  [--search S.yaml] [--world W.yaml] [--seed N]
+                             [--fast | --speedup K] [--out-dir D]
+    python -m companion replay FLIGHT.tlog [--to ENDPOINT] [--speed X]
+    python -m companion report FLIGHT.tlog [--out-dir D]
+
+Errors in flags and files are one line naming the field and the reason, exit code 2.
+"""
+
+import argparse
+import logging
+import pathlib
+import sys
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from typing import NoReturn
+
+from avalanche import AvalancheError
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        print(f"companion: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+def _run_dir(out_dir: pathlib.Path | None) -> pathlib.Path:
+    if out_dir is not None:
+        return out_dir
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+    return pathlib.Path("runs") / stamp
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m companion", description="Avalanche-victim search over MAVLink.")
+    p.add_argument("-v", "--verbose", action="store_true", help="log every mission transition")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    fly = sub.add_parser("fly", help="fly the search with any MAVLink vehicle (SITL or real)")
+    fly.add_argument(
+        "--connect", required=True, metavar="ENDPOINT", help="e.g. udpin:127.0.0.1:14540"
+    )
+    fly.add_argument(
+        "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
+    )
+    fly.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
+    fly.add_argument(
+        "--truth", type=pathlib.Path, help="ground truth to evaluate against (simulations)"
+    )
+
+    sim = sub.add_parser("sim", help="fly the search against the bundled SITL, started here")
+    sim.add_argument(
+        "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
+    )
+    sim.add_argument(
+        "--world", type=pathlib.Path, help="world for the SITL (default configs/world.yaml)"
+    )
+    sim.add_argument("--seed", type=int, default=1, help="the run's seed (default 1)")
+    pace = sim.add_mutually_exclusive_group()
+    pace.add_argument(
+        "--fast", action="store_true", help="deterministic lockstep, as fast as possible (default)"
+    )
+    pace.add_argument(
+        "--speedup", type=_positive, help="paced K× real time, streamed to a GCS on UDP 14550"
+    )
+    sim.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
+
+    rep = sub.add_parser("replay", help="re-stream a tlog to ground tools")
+    rep.add_argument("tlog", type=pathlib.Path)
+    rep.add_argument("--to", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
+    rep.add_argument("--speed", type=_positive, default=1.0, help="replay speed factor (default 1)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        if args.command == "sim":
+            return _sim(args)
+        if args.command == "fly":
+            return _fly(args)
+        if args.command == "replay":
+            return _replay(args)
+    except AvalancheError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("companion: interrupted", file=sys.stderr)
+        return 130
+    return EXIT_USAGE
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from companion.config import load_search_config
+    from companion.lockstep import SimRequest, simulate
+
+    config = load_search_config(args.search)
+    if args.world is not None and not args.world.is_file():
+        print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    out = _run_dir(args.out_dir)
+    result = simulate(
+        SimRequest(
+            config=config,
+            out_dir=out,
+            seed=args.seed,
+            world_path=args.world,
+            fast=args.speedup is None,
+            speedup=args.speedup or 1.0,
+        )
+    )
+    print(f"outputs in {out}")
+    return result.exit_code
+
+
+def _fly(args: argparse.Namespace) -> int:
+    from companion.config import load_search_config
+    from companion.runner import Progress, finish, run_mission
+    from companion.tlog import TlogWriter
+    from companion.vehicle import VehicleLink
+
+    config = load_search_config(args.search)
+    out = _run_dir(args.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
+    try:
+        link = VehicleLink(args.connect, tlog=tlog)
+    except AvalancheError:
+        tlog.close()
+        raise
+    try:
+        mission = run_mission(config, link, progress=Progress())
+    finally:
+        link.close()
+        tlog.close()
+    result = finish(mission, out, seed=None, truth_path=args.truth)
+    print(f"outputs in {out}")
+    return result.exit_code
+
+
+def _replay(args: argparse.Namespace) -> int:
+    import socket
+
+    from companion.tlog import replay
+
+    kind, _, rest = args.to.partition(":")
+    host, _, port_text = rest.rpartition(":")
+    if kind != "udpout" or not host or not port_text.isdigit():
+        print(f"companion: error: --to: {args.to!r} is not udpout:HOST:PORT", file=sys.stderr)
+        return EXIT_USAGE
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    addr = (host, int(port_text))
+
+    def send(raw: bytes) -> None:
+        sock.sendto(raw, addr)
+
+    n = replay(args.tlog, send, speed=args.speed)
+    print(f"replayed {n} messages to {args.to}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""``companion sim``: the bundled SITL as its own process, flown over UDP, then stopped.
+
+With ``fast`` the two programs run in lockstep (the SITL waits for the companion at every
+frame): as fast as the CPU allows, and the same seed gives the same report.json byte for
+byte. With a speed-up they run paced against the wall clock, the SITL also sending to a ground
+station on UDP 14550, for watching in QGroundControl or MAVProxy.
+"""
+
+import logging
+import os
+import pathlib
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+from companion.config import SearchConfig
+from companion.runner import Progress, RunResult, finish, run_mission
+from companion.tlog import TlogWriter
+from companion.vehicle import VehicleLink
+
+log = logging.getLogger(__name__)
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+GCS_ENDPOINT = "udpout:127.0.0.1:14550"
+
+
+@dataclass(frozen=True)
+class SimRequest:
+    config: SearchConfig
+    out_dir: pathlib.Path
+    seed: int = 1
+    world_path: pathlib.Path | None = None
+    fast: bool = True
+    speedup: float = 1.0
+    gcs: str | None = GCS_ENDPOINT
+    progress: bool = True
+    quiet: bool = False
+
+
+def simulate(req: SimRequest) -> RunResult:
+    """Start the SITL, fly the mission against it, stop it, write the outputs."""
+    out = req.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    sitl_dir = out / "sitl"
+    sitl_dir.mkdir(exist_ok=True)
+    # The tlog's clock: the run's start time plus the vehicle's time (never read by models).
+    tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
+    link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog)
+    port = link.conn.port.getsockname()[1]
+    cmd = [sys.executable, "-m", "sitl", "--seed", str(req.seed), "--log-dir", str(sitl_dir)]
+    cmd += ["--out", f"udpout:127.0.0.1:{port}"]
+    if req.world_path is not None:
+        cmd += ["--world", str(req.world_path)]
+    if req.fast:
+        cmd += ["--lockstep"]
+        rate = req.config.control_rate_hz
+        if (50.0 / rate).is_integer():
+            cmd += ["--lockstep-rate", f"{rate:g}"]
+    else:
+        cmd += ["--speedup", str(req.speedup)]
+        if req.gcs:
+            cmd += ["--out", req.gcs]
+    log_file = open(sitl_dir / "sitl.log", "w")  # noqa: SIM115 - closed below
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=log_file, stderr=subprocess.STDOUT, env=env)
+
+    def sitl_died() -> str | None:
+        code = proc.poll()
+        if code is None:
+            return None
+        log_file.flush()
+        lines = (sitl_dir / "sitl.log").read_text().strip().splitlines()
+        return lines[-1] if lines else f"the SITL exited with code {code}"
+
+    try:
+        mission = run_mission(
+            req.config,
+            link,
+            lockstep=req.fast,
+            progress=Progress(enabled=req.progress),
+            abort_check=sitl_died,
+        )
+    finally:
+        link.close()
+        tlog.close()
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        log_file.close()
+    truth = sitl_dir / "truth.json"
+    return finish(
+        mission, out, seed=req.seed, truth_path=truth if truth.exists() else None, quiet=req.quiet
+    )

@@ -1,0 +1,725 @@
+"""The search mission as an explicit state machine, one step per control tick.
+
+    CONNECT → WAIT_HEALTHY → SET_GUIDED → ARM → TAKEOFF → TRANSIT → SEARCH
+    SEARCH ──(signal ≤ 35 m)──▶ APPROACH ──(≤ 2.5 m, or at the terrain offset)──▶ FINE_SEARCH
+    FINE_SEARCH → MARK → REJOIN ──▶ SEARCH  (or APPROACH when the next signal is near)
+    all expected found → RETURN;  pattern done → (home is its last waypoint) → LAND → DONE
+    the vehicle leaving GUIDED (a failsafe, a pilot) → ABORTED
+
+Every motion is a Ruckig motion from the last commanded state (``SetpointGenerator``), so no
+transition jumps. The mission knows only the search configuration and what arrives over
+MAVLink; it reads no ground truth and imports nothing of the simulator. Time is the vehicle's.
+"""
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from avalanche import Geodetic, Parallelogram, TerrainPlane, geodetic_from_ned
+from companion.config import SearchConfig
+from companion.coverage import Pattern, plan_pattern
+from companion.errors import CompanionError
+from companion.localise import VictimEstimate, baseline_estimate, fit_dipole
+from companion.trajectory import PathTrajectory, SetpointGenerator, State, plan_trajectory
+from companion.vehicle import GUIDED, LAND, ArvaReading, VehicleLink
+
+log = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+
+HEALTHY_TIMEOUT_S = 60.0
+ARM_TIMEOUT_S = 30.0
+TAKEOFF_TOLERANCE_M = 0.5
+TAKEOFF_TIMEOUT_S = 60.0
+STALL_READINGS = 4
+"""At the terrain offset, this many readings without getting closer end the approach."""
+STALL_PROGRESS_M = 0.15
+MAX_APPROACH_S = 180.0
+MAX_FINE_SEARCH_S = 90.0
+WAYPOINT_REACHED_M = 0.25
+FLOOR_GAIN_PER_S = 1.0
+FLIP_MARGIN_M = 1.0
+MARK_TIMEOUT_S = 5.0
+PASSING_MARGIN_M = 2.0
+PASSING_SHARE = 0.05
+"""A tracked signal farther than its closest reading by this (and the margin): passing by."""
+COARSE_FIT_READINGS = 4
+MAX_APPROACHES = 3
+
+
+class Phase(Enum):
+    CONNECT = "connect"
+    WAIT_HEALTHY = "wait-healthy"
+    SET_GUIDED = "set-guided"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    TRANSIT = "transit"
+    SEARCH = "search"
+    APPROACH = "approach"
+    FINE_SEARCH = "fine-search"
+    MARK = "mark"
+    REJOIN = "rejoin"
+    RETURN = "return"
+    LAND = "land"
+    DONE = "done"
+    ABORTED = "aborted"
+
+
+class Outcome(Enum):
+    """How a mission ended (report.json's ``outcome``)."""
+
+    ALL_FOUND = "ALL_FOUND"
+    AREA_COVERED = "AREA_COVERED"
+    ABORTED_FAILSAFE = "ABORTED_FAILSAFE"
+    ABORTED_LINK = "ABORTED_LINK"
+    ERROR = "ERROR"
+
+
+@dataclass
+class FoundVictim:
+    """A located transmitter."""
+
+    id: int
+    channel: int
+    estimate: VictimEstimate
+    baseline: VictimEstimate
+    time_found_s: float
+    geodetic: Geodetic
+    marked: bool = False
+
+
+@dataclass
+class Contact:
+    """A transmitter heard but not yet found."""
+
+    channel: int
+    last: ArvaReading
+    closest_m: float
+    approaches: int = 0
+
+
+@dataclass
+class Approach:
+    """The state of one flux-following approach."""
+
+    channel: int
+    started_s: float
+    direction: Vec3 | None = None
+    """The flux axis with its chosen sign (NED, unit) at the latest reading."""
+    last_reading_s: float = 0.0
+    last_distance_m: float = math.inf
+    best_since_flip_m: float = math.inf
+    best_m: float = math.inf
+    readings_without_progress: int = 0
+    fine_points: list[tuple[float, float]] = field(default_factory=list)
+    fine_height_d: float = 0.0
+    fine_started_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Site:
+    """Where the mission flies, known once the vehicle reports its home."""
+
+    home: Geodetic
+    area: Parallelogram
+    terrain: TerrainPlane
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The search pattern, its timing, and the setpoint generator that flies them."""
+
+    pattern: Pattern
+    trajectory: PathTrajectory
+    gen: SetpointGenerator
+
+
+@dataclass
+class MissionRecord:
+    """What happened, for the report and the plot."""
+
+    transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """(t, n, e, d) of the vehicle, one per tick."""
+    flux: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
+    """(n, e, flux_n, flux_e, distance, channel) where a signal was tracked."""
+    readings: dict[int, list[ArvaReading]] = field(default_factory=dict)
+
+
+class Mission:
+    """The companion's mission logic, driven by ``tick(now_s)`` at the control rate."""
+
+    def __init__(self, config: SearchConfig, link: VehicleLink) -> None:
+        self.config = config
+        self.link = link
+        self.period_s = config.setpoint_period_s
+        self.phase = Phase.CONNECT
+        self.phase_since_s = 0.0
+        self.outcome: Outcome | None = None
+        self.error: str | None = None
+        self.victims: list[FoundVictim] = []
+        self.found_channels: set[int] = set()
+        self.record = MissionRecord()
+        self.site: Site | None = None
+        self.plan: Plan | None = None
+        self.yaw_rad = 0.0
+        self.leave_tau_s = 0.0
+        self.approach: Approach | None = None
+        self.mission_start_s: float | None = None
+        self.mission_end_s: float | None = None
+        self.last_heartbeat_s = -math.inf
+        self.attempts = 0
+        self.contacts: dict[int, Contact] = {}
+
+    # --- helpers -----------------------------------------------------------------------
+
+    def _need_site(self) -> Site:
+        if self.site is None:
+            raise CompanionError(f"{self.phase.value}: the vehicle's home is not known yet")
+        return self.site
+
+    def _need_plan(self) -> Plan:
+        if self.plan is None:
+            raise CompanionError(f"{self.phase.value}: no search pattern planned yet")
+        return self.plan
+
+    def _need_approach(self) -> Approach:
+        if self.approach is None:
+            raise CompanionError(f"{self.phase.value}: no approach under way")
+        return self.approach
+
+    def _position(self) -> Vec3:
+        pos = self.link.telemetry.pos_ned_m
+        if pos is None:
+            raise CompanionError(f"{self.phase.value}: no position from the vehicle yet")
+        return pos
+
+    @property
+    def done(self) -> bool:
+        """Nothing more to do: landed and disarmed, or the link is gone."""
+        return self.phase is Phase.DONE or (
+            self.phase is Phase.ABORTED and self.outcome in (Outcome.ABORTED_LINK, Outcome.ERROR)
+        )
+
+    @property
+    def coverage_progress(self) -> float:
+        """Share of the search pattern flown so far (for the progress display)."""
+        if self.plan is None:
+            return 0.0
+        if self.outcome is Outcome.AREA_COVERED:
+            return 1.0
+        tau = self.plan.gen.path_time_s if self.phase is Phase.SEARCH else self.leave_tau_s
+        return min(1.0, tau / self.plan.trajectory.duration_s)
+
+    def _goto(self, phase: Phase, now_s: float, why: str = "") -> None:
+        log.info("%7.2f s  %s → %s  %s", now_s, self.phase.value, phase.value, why)
+        self.record.transitions.append((now_s, self.phase.value, phase.value, why))
+        self.phase = phase
+        self.phase_since_s = now_s
+        self.attempts = 0
+
+    def fail(self, outcome: Outcome, now_s: float, why: str) -> None:
+        """End the mission from outside (link lost, an exception in the runner)."""
+        self.error = why
+        self.outcome = outcome
+        self._goto(Phase.ABORTED, now_s, why)
+
+    def _terrain_down(self, n: float, e: float) -> float:
+        site = self._need_site()
+        return site.terrain.down_m(n, e, site.home.alt_m)
+
+    def _floor_down(self, n: float, e: float) -> float:
+        """The lowest the vehicle may go (eq. 9–10): terrain plane + offset_to_plane."""
+        return self._terrain_down(n, e) - self.config.approach.offset_to_plane_m
+
+    def _heard(self, r: ArvaReading) -> None:
+        """Record a reading; keep track of every transmitter heard and not yet found."""
+        self.record.readings.setdefault(r.channel, []).append(r)
+        if r.distance_m <= self.config.sensor.track_range_m:
+            self.record.flux.append(
+                (
+                    r.pos_ned_m[0],
+                    r.pos_ned_m[1],
+                    r.flux_ned[0],
+                    r.flux_ned[1],
+                    r.distance_m,
+                    r.channel,
+                )
+            )
+        if r.channel in self.found_channels:
+            return
+        c = self.contacts.get(r.channel)
+        if c is None:
+            self.contacts[r.channel] = Contact(r.channel, r, r.distance_m)
+        else:
+            c.last = r
+            c.closest_m = min(c.closest_m, r.distance_m)
+
+    def _send(self, s: State) -> None:
+        self.link.setpoint(s.pos_ned_m, s.vel_ned_m_s, s.acc_ned_m_s2, self.yaw_rad)
+
+    # --- the tick -------------------------------------------------------------------------
+
+    def tick(self, now_s: float) -> None:
+        """One control period at vehicle time ``now_s``."""
+        link = self.link
+        tm = link.telemetry
+        if now_s - self.last_heartbeat_s >= 1.0:
+            link.heartbeat()
+            self.last_heartbeat_s = now_s
+        link.retry_commands()
+        new_readings = list(link.readings)
+        link.readings.clear()
+        for r in new_readings:
+            if r.has_signal:
+                self._heard(r)
+        if tm.pos_ned_m is not None and self.phase not in (Phase.CONNECT, Phase.WAIT_HEALTHY):
+            self.record.track.append((now_s, *tm.pos_ned_m))
+
+        flying = self.phase in (
+            Phase.TRANSIT,
+            Phase.SEARCH,
+            Phase.APPROACH,
+            Phase.FINE_SEARCH,
+            Phase.MARK,
+            Phase.REJOIN,
+            Phase.RETURN,
+        )
+        if flying and tm.custom_mode != GUIDED:
+            self.fail(
+                Outcome.ABORTED_FAILSAFE, now_s, f"vehicle left GUIDED (mode {tm.custom_mode})"
+            )
+            return
+        handler = getattr(self, f"_tick_{self.phase.name.lower()}")
+        handler(now_s, new_readings)
+
+    # --- start-up --------------------------------------------------------------------------
+
+    def _tick_connect(self, now_s: float, readings: list[ArvaReading]) -> None:
+        link = self.link
+        if not link.telemetry.heartbeat_seen:
+            return
+        rate = self.config.control_rate_hz
+        for msg_id, hz in (
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0),
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
+            (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5),
+            (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 5.0),
+        ):
+            link.request_interval(msg_id, hz)
+        link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        link.request_parameters()
+        self._goto(Phase.WAIT_HEALTHY, now_s, "heartbeat")
+
+    def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if tm.position_ok and tm.home is not None:
+            area, terrain = self.config.area.resolve(tm.home)
+            self.site = Site(tm.home, area, terrain)
+            self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known")
+            self.link.set_mode(GUIDED)
+        elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
+            self._error(now_s, "vehicle not healthy: no GPS fix or home position")
+        elif now_s - self.phase_since_s > 2.0 * (self.attempts + 1):
+            self.attempts += 1
+            self.link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def _error(self, now_s: float, why: str) -> None:
+        self.error = why
+        log.error("%s", why)
+        self.outcome = Outcome.ERROR
+        self.mission_end_s = now_s
+        if self.link.telemetry.armed:
+            self.link.set_mode(LAND)
+            self._goto(Phase.LAND, now_s, why)
+        else:
+            self._goto(Phase.ABORTED, now_s, why)
+
+    def _command_step(
+        self,
+        now_s: float,
+        command: int,
+        done: bool,
+        retry: Callable[[], None],
+        timeout_s: float,
+        what: str,
+    ) -> bool:
+        """Shared handling of a command awaited as a state: True once ``done`` holds."""
+        if done:
+            return True
+        result = self.link.command_result(command)
+        if result is not None and result != mavlink.MAV_RESULT_ACCEPTED:
+            if now_s - self.phase_since_s > timeout_s:
+                reason = self._last_statustext() or f"result {result}"
+                self._error(now_s, f"{what} refused: {reason}")
+                return False
+            if now_s - self.link.pending[command].sent_s > 1.0:
+                retry()  # refused for now (pre-arm checks settling): try again each second
+        return False
+
+    def _last_statustext(self) -> str | None:
+        texts = self.link.telemetry.statustexts
+        return texts[-1][2] if texts else None
+
+    def _tick_set_guided(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if self._command_step(
+            now_s,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            tm.custom_mode == GUIDED,
+            lambda: self.link.set_mode(GUIDED),
+            HEALTHY_TIMEOUT_S,
+            "GUIDED",
+        ):
+            self._goto(Phase.ARM, now_s, "GUIDED")
+            self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def _tick_arm(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if self._command_step(
+            now_s,
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            tm.armed,
+            lambda: self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+            ARM_TIMEOUT_S,
+            "arming",
+        ):
+            self._goto(Phase.TAKEOFF, now_s, "armed")
+            self.mission_start_s = now_s
+            self.yaw_rad = tm.yaw_rad
+            self.link.command(
+                mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.config.takeoff_alt_m
+            )
+
+    def _tick_takeoff(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if tm.pos_ned_m is None or tm.home_ned_m is None:
+            return
+        alt = tm.home_ned_m[2] - tm.pos_ned_m[2]
+        result = self.link.command_result(mavlink.MAV_CMD_NAV_TAKEOFF)
+        if result is not None and result != mavlink.MAV_RESULT_ACCEPTED:
+            self._error(now_s, f"take-off refused: {self._last_statustext() or result}")
+            return
+        if (
+            abs(alt - self.config.takeoff_alt_m) <= TAKEOFF_TOLERANCE_M
+            and abs(tm.vel_ned_m_s[2]) < 0.3
+        ):
+            self._plan(now_s)
+        elif now_s - self.phase_since_s > TAKEOFF_TIMEOUT_S:
+            self._error(now_s, f"take-off did not reach {self.config.takeoff_alt_m} m")
+
+    def _plan(self, now_s: float) -> None:
+        """Plan the pattern from where the vehicle is; start the transit to its first point."""
+        site = self._need_site()
+        n, e, d = self._position()
+        pattern = plan_pattern(site.area, site.terrain, site.home.alt_m, (n, e), self.config)
+        trajectory = plan_trajectory(pattern, self.config.limits)
+        log.info(
+            "pattern: %d lines, %.0f m, %.0f s (planned in %.1f ms)",
+            pattern.n_lines,
+            pattern.length_m,
+            trajectory.duration_s,
+            trajectory.planning_time_s * 1e3,
+        )
+        start = State((n, e, d), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        gen = SetpointGenerator(
+            self.config.limits, self.period_s, start, frame_yaw_rad=trajectory.frame_yaw_rad
+        )
+        self.plan = Plan(pattern, trajectory, gen)
+        self._goto(Phase.TRANSIT, now_s, "at take-off altitude; pattern planned")
+        self._tick_transit(now_s, [])
+
+    # --- flying -------------------------------------------------------------------------------
+
+    def _tick_transit(self, now_s: float, readings: list[ArvaReading]) -> None:
+        plan = self._need_plan()
+        self._send(plan.gen.goto(plan.trajectory.state_at(0.0)))
+        if plan.gen.finished:
+            plan.gen.start_following(plan.trajectory, 0.0)
+            self._goto(Phase.SEARCH, now_s, "at the pattern's first point")
+
+    def _fresh_contact(self, now_s: float) -> Contact | None:
+        """The nearest transmitter heard within the signal-hold time and not given up on."""
+        hold = self.config.approach.signal_hold_s
+        live = [
+            c
+            for c in self.contacts.values()
+            if now_s - c.last.time_s <= hold and c.approaches < MAX_APPROACHES
+        ]
+        return min(live, key=lambda c: c.last.distance_m) if live else None
+
+    def _watch_for_signal(self, now_s: float) -> bool:
+        """Start an approach to a transmitter within approach range, or one being passed by.
+
+        The paper approaches at 35 m; a transmitter between two lines may never come that
+        close (lines are 2·range − overlap apart), so a tracked signal that starts to fade
+        again is approached too: the vehicle has passed its closest point.
+        """
+        c = self._fresh_contact(now_s)
+        if c is None:
+            return False
+        sensor = self.config.sensor
+        d = c.last.distance_m
+        passing = (
+            self.phase is Phase.SEARCH
+            and c.closest_m <= sensor.track_range_m
+            and d > c.closest_m + max(PASSING_MARGIN_M, PASSING_SHARE * c.closest_m)
+        )
+        if d > sensor.approach_range_m and not passing:
+            return False
+        if self.phase is Phase.SEARCH:
+            self.leave_tau_s = self._need_plan().gen.path_time_s
+        c.approaches += 1
+        self.approach = Approach(channel=c.channel, started_s=now_s)
+        why = "passing by" if passing else "in approach range"
+        self._goto(Phase.APPROACH, now_s, f"channel {c.channel} at {d:.1f} m, {why}")
+        self._approach_reading(c.last)
+        return True
+
+    def _tick_search(self, now_s: float, readings: list[ArvaReading]) -> None:
+        if self._watch_for_signal(now_s):
+            self._tick_approach(now_s, [])
+            return
+        plan = self._need_plan()
+        self._send(plan.gen.follow(plan.trajectory))
+        if plan.gen.path_time_s >= plan.trajectory.duration_s and plan.gen.finished:
+            self.leave_tau_s = plan.trajectory.duration_s
+            self.outcome = Outcome.AREA_COVERED
+            self._goto(Phase.LAND, now_s, "pattern flown, home reached")
+            self.link.set_mode(LAND)
+
+    # --- approach: flux following (eq. 8–10) ----------------------------------------------------
+
+    def _approach_reading(self, r: ArvaReading) -> None:
+        """Resolve the flux axis's sign for one reading of the locked channel."""
+        a = self._need_approach()
+        u = r.flux_ned
+        if a.direction is None:
+            sign = self._initial_sign(r)
+        else:
+            p = a.direction
+            sign = 1.0 if u[0] * p[0] + u[1] * p[1] + u[2] * p[2] >= 0 else -1.0
+        # Trend: getting farther than the best since the last flip (by more than the reading
+        # noise, ~2 % of the distance) means the wrong way.
+        if r.distance_m > a.best_since_flip_m + max(FLIP_MARGIN_M, 0.06 * a.best_since_flip_m):
+            sign = -sign
+            a.best_since_flip_m = r.distance_m
+        a.direction = (u[0] * sign, u[1] * sign, u[2] * sign)
+        a.best_since_flip_m = min(a.best_since_flip_m, r.distance_m)
+        if r.distance_m < a.best_m - STALL_PROGRESS_M:
+            a.best_m = r.distance_m
+            a.readings_without_progress = 0
+        else:
+            a.readings_without_progress += 1
+        a.last_distance_m = r.distance_m
+        a.last_reading_s = r.time_s
+
+    def _initial_sign(self, r: ArvaReading) -> float:
+        """The flux axis's sign at the start of an approach.
+
+        A coarse dipole fit of the readings tracked so far says roughly where the transmitter
+        is: take the sign pointing toward it. With too few readings, the sign that keeps the
+        vehicle going forward (the distance has been falling along its motion). The distance
+        trend corrects a wrong choice later.
+        """
+        u = r.flux_ned
+        heard = self.record.readings.get(r.channel, [])
+        if len(heard) >= COARSE_FIT_READINGS:
+            guess = fit_dipole(
+                heard,
+                max_distance_m=self.config.sensor.track_range_m,
+                min_readings=COARSE_FIT_READINGS,
+            )
+            to = [g - p for g, p in zip(guess.pos_ned_m, r.pos_ned_m, strict=True)]
+        else:
+            to = list(self.link.telemetry.vel_ned_m_s)
+        return 1.0 if u[0] * to[0] + u[1] * to[1] + u[2] * to[2] >= 0 else -1.0
+
+    def _tick_approach(self, now_s: float, readings: list[ArvaReading]) -> None:
+        a = self._need_approach()
+        cfg = self.config.approach
+        own = [r for r in readings if r.has_signal and r.channel == a.channel]
+        for r in own:
+            self._approach_reading(r)
+        if not own:
+            other = self._fresh_contact(now_s)
+            if (
+                other is not None
+                and other.channel != a.channel
+                and other.last.time_s > a.last_reading_s
+            ):
+                # The receiver locked on another, stronger transmitter: follow that one.
+                other.approaches += 1
+                self.approach = Approach(channel=other.channel, started_s=now_s)
+                self._approach_reading(other.last)
+                a = self.approach
+        n, e, d = self._position()
+        floor = self._floor_down(n, e)
+        at_floor = d >= floor - 0.3
+        if a.last_distance_m <= self.config.sensor.found_range_m or (
+            at_floor and a.readings_without_progress >= STALL_READINGS
+        ):
+            why = (
+                "found range"
+                if a.last_distance_m <= self.config.sensor.found_range_m
+                else "closest at the terrain offset"
+            )
+            self._start_fine_search(now_s, why)
+            return
+        if now_s - a.last_reading_s > cfg.signal_hold_s:
+            self._abandon(now_s, f"signal lost for {cfg.signal_hold_s:.0f} s")
+            return
+        if now_s - a.started_s > MAX_APPROACH_S:
+            self._abandon(now_s, "approach took too long")
+            return
+        direction = a.direction or (0.0, 0.0, 0.0)
+        speed = min(
+            max(cfg.speed_gain_per_s * a.last_distance_m, cfg.min_speed_m_s), cfg.max_speed_m_s
+        )
+        vn, ve, vd = (c * speed for c in direction)
+        # Eq. (9–10): never closer to the terrain plane than the offset.
+        vd = min(vd, FLOOR_GAIN_PER_S * (floor - d))
+        self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
+
+    def _abandon(self, now_s: float, why: str) -> None:
+        self.approach = None
+        self._start_rejoin(now_s, why)
+
+    # --- fine search: bracket the strongest reading at constant height ---------------------------
+
+    def _start_fine_search(self, now_s: float, why: str) -> None:
+        a = self._need_approach()
+        n, e, d = self._position()
+        centre = (n, e)
+        readings = self.record.readings.get(a.channel, [])
+        if len(readings) >= 6:
+            guess = fit_dipole(readings)
+            if math.dist(guess.pos_ned_m[:2], centre) < 5.0:
+                centre = (guess.pos_ned_m[0], guess.pos_ned_m[1])
+        w = self.config.approach.fine_search_half_width_m
+        cn, ce = centre
+        a.fine_points = [(cn + w, ce), (cn - w, ce), (cn, ce), (cn, ce + w), (cn, ce - w), (cn, ce)]
+        a.fine_height_d = min(d, self._floor_down(cn, ce))
+        a.fine_started_s = now_s
+        self._goto(Phase.FINE_SEARCH, now_s, why)
+        self._tick_fine_search(now_s, [])
+
+    def _tick_fine_search(self, now_s: float, readings: list[ArvaReading]) -> None:
+        a = self._need_approach()
+        n, e, d = self._position()
+        speed = self.config.approach.fine_search_speed_m_s
+        while a.fine_points:
+            tn, te = a.fine_points[0]
+            if math.hypot(tn - n, te - e) > WAYPOINT_REACHED_M:
+                break
+            a.fine_points.pop(0)
+        if not a.fine_points or now_s - a.fine_started_s > MAX_FINE_SEARCH_S:
+            self._locate(now_s)
+            return
+        tn, te = a.fine_points[0]
+        dn, de = tn - n, te - e
+        dist = math.hypot(dn, de)
+        # Slow down into each point (sqrt profile), constant height.
+        v = min(speed, math.sqrt(2.0 * 0.5 * dist) + 0.05)
+        vd = FLOOR_GAIN_PER_S * (a.fine_height_d - d)
+        self._send(self._need_plan().gen.track_velocity((dn / dist * v, de / dist * v, vd)))
+
+    def _locate(self, now_s: float) -> None:
+        a = self._need_approach()
+        readings = self.record.readings.get(a.channel, [])
+        estimate = fit_dipole(readings)
+        baseline = baseline_estimate([r for r in readings if r.has_signal])
+        g = geodetic_from_ned(self._need_site().home, *estimate.pos_ned_m)
+        victim = FoundVictim(len(self.victims) + 1, a.channel, estimate, baseline, now_s, g)
+        self.victims.append(victim)
+        self.found_channels.add(a.channel)
+        self.contacts.pop(a.channel, None)
+        self.link.command(
+            mavlink.MAV_CMD_USER_1, a.channel, component=mavlink.MAV_COMP_ID_PERIPHERAL
+        )
+        self.link.statustext(
+            f"VICTIM {victim.id} {g.lat_deg:.6f} {g.lon_deg:.6f} +-{estimate.uncertainty_m:.1f}m",
+            mavlink.MAV_SEVERITY_ALERT,
+        )
+        log.info(
+            "victim %d (channel %d) at %s ± %.2f m (%d readings)",
+            victim.id,
+            a.channel,
+            tuple(round(c, 2) for c in estimate.pos_ned_m),
+            estimate.uncertainty_m,
+            estimate.n_readings,
+        )
+        self._goto(Phase.MARK, now_s, f"victim {victim.id} located")
+        self._tick_mark(now_s, [])
+
+    def _tick_mark(self, now_s: float, readings: list[ArvaReading]) -> None:
+        self._send(self._need_plan().gen.track_velocity((0.0, 0.0, 0.0)))
+        result = self.link.command_result(mavlink.MAV_CMD_USER_1)
+        if result is None and now_s - self.phase_since_s < MARK_TIMEOUT_S:
+            return
+        self.victims[-1].marked = result == mavlink.MAV_RESULT_ACCEPTED
+        if not self.victims[-1].marked:
+            log.warning(
+                "marking channel %d on the receiver failed (%s)", self.victims[-1].channel, result
+            )
+        self.approach = None
+        if len(self.victims) >= self.config.expected_victims:
+            self.outcome = Outcome.ALL_FOUND
+            self._goto(Phase.RETURN, now_s, f"all {len(self.victims)} expected victims found")
+            return
+        self._start_rejoin(now_s, "marked")
+
+    # --- rejoin and return -----------------------------------------------------------------------
+
+    def _start_rejoin(self, now_s: float, why: str) -> None:
+        self._goto(Phase.REJOIN, now_s, why)
+
+    def _tick_rejoin(self, now_s: float, readings: list[ArvaReading]) -> None:
+        if self._watch_for_signal(now_s):
+            self._tick_approach(now_s, [])
+            return
+        plan = self._need_plan()
+        self._send(plan.gen.goto(plan.trajectory.state_at(self.leave_tau_s)))
+        if plan.gen.finished:
+            plan.gen.start_following(plan.trajectory, self.leave_tau_s)
+            self._goto(Phase.SEARCH, now_s, "back on the pattern")
+
+    def _tick_return(self, now_s: float, readings: list[ArvaReading]) -> None:
+        gen = self._need_plan().gen
+        hn, he, _ = self.link.telemetry.home_ned_m or (0.0, 0.0, 0.0)
+        alt = self.config.pattern.altitude_m
+        target = State((hn, he, self._terrain_down(hn, he) - alt), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self._send(gen.goto(target))
+        if gen.finished:
+            self._goto(Phase.LAND, now_s, "home")
+            self.link.set_mode(LAND)
+
+    def _tick_land(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if tm.custom_mode not in (GUIDED, LAND):
+            self.fail(Outcome.ABORTED_FAILSAFE, now_s, f"vehicle left LAND (mode {tm.custom_mode})")
+            return
+        if (
+            tm.custom_mode != LAND
+            and now_s - self.link.pending[mavlink.MAV_CMD_DO_SET_MODE].sent_s > 2.0
+        ):
+            self.link.set_mode(LAND)
+        if not tm.armed and tm.landed_state in (0, mavlink.MAV_LANDED_STATE_ON_GROUND):
+            self.mission_end_s = now_s
+            self._goto(Phase.DONE, now_s, "landed and disarmed")
+
+    def _tick_done(self, now_s: float, readings: list[ArvaReading]) -> None:
+        return
+
+    def _tick_aborted(self, now_s: float, readings: list[ArvaReading]) -> None:
+        """The vehicle flies its failsafe; wait until it is down, for a complete log."""
+        tm = self.link.telemetry
+        if not tm.armed:
+            self._goto(Phase.DONE, now_s, "vehicle landed after the abort")

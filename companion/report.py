@@ -1,0 +1,343 @@
+"""The mission's outputs: report.json, the terminal table, GeoJSON/KML for map tools, the plot.
+
+Every file is written atomically (a temporary file in the same folder, then a rename), so a
+crash or a full disk never leaves a half-written report beside a good log. The evaluation
+against ground truth (``truth_ned_m``, ``error_m``) happens here, after landing, from the truth
+file the simulator published; a real flight has none and those fields are null.
+"""
+
+import json
+import logging
+import math
+import os
+import pathlib
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+from xml.sax.saxutils import escape
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on a companion computer or in CI
+
+import matplotlib.pyplot as plt
+from matplotlib.patches import Circle, Polygon
+
+from avalanche import Geodetic, Parallelogram, geodetic_from_ned
+from companion.errors import CompanionError
+
+log = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class VictimReport:
+    id: int
+    channel: int
+    estimate_ned_m: Vec3
+    geodetic: Geodetic
+    uncertainty_m: float
+    time_found_s: float
+    baseline_ned_m: Vec3 | None = None
+    truth_ned_m: Vec3 | None = None
+
+    def error(self, est: Vec3 | None = None) -> dict[str, float] | None:
+        if self.truth_ned_m is None:
+            return None
+        e = est or self.estimate_ned_m
+        d = [a - b for a, b in zip(e, self.truth_ned_m, strict=True)]
+        return {
+            "l1": round(sum(abs(x) for x in d), 4),
+            "horizontal": round(math.hypot(d[0], d[1]), 4),
+            "euclidean": round(math.sqrt(sum(x * x for x in d)), 4),
+        }
+
+
+@dataclass(frozen=True)
+class MissionReport:
+    seed: int | None
+    outcome: str
+    expected_victims: int
+    mission_time_s: float
+    path_length_m: float
+    coverage_fraction: float
+    victims: tuple[VictimReport, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "outcome": self.outcome,
+            "expected_victims": self.expected_victims,
+            "found": len(self.victims),
+            "mission_time_s": round(self.mission_time_s, 2),
+            "path_length_m": round(self.path_length_m, 1),
+            "coverage_fraction": round(self.coverage_fraction, 4),
+            "victims": [
+                {
+                    "id": v.id,
+                    "estimate_ned_m": [round(c, 3) for c in v.estimate_ned_m],
+                    "lat_deg": round(v.geodetic.lat_deg, 8),
+                    "lon_deg": round(v.geodetic.lon_deg, 8),
+                    "alt_m": round(v.geodetic.alt_m, 2),
+                    "uncertainty_m": round(v.uncertainty_m, 3),
+                    "time_found_s": round(v.time_found_s, 2),
+                    "truth_ned_m": None
+                    if v.truth_ned_m is None
+                    else [round(c, 3) for c in v.truth_ned_m],
+                    "error_m": v.error(),
+                }
+                for v in self.victims
+            ],
+        }
+
+
+class TruthError(CompanionError):
+    """The truth file is missing or malformed."""
+
+
+def load_truth(path: pathlib.Path) -> dict[int, Vec3]:
+    """Channel → true position (NED) from the simulator's truth.json."""
+    try:
+        data = json.loads(path.read_text())
+        out: dict[int, Vec3] = {}
+        for t in data["transmitters"]:
+            n, e, d = (float(c) for c in t["pos_ned_m"])
+            out[int(t["channel"])] = (n, e, d)
+    except FileNotFoundError:
+        raise TruthError(f"{path}: no such file") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise TruthError(f"{path}: not a truth file ({exc})") from None
+    return out
+
+
+def with_truth(victims: Sequence[VictimReport], truth: dict[int, Vec3]) -> tuple[VictimReport, ...]:
+    """Attach the true position of each victim's transmitter (matched by channel)."""
+    out = []
+    for v in victims:
+        t = truth.get(v.channel)
+        out.append(
+            VictimReport(
+                v.id,
+                v.channel,
+                v.estimate_ned_m,
+                v.geodetic,
+                v.uncertainty_m,
+                v.time_found_s,
+                v.baseline_ned_m,
+                t,
+            )
+        )
+    return tuple(out)
+
+
+def write_atomic(path: pathlib.Path, writer: Callable[[pathlib.Path], None]) -> None:
+    """Write through a temporary file in the same folder, then rename it into place."""
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    tmp = pathlib.Path(tmp_name)
+    try:
+        writer(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: pathlib.Path, text: str) -> None:
+    def write(p: pathlib.Path) -> None:
+        p.write_text(text)
+
+    write_atomic(path, write)
+
+
+def write_json(path: pathlib.Path, data: object) -> None:
+    write_text_atomic(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def table(report: MissionReport) -> str:
+    """The human summary printed at the end of a mission."""
+    lines = [
+        f"Outcome {report.outcome}: {len(report.victims)} of {report.expected_victims} "
+        "victims found, "
+        f"{report.mission_time_s:.0f} s, {report.path_length_m:.0f} m flown, "
+        f"coverage {100 * report.coverage_fraction:.0f} %",
+    ]
+    if report.victims:
+        head = (
+            f"{'#':>2} {'ch':>3} {'north m':>8} {'east m':>8} {'down m':>7} {'lat':>11} "
+            f"{'lon':>11} {'±m':>5} {'found s':>7}"
+        )
+        has_truth = any(v.truth_ned_m is not None for v in report.victims)
+        if has_truth:
+            head += f" {'err L1':>7} {'err 3D':>7}"
+        lines.append(head)
+        for v in report.victims:
+            n, e, d = v.estimate_ned_m
+            row = (
+                f"{v.id:>2} {v.channel:>3} {n:>8.2f} {e:>8.2f} {d:>7.2f} "
+                f"{v.geodetic.lat_deg:>11.6f} {v.geodetic.lon_deg:>11.6f} "
+                f"{v.uncertainty_m:>5.2f} {v.time_found_s:>7.1f}"
+            )
+            err = v.error()
+            if has_truth:
+                row += (
+                    f" {err['l1']:>7.2f} {err['euclidean']:>7.2f}" if err else f" {'-':>7} {'-':>7}"
+                )
+            lines.append(row)
+        errs = [v.error() for v in report.victims]
+        l1 = [x["l1"] for x in errs if x]
+        if l1:
+            lines.append(f"mean L1 error {sum(l1) / len(l1):.3f} m")
+    return "\n".join(lines)
+
+
+def geojson(report: MissionReport, area_corners: Sequence[Geodetic] | None) -> dict[str, Any]:
+    features: list[dict[str, Any]] = []
+    for v in report.victims:
+        g = v.geodetic
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "Point", "coordinates": [g.lon_deg, g.lat_deg, g.alt_m]},
+                "properties": {
+                    "name": f"Victim {v.id}",
+                    "id": v.id,
+                    "channel": v.channel,
+                    "uncertainty_m": round(v.uncertainty_m, 3),
+                    "time_found_s": round(v.time_found_s, 2),
+                    "depth_below_home_m": round(v.estimate_ned_m[2], 2),
+                },
+            }
+        )
+    if area_corners:
+        ring = [[c.lon_deg, c.lat_deg] for c in area_corners]
+        ring.append(ring[0])
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "Polygon", "coordinates": [ring]},
+                "properties": {"name": "Search area"},
+            }
+        )
+    return {"type": "FeatureCollection", "features": features}
+
+
+def kml(report: MissionReport, area_corners: Sequence[Geodetic] | None) -> str:
+    marks = []
+    for v in report.victims:
+        g = v.geodetic
+        about = f"channel {v.channel}, ±{v.uncertainty_m:.2f} m, found at {v.time_found_s:.0f} s"
+        where = f"{g.lon_deg:.8f},{g.lat_deg:.8f},{g.alt_m:.2f}"
+        marks.append(
+            "  <Placemark>\n"
+            f"    <name>Victim {v.id}</name>\n"
+            f"    <description>{escape(about)}</description>\n"
+            "    <Point><altitudeMode>absolute</altitudeMode>"
+            f"<coordinates>{where}</coordinates></Point>\n"
+            "  </Placemark>"
+        )
+    if area_corners:
+        coords = " ".join(
+            f"{c.lon_deg:.8f},{c.lat_deg:.8f},0" for c in [*area_corners, area_corners[0]]
+        )
+        marks.append(
+            "  <Placemark>\n    <name>Search area</name>\n"
+            "    <Polygon><outerBoundaryIs><LinearRing>"
+            f"<coordinates>{coords}</coordinates>"
+            "</LinearRing></outerBoundaryIs></Polygon>\n  </Placemark>"
+        )
+    return (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<kml xmlns="http://www.opengis.net/kml/2.2">\n<Document>\n'
+        "  <name>Avalanche search</name>\n" + "\n".join(marks) + "\n</Document>\n</kml>\n"
+    )
+
+
+@dataclass(frozen=True)
+class PlotData:
+    area: Parallelogram
+    planned_ne_m: Sequence[tuple[float, float]]
+    track_ne_m: Sequence[tuple[float, float]]
+    flux: Sequence[tuple[float, float, float, float]]
+    """(n, e, flux_n, flux_e) where a signal was tracked."""
+
+
+def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
+    """mission.png: the area, the pattern, the flown track, flux arrows, estimates vs truth."""
+    fig, ax = plt.subplots(figsize=(10, 7), dpi=110)
+    corners = [(e, n) for n, e in data.area.corners_ne_m]
+    ax.add_patch(
+        Polygon(
+            corners, closed=True, fill=True, fc="#eef4fb", ec="#4a78b0", lw=1.5, label="search area"
+        )
+    )
+    if data.planned_ne_m:
+        pe = [p[1] for p in data.planned_ne_m]
+        pn = [p[0] for p in data.planned_ne_m]
+        ax.plot(pe, pn, color="#9bb7d4", lw=1.0, ls="--", label="planned pattern")
+    if data.track_ne_m:
+        ax.plot(
+            [p[1] for p in data.track_ne_m],
+            [p[0] for p in data.track_ne_m],
+            color="#1f3b5c",
+            lw=1.2,
+            label="flown track",
+        )
+    if data.flux:
+        ax.quiver(
+            [f[1] for f in data.flux],
+            [f[0] for f in data.flux],
+            [f[3] for f in data.flux],
+            [f[2] for f in data.flux],
+            color="#d9822b",
+            scale=30,
+            width=0.003,
+            label="flux axis (tracked)",
+        )
+    for v in report.victims:
+        n, e, _ = v.estimate_ned_m
+        ax.add_patch(Circle((e, n), max(v.uncertainty_m, 0.5), fc="none", ec="#c0392b", lw=1.2))
+        ax.plot(e, n, "x", color="#c0392b", ms=8, mew=2)
+        ax.annotate(f"{v.id}", (e, n), textcoords="offset points", xytext=(6, 6), color="#c0392b")
+        if v.truth_ned_m is not None:
+            tn, te, _ = v.truth_ned_m
+            ax.plot(te, tn, "o", mfc="none", mec="#27ae60", ms=9, mew=2)
+    ax.plot([], [], "x", color="#c0392b", label="estimate (circle: uncertainty)")
+    if any(v.truth_ned_m is not None for v in report.victims):
+        ax.plot([], [], "o", mfc="none", mec="#27ae60", label="truth")
+    ax.plot(0, 0, "^", color="k", ms=8, label="home")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(
+        f"{report.outcome}: {len(report.victims)}/{report.expected_victims} victims, "
+        f"{report.mission_time_s:.0f} s"
+    )
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    fig.tight_layout()
+    write_atomic(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
+def write_outputs(
+    out_dir: pathlib.Path,
+    report: MissionReport,
+    home: Geodetic | None,
+    plot_data: PlotData | None,
+) -> None:
+    """report.json, victims.geojson, victims.kml and mission.png in ``out_dir``."""
+    write_json(out_dir / "report.json", report.to_json())
+    corners = None
+    if home is not None and plot_data is not None:
+        corners = [geodetic_from_ned(home, n, e, 0.0) for n, e in plot_data.area.corners_ne_m]
+    write_json(out_dir / "victims.geojson", geojson(report, corners))
+    write_text_atomic(out_dir / "victims.kml", kml(report, corners))
+    if plot_data is not None:
+        try:
+            plot(out_dir / "mission.png", report, plot_data)
+        except Exception:  # the plot is a convenience: never lose the report for it
+            log.exception("plotting failed")

@@ -1,0 +1,236 @@
+"""Run one mission over a link, then write its outputs: the loop around the state machine.
+
+The loop waits for MAVLink traffic and ticks the mission whenever the vehicle's clock passes
+the next control period. In lockstep the simulator marks the end of each of its frames with a
+TIMESYNC request; the mission then runs the ticks due and answers, and only then does the
+simulator advance, so the run depends on nothing but its seed.
+"""
+
+import logging
+import math
+import pathlib
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.config import SearchConfig
+from companion.mission import Mission, Outcome, Phase
+from companion.report import (
+    MissionReport,
+    PlotData,
+    VictimReport,
+    load_truth,
+    table,
+    with_truth,
+    write_outputs,
+)
+from companion.vehicle import LAND, VehicleLink
+
+log = logging.getLogger(__name__)
+
+LINK_TIMEOUT_S = 10.0
+"""Wall seconds without any message before the mission counts the link as lost."""
+CONNECT_TIMEOUT_S = 60.0
+DRAIN_S = 0.2
+
+
+@dataclass(frozen=True)
+class RunResult:
+    report: MissionReport
+    exit_code: int
+
+
+class Progress:
+    """A one-line progress bar on a terminal; one line per phase elsewhere."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.last_phase: Phase | None = None
+        self.last_draw = 0.0
+
+    def update(self, mission: Mission, now_s: float) -> None:
+        if not self.enabled:
+            return
+        wall = time.monotonic()
+        phase_changed = mission.phase is not self.last_phase
+        if not self.tty:
+            if phase_changed:
+                self.last_phase = mission.phase
+                print(f"[{now_s:7.1f} s] {mission.phase.value}", file=sys.stderr, flush=True)
+            return
+        if not phase_changed and wall - self.last_draw < 0.1:
+            return
+        self.last_phase = mission.phase
+        self.last_draw = wall
+        frac = mission.coverage_progress
+        width = 30
+        filled = round(frac * width)
+        bar = "█" * filled + "░" * (width - filled)
+        found = len(mission.victims)
+        sys.stderr.write(
+            f"\r{mission.phase.value:<12} {bar} {100 * frac:3.0f}% covered | victims {found}/"
+            f"{mission.config.expected_victims} | t {now_s:6.1f} s "
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def run_mission(
+    config: SearchConfig,
+    link: VehicleLink,
+    *,
+    lockstep: bool = False,
+    progress: Progress | None = None,
+    abort_check: Callable[[], str | None] = lambda: None,
+    link_timeout_s: float = LINK_TIMEOUT_S,
+) -> Mission:
+    """Fly the mission to its end (landed, aborted or link lost); returns the mission."""
+    mission = Mission(config, link)
+    period = config.setpoint_period_s
+    next_tick: float | None = None
+    bar = progress or Progress(enabled=False)
+
+    def tick_until(t: float) -> None:
+        nonlocal next_tick
+        if next_tick is None:
+            next_tick = math.ceil(t / period - 1e-9) * period
+        if t - next_tick > 10 * period:
+            # Far behind (a stalled process): resume at the present rather than replaying.
+            next_tick = math.floor(t / period) * period
+        while next_tick <= t + 1e-9 and not mission.done:
+            try:
+                mission.tick(next_tick)
+            except Exception as exc:
+                # A fault in the mission logic must not crash the companion in the air: log it,
+                # hand the vehicle to its own LAND mode, and still write the report.
+                log.exception("mission fault")
+                mission.fail(Outcome.ERROR, next_tick, f"mission fault: {exc!r}")
+                link.set_mode(LAND)
+            next_tick = round((next_tick + period) / period) * period
+        bar.update(mission, t)
+
+    if lockstep:
+
+        def on_frame(ts_ns: int) -> None:
+            t = ts_ns / 1e9
+            link.telemetry.time_s = max(link.telemetry.time_s, t)
+            if link.telemetry.heartbeat_seen or t > 0:
+                tick_until(t)
+            link.timesync_reply(ts_ns)
+            link.flush()
+
+        link.on_timesync = on_frame
+
+    last_rx = time.monotonic()
+    started = last_rx
+    try:
+        while not mission.done:
+            n = link.poll(0.1)
+            now = time.monotonic()
+            if n:
+                last_rx = now
+            reason = abort_check()
+            if reason is not None:
+                mission.fail(Outcome.ERROR, link.telemetry.time_s, reason)
+                break
+            silent = now - last_rx
+            if not link.telemetry.heartbeat_seen and now - started > CONNECT_TIMEOUT_S:
+                mission.fail(
+                    Outcome.ERROR, 0.0, f"no heartbeat from the vehicle on {link.endpoint}"
+                )
+                break
+            if link.telemetry.heartbeat_seen and silent > link_timeout_s:
+                mission.fail(
+                    Outcome.ABORTED_LINK, link.telemetry.time_s, f"no message for {silent:.0f} s"
+                )
+                break
+            if not lockstep and link.telemetry.heartbeat_seen:
+                tick_until(link.telemetry.time_s)
+    finally:
+        bar.close()
+    # Let the last answers (a lockstep reply, the landing) reach the log.
+    link.poll(DRAIN_S)
+    return mission
+
+
+def build_report(
+    mission: Mission, *, seed: int | None, truth_path: pathlib.Path | None
+) -> tuple[MissionReport, PlotData | None]:
+    """The evaluation step, after landing: report the victims, compare with truth if any."""
+    track = mission.record.track
+    pts = np.array([p[1:] for p in track]) if track else np.zeros((0, 3))
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
+    coverage = 0.0
+    if mission.plan is not None and len(pts) > 1:
+        coverage = mission.plan.pattern.coverage_fraction(pts[:, :2], mission.config.sensor.range_m)
+    start = mission.mission_start_s or 0.0
+    end = (
+        mission.mission_end_s
+        if mission.mission_end_s is not None
+        else (track[-1][0] if track else start)
+    )
+    victims = tuple(
+        VictimReport(
+            id=v.id,
+            channel=v.channel,
+            estimate_ned_m=v.estimate.pos_ned_m,
+            geodetic=v.geodetic,
+            uncertainty_m=v.estimate.uncertainty_m,
+            time_found_s=v.time_found_s - start,
+            baseline_ned_m=v.baseline.pos_ned_m,
+        )
+        for v in mission.victims
+    )
+    if truth_path is not None:
+        try:
+            victims = with_truth(victims, load_truth(truth_path))
+        except Exception as exc:
+            log.warning("evaluation skipped: %s", exc)
+    outcome = mission.outcome or Outcome.ERROR
+    report = MissionReport(
+        seed=seed,
+        outcome=outcome.value,
+        expected_victims=mission.config.expected_victims,
+        mission_time_s=max(0.0, end - start),
+        path_length_m=length,
+        coverage_fraction=coverage,
+        victims=victims,
+    )
+    plot_data = None
+    if mission.site is not None:
+        planned = []
+        if mission.plan is not None:
+            planned = [(float(w[0]), float(w[1])) for w in mission.plan.pattern.waypoints_ned_m]
+        plot_data = PlotData(
+            area=mission.site.area,
+            planned_ne_m=planned,
+            track_ne_m=[(p[1], p[2]) for p in track],
+            flux=[(f[0], f[1], f[2], f[3]) for f in mission.record.flux],
+        )
+    return report, plot_data
+
+
+def finish(
+    mission: Mission,
+    out_dir: pathlib.Path,
+    *,
+    seed: int | None,
+    truth_path: pathlib.Path | None,
+    quiet: bool = False,
+) -> RunResult:
+    report, plot_data = build_report(mission, seed=seed, truth_path=truth_path)
+    write_outputs(out_dir, report, mission.site.home if mission.site else None, plot_data)
+    if not quiet:
+        print(table(report))
+        if mission.error:
+            print(f"mission: {mission.error}", file=sys.stderr)
+    ok = report.outcome in (Outcome.ALL_FOUND.value, Outcome.AREA_COVERED.value)
+    return RunResult(report, 0 if ok else 1)

@@ -1,0 +1,114 @@
+"""Telemetry logs (.tlog): record, read and replay.
+
+A tlog is the format MAVProxy, QGroundControl and pymavlink read: for every MAVLink message,
+an 8-byte big-endian timestamp in microseconds since the Unix epoch followed by the message's
+bytes. Our timestamps are the flight's clock — the run's start time plus the vehicle's time —
+so that a log of a run faster than real time replays at the pace the vehicle flew.
+"""
+
+import logging
+import os
+import pathlib
+import struct
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import BinaryIO
+
+from pymavlink import mavutil
+
+from companion.errors import CompanionError
+
+log = logging.getLogger(__name__)
+
+_STAMP = struct.Struct(">Q")
+
+
+class TlogError(CompanionError):
+    """A log file is missing, unreadable or not a tlog."""
+
+
+class TlogWriter:
+    """Appends messages to a tlog, flushing regularly so that a crash loses little."""
+
+    def __init__(self, path: pathlib.Path, start_unix_us: int) -> None:
+        self.path = path
+        self.start_unix_us = start_unix_us
+        self._file: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._pending = 0
+
+    def write(self, vehicle_time_us: int, raw: bytes) -> None:
+        self._file.write(_STAMP.pack(self.start_unix_us + vehicle_time_us) + raw)
+        self._pending += 1
+        if self._pending >= 500:
+            self._file.flush()
+            self._pending = 0
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+
+
+@dataclass(frozen=True)
+class LoggedMessage:
+    """One message of a tlog with its timestamp (Unix seconds)."""
+
+    timestamp_s: float
+    msg: object
+
+
+def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
+    """Every parseable message of a tlog, in order; corrupt records are skipped."""
+    if not path.is_file():
+        raise TlogError(f"{path}: no such file")
+    size = path.stat().st_size
+    if size == 0:
+        raise TlogError(f"{path}: empty file")
+    try:
+        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
+    except Exception as exc:
+        raise TlogError(f"{path}: cannot open: {exc}") from None
+    count = 0
+    try:
+        while True:
+            try:
+                m = conn.recv_msg()
+            except Exception as exc:
+                log.warning("%s: stopped at a corrupt record: %s", path, exc)
+                break
+            if m is None:
+                break
+            if m.get_type() == "BAD_DATA":
+                continue
+            count += 1
+            yield LoggedMessage(float(getattr(m, "_timestamp", 0.0)), m)
+    finally:
+        conn.close()
+    if count == 0:
+        raise TlogError(f"{path}: no MAVLink messages (is it a .tlog?)")
+
+
+def replay(
+    path: pathlib.Path,
+    send: Callable[[bytes], None],
+    speed: float = 1.0,
+    sleep: Callable[[float], None] = time.sleep,
+    clock: Callable[[], float] = time.monotonic,
+) -> int:
+    """Re-send a tlog's messages at ``speed`` × their recorded pace; returns how many."""
+    first_stamp: float | None = None
+    wall0 = clock()
+    sent = 0
+    for item in read_tlog(path):
+        if first_stamp is None:
+            first_stamp = item.timestamp_s
+        due = wall0 + (item.timestamp_s - first_stamp) / speed
+        delay = due - clock()
+        if delay > 0:
+            sleep(delay)
+        raw = item.msg.get_msgbuf()  # type: ignore[attr-defined]
+        send(bytes(raw))
+        sent += 1
+    return sent

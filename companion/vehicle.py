@@ -1,0 +1,481 @@
+"""The companion's MAVLink client: telemetry in, commands and setpoints out.
+
+It speaks only standard MAVLink (common + ardupilotmega dialect) through pymavlink, so the same
+code flies the bundled SITL or a real ArduCopter. Everything it learns is timed by the
+vehicle's clock (``time_boot_ms`` / ``time_usec`` of the messages), never by the wall clock:
+the mission runs at the vehicle's pace at any speed-up, and in lockstep it is deterministic.
+
+Every message in either direction is written to the flight's tlog.
+"""
+
+import logging
+import math
+import os
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from avalanche import Geodetic
+from companion.errors import CompanionError
+from companion.tlog import TlogWriter
+
+log = logging.getLogger(__name__)
+
+COMPANION_SYSID = 255
+"""ArduPilot's default SYSID_MYGCS: the vehicle's GCS failsafe watches our heartbeat."""
+COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+ARVA_COMPID = mavlink.MAV_COMP_ID_PERIPHERAL
+GUIDED = 4
+LAND = 9
+RTL = 6
+
+# pos + vel + acc + yaw (yaw rate ignored): the full state Ruckig produces.
+SETPOINT_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+COMMAND_RETRY_S = 1.0
+COMMAND_ATTEMPTS = 5
+HISTORY_S = 5.0
+READING_WAIT_S = 0.2
+DATAGRAM_BYTES = 1400
+"""How long a reading may wait for the attitude sample that brackets its time."""
+
+
+class LinkError(CompanionError):
+    """The connection could not be opened or was lost."""
+
+
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> Quat:
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def rotate(q: Quat, v: Vec3) -> Vec3:
+    """Rotate a body-frame (FRD) vector into NED with the body→NED quaternion ``q``."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    # t = 2 q_vec × v;  v' = v + w t + q_vec × t
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
+def _slerp(a: Quat, b: Quat, f: float) -> Quat:
+    dot = sum(p * q for p, q in zip(a, b, strict=True))
+    if dot < 0.0:
+        b = (-b[0], -b[1], -b[2], -b[3])
+        dot = -dot
+    if dot > 0.9995:
+        out = tuple(p + f * (q - p) for p, q in zip(a, b, strict=True))
+    else:
+        th = math.acos(dot)
+        s = math.sin(th)
+        ka, kb = math.sin((1 - f) * th) / s, math.sin(f * th) / s
+        out = tuple(ka * p + kb * q for p, q in zip(a, b, strict=True))
+    n = math.sqrt(sum(c * c for c in out))
+    return (out[0] / n, out[1] / n, out[2] / n, out[3] / n)
+
+
+@dataclass(frozen=True)
+class ArvaReading:
+    """One ARVA reading with the pose it was taken at (companion's estimate)."""
+
+    time_s: float
+    distance_m: float
+    """−1 when no transmitter is in range."""
+    flux_body: Vec3
+    flux_ned: Vec3
+    """The flux axis turned into NED with the attitude at ``time_s`` (sign still arbitrary)."""
+    n_in_range: int
+    channel: int
+    pos_ned_m: Vec3
+    """The receiver's position at ``time_s``."""
+    attitude: Quat
+
+    @property
+    def has_signal(self) -> bool:
+        return self.channel >= 0 and self.distance_m >= 0.0
+
+
+@dataclass
+class Telemetry:
+    """What the companion knows of the vehicle, from its messages."""
+
+    time_s: float = 0.0
+    """The vehicle's clock: latest time_boot_ms seen, seconds."""
+    heartbeat_seen: bool = False
+    custom_mode: int = -1
+    armed: bool = False
+    system_status: int = 0
+    landed_state: int = 0
+    gps_fix: int = 0
+    ekf_flags: int = 0
+    pos_ned_m: Vec3 | None = None
+    vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
+    attitude: Quat = (1.0, 0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    home: Geodetic | None = None
+    home_ned_m: Vec3 | None = None
+    battery_remaining_pct: int = -1
+    statustexts: list[tuple[float, int, str]] = field(default_factory=list)
+    params: dict[str, float] = field(default_factory=dict)
+    acks: dict[int, int] = field(default_factory=dict)
+    attitude_history: deque[tuple[float, Quat]] = field(default_factory=lambda: deque(maxlen=512))
+    position_history: deque[tuple[float, Vec3]] = field(default_factory=lambda: deque(maxlen=256))
+
+    @property
+    def position_ok(self) -> bool:
+        return self.gps_fix >= 3 and self.pos_ned_m is not None and self.home is not None
+
+    def attitude_at(self, t: float) -> Quat | None:
+        """The attitude at time ``t`` (slerp between samples); None if not bracketed yet."""
+        h = self.attitude_history
+        if not h or h[-1][0] < t:
+            return None
+        prev = h[0]
+        if t <= prev[0]:
+            return prev[1]
+        for sample in h:
+            if sample[0] >= t:
+                t0, q0 = prev
+                t1, q1 = sample
+                return q1 if t1 <= t0 else _slerp(q0, q1, (t - t0) / (t1 - t0))
+            prev = sample
+        return h[-1][1]
+
+    def position_at(self, t: float) -> Vec3 | None:
+        h = self.position_history
+        if not h:
+            return None
+        prev = h[0]
+        if t <= prev[0]:
+            return prev[1]
+        for sample in h:
+            if sample[0] >= t:
+                t0, p0 = prev
+                t1, p1 = sample
+                if t1 <= t0:
+                    return p1
+                f = (t - t0) / (t1 - t0)
+                return (
+                    p0[0] + f * (p1[0] - p0[0]),
+                    p0[1] + f * (p1[1] - p0[1]),
+                    p0[2] + f * (p1[2] - p0[2]),
+                )
+            prev = sample
+        # Slightly ahead of the last sample: extrapolate with the velocity.
+        t1, p1 = h[-1]
+        dt = min(t - t1, 0.2)
+        v = self.vel_ned_m_s
+        return (p1[0] + v[0] * dt, p1[1] + v[1] * dt, p1[2] + v[2] * dt)
+
+
+@dataclass
+class PendingCommand:
+    command: int
+    params: tuple[float, ...]
+    component: int
+    sent_s: float
+    attempts: int = 1
+    result: int | None = None
+
+
+class VehicleLink:
+    """A MAVLink connection to one vehicle, its telemetry, and the flight's tlog."""
+
+    def __init__(
+        self,
+        endpoint: str,
+        *,
+        tlog: TlogWriter | None = None,
+        sysid: int = COMPANION_SYSID,
+        compid: int = COMPANION_COMPID,
+        target_system: int = 1,
+    ) -> None:
+        os.environ["MAVLINK20"] = "1"
+        try:
+            self.conn = mavutil.mavlink_connection(
+                endpoint,
+                source_system=sysid,
+                source_component=compid,
+                dialect="ardupilotmega",
+                autoreconnect=True,
+            )
+        except Exception as exc:
+            raise LinkError(f"cannot open {endpoint}: {exc}") from None
+        self.conn.mav.robust_parsing = True
+        self.endpoint = endpoint
+        self.tlog = tlog
+        self.target_system = target_system
+        self.telemetry = Telemetry()
+        self.readings: deque[ArvaReading] = deque()
+        self._raw_readings: deque[tuple[float, mavlink.MAVLink_message]] = deque()
+        self.pending: dict[int, PendingCommand] = {}
+        self.on_timesync: Callable[[int], None] | None = None
+        self.received = 0
+        self.bad = 0
+        self._out: list[bytes] = []
+        self._out_len = 0
+
+    # --- io ------------------------------------------------------------------------------------
+
+    def fileno(self) -> int:
+        return int(self.conn.fd) if getattr(self.conn, "fd", None) is not None else -1
+
+    def _log(self, raw: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(int(self.telemetry.time_s * 1e6), raw)
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Queue a message for ``flush`` (one datagram per tick, not one per message)."""
+        mav = self.conn.mav
+        raw = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        self._log(bytes(raw))
+        if self._out_len + len(raw) > DATAGRAM_BYTES:
+            self.flush()
+        self._out.append(raw)
+        self._out_len += len(raw)
+
+    def flush(self) -> None:
+        if self._out:
+            self.conn.write(b"".join(self._out))
+            self._out.clear()
+            self._out_len = 0
+
+    def poll(self, timeout_s: float) -> int:
+        """Send what is queued, wait up to ``timeout_s`` (wall) for traffic, handle it all."""
+        self.flush()
+        n = 0
+        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
+        while msg is not None:
+            self._handle(msg)
+            n += 1
+            msg = self.conn.recv_match(blocking=False)
+        return n
+
+    def close(self) -> None:
+        self.flush()
+        self.conn.close()
+
+    # --- incoming ------------------------------------------------------------------------------
+
+    def _handle(self, msg: mavlink.MAVLink_message) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.bad += 1
+            return
+        if msg.get_srcSystem() != self.target_system:
+            return
+        self.received += 1
+        tm = self.telemetry
+        tb = getattr(msg, "time_boot_ms", None)
+        if tb is not None:
+            tm.time_s = max(tm.time_s, tb / 1000.0)
+        self._log(bytes(msg.get_msgbuf()))
+        comp = msg.get_srcComponent()
+        if mtype == "HEARTBEAT":
+            if comp == AUTOPILOT_COMPID:
+                tm.heartbeat_seen = True
+                tm.custom_mode = msg.custom_mode
+                tm.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                tm.system_status = msg.system_status
+        elif mtype == "ATTITUDE":
+            q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
+            tm.attitude = q
+            tm.yaw_rad = msg.yaw
+            tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
+            self._resolve_readings()
+        elif mtype == "LOCAL_POSITION_NED":
+            tm.pos_ned_m = (msg.x, msg.y, msg.z)
+            tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
+            tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
+        elif mtype == "GPS_RAW_INT":
+            tm.gps_fix = msg.fix_type
+        elif mtype == "EKF_STATUS_REPORT":
+            tm.ekf_flags = msg.flags
+        elif mtype == "EXTENDED_SYS_STATE":
+            tm.landed_state = msg.landed_state
+        elif mtype == "HOME_POSITION":
+            tm.home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+            tm.home_ned_m = (msg.x, msg.y, msg.z)
+        elif mtype == "SYS_STATUS":
+            tm.battery_remaining_pct = msg.battery_remaining
+        elif mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            tm.statustexts.append((tm.time_s, msg.severity, text.rstrip("\x00")))
+            log.info("vehicle: %s", text)
+        elif mtype == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            tm.params[name.rstrip("\x00")] = msg.param_value
+        elif mtype == "COMMAND_ACK":
+            pending = self.pending.get(msg.command)
+            if pending is not None and pending.component == comp:
+                pending.result = msg.result
+            tm.acks[msg.command] = msg.result
+        elif mtype == "DEBUG_FLOAT_ARRAY" and comp == ARVA_COMPID:
+            name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
+            if name.rstrip("\x00") == "ARVA":
+                self._raw_readings.append((msg.time_usec / 1e6, msg))
+                self._resolve_readings()
+        elif mtype == "TIMESYNC" and msg.tc1 == 0 and self.on_timesync is not None:
+            self.on_timesync(msg.ts1)
+
+    def _resolve_readings(self) -> None:
+        """Turn queued readings into NED once the attitude at their time is known."""
+        tm = self.telemetry
+        while self._raw_readings:
+            t, msg = self._raw_readings[0]
+            q = tm.attitude_at(t)
+            if q is None and tm.time_s - t < READING_WAIT_S:
+                return
+            self._raw_readings.popleft()
+            q = q or tm.attitude
+            pos = tm.position_at(t) or tm.pos_ned_m or (0.0, 0.0, 0.0)
+            d = msg.data
+            flux_body = (float(d[1]), float(d[2]), float(d[3]))
+            self.readings.append(
+                ArvaReading(
+                    time_s=t,
+                    distance_m=float(d[0]),
+                    flux_body=flux_body,
+                    flux_ned=rotate(q, flux_body),
+                    n_in_range=int(d[4]),
+                    channel=int(d[5]),
+                    pos_ned_m=pos,
+                    attitude=q,
+                )
+            )
+
+    # --- outgoing ------------------------------------------------------------------------------
+
+    def heartbeat(self) -> None:
+        self.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
+
+    def timesync_reply(self, ts1: int) -> None:
+        # tc1 = 0 would make the answer a request: our clock starts at 0, so never send 0.
+        self.send(mavlink.MAVLink_timesync_message(max(1, int(self.telemetry.time_s * 1e9)), ts1))
+
+    def command(self, command: int, *params: float, component: int = AUTOPILOT_COMPID) -> None:
+        """Send a COMMAND_LONG; ``command_result`` tells its fate, ``retry_commands`` re-sends."""
+        p = tuple(params) + (0.0,) * (7 - len(params))
+        self.pending[command] = PendingCommand(command, p, component, self.telemetry.time_s)
+        self.telemetry.acks.pop(command, None)
+        self._send_command(self.pending[command], 0)
+
+    def _send_command(self, pc: PendingCommand, confirmation: int) -> None:
+        self.send(
+            mavlink.MAVLink_command_long_message(
+                self.target_system, pc.component, pc.command, confirmation, *pc.params
+            )
+        )
+
+    def command_result(self, command: int) -> int | None:
+        """MAV_RESULT of the latest such command; None while unanswered; −1 if never answered."""
+        pc = self.pending.get(command)
+        if pc is None:
+            return None
+        if pc.result is not None:
+            return pc.result
+        if pc.attempts >= COMMAND_ATTEMPTS and self.telemetry.time_s - pc.sent_s > COMMAND_RETRY_S:
+            return -1
+        return None
+
+    def retry_commands(self) -> None:
+        now = self.telemetry.time_s
+        for pc in self.pending.values():
+            if (
+                pc.result is None
+                and pc.attempts < COMMAND_ATTEMPTS
+                and now - pc.sent_s > COMMAND_RETRY_S
+            ):
+                pc.attempts += 1
+                pc.sent_s = now
+                self._send_command(pc, pc.attempts - 1)
+
+    def set_mode(self, mode: int) -> None:
+        self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+    def request_interval(self, msg_id: int, hz: float) -> None:
+        self.send(
+            mavlink.MAVLink_command_long_message(
+                self.target_system,
+                AUTOPILOT_COMPID,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                msg_id,
+                1e6 / hz,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
+    def request_message(self, msg_id: int) -> None:
+        self.send(
+            mavlink.MAVLink_command_long_message(
+                self.target_system,
+                AUTOPILOT_COMPID,
+                mavlink.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                msg_id,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
+    def request_parameters(self) -> None:
+        self.send(mavlink.MAVLink_param_request_list_message(self.target_system, AUTOPILOT_COMPID))
+
+    def setpoint(self, pos: Vec3, vel: Vec3, acc: Vec3, yaw_rad: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration and yaw."""
+        self.send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                int(self.telemetry.time_s * 1000),
+                self.target_system,
+                AUTOPILOT_COMPID,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                SETPOINT_MASK,
+                *pos,
+                *vel,
+                *acc,
+                yaw_rad,
+                0.0,
+            )
+        )
+
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        self.send(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))

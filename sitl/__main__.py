@@ -54,6 +54,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="advance only as a companion answers each frame's TIMESYNC (deterministic runs)",
     )
     p.add_argument(
+        "--lockstep-rate",
+        type=float,
+        default=50.0,
+        metavar="HZ",
+        help="with --lockstep: wait for the companion this often (its control rate; divides 50)",
+    )
+    p.add_argument(
         "--duration", type=float, default=math.inf, help="stop after this much sim time, s"
     )
     p.add_argument(
@@ -95,6 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 seed=args.seed,
                 speedup=args.speedup,
                 lockstep=args.lockstep,
+                lockstep_hz=args.lockstep_rate,
                 sysid=args.sysid,
             ),
         )

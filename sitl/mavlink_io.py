@@ -24,6 +24,8 @@ log = logging.getLogger(__name__)
 
 KINDS = {"udpout", "udpin", "udp", "tcpin", "tcp"}
 MAX_UDP_PEERS = 8
+DATAGRAM_BYTES = 1400
+"""Messages of one frame share datagrams up to this size (fits any Ethernet path MTU)."""
 
 
 @dataclass(frozen=True)
@@ -267,6 +269,8 @@ class Link:
     """Message id → interval in ticks (0: off)."""
     next_due: dict[int, int] = field(default_factory=dict)
     stats: LinkStats = field(default_factory=LinkStats)
+    _out: list[bytes] = field(default_factory=list)
+    _out_len: int = 0
 
     def encoder(self, component: int) -> mavlink.MAVLink:
         enc = self.encoders.get(component)
@@ -276,10 +280,25 @@ class Link:
         return enc
 
     def send(self, msg: mavlink.MAVLink_message, component: int = 1) -> None:
+        """Queue a message; ``flush`` sends the queue, several messages per datagram.
+
+        Batching a frame's messages saves a system call and a wake-up of the receiver per
+        message; MAVLink parsers take any number of whole messages from one datagram.
+        """
         enc = self.encoder(component)
-        self.endpoint.send(msg.pack(enc))
+        raw = msg.pack(enc)
         enc.seq = (enc.seq + 1) % 256
         self.stats.sent += 1
+        if self._out_len + len(raw) > DATAGRAM_BYTES:
+            self.flush()
+        self._out.append(raw)
+        self._out_len += len(raw)
+
+    def flush(self) -> None:
+        if self._out:
+            self.endpoint.send(b"".join(self._out))
+            self._out.clear()
+            self._out_len = 0
 
     def receive(self) -> Iterable[mavlink.MAVLink_message]:
         """Every message that arrived since the last call, in arrival order."""
@@ -305,4 +324,5 @@ class Link:
                 yield m
 
     def close(self) -> None:
+        self.flush()
         self.endpoint.close()

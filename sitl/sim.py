@@ -89,6 +89,8 @@ class SimOptions:
     speedup: float = 1.0
     """Simulation seconds per wall second; ``math.inf`` runs as fast as the CPU allows."""
     lockstep: bool = False
+    lockstep_hz: float = FRAME_RATE_HZ
+    """How often the lockstep peer is waited for (the companion's control rate)."""
     sysid: int = 1
 
 
@@ -131,7 +133,14 @@ class Simulation:
         self.arva = ArvaPeripheral(ArvaReceiver(world.transmitters, world.arva, arva_rng))
         self.telemetry = Telemetry(self.vehicle, world.home, boot_unix_us=int(time.time() * 1e6))
         self.frame_ticks = self.vehicle.clock.divisor(FRAME_RATE_HZ, "I/O frame rate")
+        self.lockstep_ticks = self.vehicle.clock.divisor(options.lockstep_hz, "--lockstep-rate")
+        if self.lockstep_ticks % self.frame_ticks:
+            raise SitlError(
+                f"--lockstep-rate: {options.lockstep_hz:g} Hz does not divide "
+                f"the {FRAME_RATE_HZ} Hz frame rate"
+            )
         self.links: list[Link] = []
+        self._bad_on_closed_links = 0
         try:
             for spec in options.outs:
                 self.links.append(Link(open_endpoint(spec), options.sysid))
@@ -187,19 +196,22 @@ class Simulation:
         self.upload: MissionUpload | None = None
         self.lockstep_reply_ns: int | None = None
         self.unhandled = 0
+        self._should_stop: Callable[[], bool] = lambda: False
         self._rejected_at: dict[str, float] = {}
         self._last_home_sent: tuple[float, float, float] | None = None
 
     # --- lifecycle -------------------------------------------------------------------------
 
     def close(self) -> None:
+        # Keep the count: the CLI reports it after closing.
+        self._bad_on_closed_links += sum(link.stats.bad for link in self.links)
         for link in self.links:
             link.close()
         self.links = []
 
     @property
     def bad_datagrams(self) -> int:
-        return sum(link.stats.bad for link in self.links)
+        return self._bad_on_closed_links + sum(link.stats.bad for link in self.links)
 
     def run(
         self, duration_s: float = math.inf, should_stop: Callable[[], bool] = lambda: False
@@ -219,6 +231,7 @@ class Simulation:
         speedup = self.options.speedup
         wall0 = time.monotonic()
         sim0 = clock.time_s
+        self._should_stop = should_stop
         if self.options.lockstep:
             self._lockstep_handshake()
         while clock.tick < end_tick and not should_stop():
@@ -227,8 +240,10 @@ class Simulation:
                 self.vehicle.tick()
             self._sense()
             self._send_due()
+            self._flush()
             if self.options.lockstep:
-                self._lockstep_wait()
+                if clock.tick % self.lockstep_ticks == 0:
+                    self._lockstep_wait()
             elif math.isfinite(speedup):
                 wall_due = wall0 + (clock.time_s - sim0) / speedup
                 delay = wall_due - time.monotonic()
@@ -243,10 +258,15 @@ class Simulation:
 
     # --- lockstep --------------------------------------------------------------------------
 
+    def _flush(self) -> None:
+        for link in self.links:
+            link.flush()
+
     def _timesync_request(self, ts_ns: int) -> None:
         msg = mavlink.MAVLink_timesync_message(0, ts_ns)
         for link in self.links:
             link.send(msg)
+        self._flush()
 
     def _lockstep_handshake(self) -> None:
         """Announce frame 0 until the companion answers; nothing else is sent before that."""
@@ -259,9 +279,9 @@ class Simulation:
         self.lockstep_reply_ns = None
         self._timesync_request(ts_ns)
         started = last_sent = time.monotonic()
-        while self.lockstep_reply_ns != ts_ns:
+        while self.lockstep_reply_ns != ts_ns and not self._should_stop():
             self.selector.select(LOCKSTEP_RESEND_S)
-            self._poll(lockstep_ts_ns=ts_ns)
+            self._poll()
             if self.lockstep_reply_ns == ts_ns:
                 return
             now = time.monotonic()
@@ -273,7 +293,7 @@ class Simulation:
 
     # --- per frame ---------------------------------------------------------------------------
 
-    def _poll(self, lockstep_ts_ns: int | None = None) -> None:
+    def _poll(self) -> None:
         for link in self.links:
             for msg in link.receive():
                 handler = self.handlers.get(msg.get_type())
@@ -306,9 +326,13 @@ class Simulation:
         built: dict[int, mavlink.MAVLink_message] = {}
         for link in self.links:
             for msg_id, interval in link.intervals.items():
-                if interval <= 0 or tick < link.next_due.get(msg_id, 0):
+                due = link.next_due.get(msg_id, 0)
+                if interval <= 0 or tick < due:
                     continue
-                link.next_due[msg_id] = tick + interval
+                # Keep the phase: the mean rate is the one asked for even when it is not a
+                # divisor of the frame rate (20 Hz: 60 and 40 ms apart), at most one a frame.
+                due += interval
+                link.next_due[msg_id] = due if due > tick else tick + interval
                 msg = built.get(msg_id)
                 if msg is None:
                     msg = built[msg_id] = self.builders[msg_id]()
@@ -337,11 +361,10 @@ class Simulation:
         link.next_due = {msg_id: 0 for msg_id in link.intervals}
 
     def _interval_ticks(self, hz: float) -> int:
-        """Ticks between sends, a whole number of I/O frames (at most one per frame)."""
+        """Mean ticks between sends (messages go out at I/O frames, at most one per frame)."""
         if hz <= 0:
             return 0
-        frames = max(1, round(FRAME_RATE_HZ / hz))
-        return frames * self.frame_ticks
+        return max(1, round(self.vehicle.clock.rate_hz / hz))
 
     def _set_interval(self, link: Link, msg_id: int, interval_us: float) -> Outcome:
         if msg_id not in self.builders or msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -755,9 +778,22 @@ class Simulation:
         else:
             x, y = msg.x, msg.y
         item = mavlink.MAVLink_mission_item_int_message(
-            0, 0, msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
-            msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, up.mission_type,
-        )  # fmt: skip
+            0,
+            0,
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            x,
+            y,
+            msg.z,
+            up.mission_type,
+        )
         up.items.append(item)
         if len(up.items) < up.count:
             self._request_next_item()

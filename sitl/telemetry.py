@@ -86,7 +86,9 @@ class Telemetry:
         if not v.estimate.position_ok:
             health &= ~(GPS_SENSOR | AHRS_SENSOR)
         present = SENSORS | (GEOFENCE_SENSOR if v.params["FENCE_ENABLE"] else 0)
-        if v.params["FENCE_ENABLE"] and not v.autopilot.fence_breached:
+        # As ArduPilot: the fence bit is healthy unless breached, present or not (a clear
+        # bit without a fence makes MAVProxy announce "fence breach" on connecting).
+        if not v.autopilot.fence_breached:
             health |= GEOFENCE_SENSOR
         return mavlink.MAVLink_sys_status_message(
             present,
@@ -211,9 +213,14 @@ class Telemetry:
         )
 
     def position_target_local_ned(self) -> mavlink.MAVLink_message:
-        """The target GUIDED is flying to, with the mask and frame actually in use."""
+        """The target GUIDED is flying to, with the type_mask and yaw actually in use.
+
+        Offset and body-frame targets are converted to local NED when they arrive, so the
+        coordinates are local NED and so is the frame reported (as ArduCopter's): echoing
+        BODY_OFFSET_NED with absolute coordinates would misplace the target.
+        """
         ap = self.vehicle.autopilot
-        ref, mask, frame = ap.target_in_use
+        ref, mask, _ = ap.target_in_use
         yaw = ap.yaw_target_rad
         if ap.yaw_rate_target_rad_s:
             mask |= 0x400
@@ -221,7 +228,7 @@ class Telemetry:
             mask |= 0x800
         return mavlink.MAVLink_position_target_local_ned_message(
             self.time_boot_ms,
-            frame if frame in (1, 7, 8, 9) else 1,
+            mavlink.MAV_FRAME_LOCAL_NED,
             mask,
             *ref.pos_ned_m,
             *ref.vel_ned_m_s,

@@ -74,6 +74,20 @@ def baseline_estimate(readings: Sequence[ArvaReading]) -> VictimEstimate:
     return VictimEstimate(tuple(float(v) for v in p), best.distance_m, None, "eq11", 1)  # type: ignore[arg-type]
 
 
+def full_field_distance(r: ArvaReading, fine_range_m: float = FINE_RANGE_M) -> float:
+    """The reading's distance as the full field would give it (eq. 7 rather than eq. 6).
+
+    In the coarse phase the receiver estimates the distance from its two horizontal antennas
+    only, which overstates it when the field is steep (above an upright transmitter, up to
+    "no signal" at 30 m). The flux axis in body axes says how steep: |H_xy| = |H|·√(fx²+fy²),
+    so the full-field distance is d·(fx²+fy²)^(1/6).
+    """
+    if r.distance_m < fine_range_m:
+        return r.distance_m
+    fx, fy, _ = r.flux_body
+    return r.distance_m * max(fx * fx + fy * fy, 1e-9) ** (1.0 / 6.0)
+
+
 def _moment(theta: float, phi: float) -> np.ndarray:
     st = math.sin(theta)
     return np.array([st * math.cos(phi), st * math.sin(phi), math.cos(theta)])
@@ -121,6 +135,7 @@ def fit_dipole(
     fine_range_m: float = FINE_RANGE_M,
     max_distance_m: float = FIT_MAX_DISTANCE_M,
     min_readings: int = 6,
+    warm_start: VictimEstimate | None = None,
 ) -> VictimEstimate:
     """Least-squares dipole position and moment from one transmitter's readings.
 
@@ -135,12 +150,16 @@ def fit_dipole(
     closest = min(near, key=lambda r: r.distance_m)
     below = np.array(closest.pos_ned_m) + np.array([0.0, 0.0, closest.distance_m])
     # Several starts (eq. 11's point, the point below the closest reading; three moment axes):
-    # the sign-free direction residual has local minima.
+    # the sign-free direction residual has local minima. A previous solution seeds one more.
     starts = [
         np.array([*p0, theta + 0.1, phi + 0.1])
         for p0 in (base, below)
         for theta, phi in ((0.0, 0.0), (math.pi / 2, 0.0), (math.pi / 2, math.pi / 2))
     ]
+    if warm_start is not None and warm_start.moment_ned is not None:
+        mx, my, mz = warm_start.moment_ned
+        theta, phi = math.acos(max(-1.0, min(1.0, mz))), math.atan2(my, mx)
+        starts = [np.array([*warm_start.pos_ned_m, theta, phi]), starts[0], starts[3]]
     solutions = [
         least_squares(problem.residuals, x0, method="lm", x_scale=[1, 1, 1, 0.5, 0.5])
         for x0 in starts

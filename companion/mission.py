@@ -14,7 +14,7 @@ MAVLink; it reads no ground truth and imports nothing of the simulator. Time is 
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -23,7 +23,7 @@ from avalanche import Geodetic, Parallelogram, TerrainPlane, geodetic_from_ned
 from companion.config import SearchConfig
 from companion.coverage import Pattern, plan_pattern
 from companion.errors import CompanionError
-from companion.localise import VictimEstimate, baseline_estimate, fit_dipole
+from companion.localise import VictimEstimate, baseline_estimate, fit_dipole, full_field_distance
 from companion.trajectory import PathTrajectory, SetpointGenerator, State, plan_trajectory
 from companion.vehicle import GUIDED, LAND, ArvaReading, VehicleLink
 
@@ -38,16 +38,18 @@ TAKEOFF_TIMEOUT_S = 60.0
 STALL_READINGS = 4
 """At the terrain offset, this many readings without getting closer end the approach."""
 STALL_PROGRESS_M = 0.15
+STALL_MAX_DISTANCE_M = 8.0
 MAX_APPROACH_S = 180.0
 MAX_FINE_SEARCH_S = 90.0
 WAYPOINT_REACHED_M = 0.25
 FLOOR_GAIN_PER_S = 1.0
-FLIP_MARGIN_M = 1.0
 MARK_TIMEOUT_S = 5.0
 PASSING_MARGIN_M = 2.0
 PASSING_SHARE = 0.05
 """A tracked signal farther than its closest reading by this (and the margin): passing by."""
 COARSE_FIT_READINGS = 4
+COARSE_FIT_WINDOW = 30
+"""The most recent readings a fit during the approach uses (the nearest, and bounded cost)."""
 MAX_APPROACHES = 3
 
 
@@ -98,6 +100,8 @@ class Contact:
 
     channel: int
     last: ArvaReading
+    last_m: float
+    """Full-field distance of the latest reading."""
     closest_m: float
     approaches: int = 0
 
@@ -112,8 +116,10 @@ class Approach:
     """The flux axis with its chosen sign (NED, unit) at the latest reading."""
     last_reading_s: float = 0.0
     last_distance_m: float = math.inf
-    best_since_flip_m: float = math.inf
+    """Full-field distance of the latest reading."""
     best_m: float = math.inf
+    guess: VictimEstimate | None = None
+    """Where the readings so far put the transmitter (a dipole fit)."""
     readings_without_progress: int = 0
     fine_points: list[tuple[float, float]] = field(default_factory=list)
     fine_height_d: float = 0.0
@@ -252,12 +258,14 @@ class Mission:
             )
         if r.channel in self.found_channels:
             return
+        d = full_field_distance(r)
         c = self.contacts.get(r.channel)
         if c is None:
-            self.contacts[r.channel] = Contact(r.channel, r, r.distance_m)
+            self.contacts[r.channel] = Contact(r.channel, r, d, d)
         else:
             c.last = r
-            c.closest_m = min(c.closest_m, r.distance_m)
+            c.last_m = d
+            c.closest_m = min(c.closest_m, d)
 
     def _send(self, s: State) -> None:
         self.link.setpoint(s.pos_ned_m, s.vel_ned_m_s, s.acc_ned_m_s2, self.yaw_rad)
@@ -453,7 +461,7 @@ class Mission:
             for c in self.contacts.values()
             if now_s - c.last.time_s <= hold and c.approaches < MAX_APPROACHES
         ]
-        return min(live, key=lambda c: c.last.distance_m) if live else None
+        return min(live, key=lambda c: c.last_m) if live else None
 
     def _watch_for_signal(self, now_s: float) -> bool:
         """Start an approach to a transmitter within approach range, or one being passed by.
@@ -466,7 +474,7 @@ class Mission:
         if c is None:
             return False
         sensor = self.config.sensor
-        d = c.last.distance_m
+        d = c.last_m
         passing = (
             self.phase is Phase.SEARCH
             and c.closest_m <= sensor.track_range_m
@@ -498,49 +506,38 @@ class Mission:
     # --- approach: flux following (eq. 8–10) ----------------------------------------------------
 
     def _approach_reading(self, r: ArvaReading) -> None:
-        """Resolve the flux axis's sign for one reading of the locked channel."""
+        """Take one reading of the locked channel: its distance and the flux axis's sign.
+
+        The sign points toward where a dipole fit of the readings so far puts the transmitter
+        (from a handful of readings it is within a few metres even at 40 m); before there are
+        enough, it keeps the previous direction, or the vehicle's motion at first (the distance
+        has been falling along it). Distances are full-field equivalents (eq. 7 from eq. 6).
+        """
         a = self._need_approach()
         u = r.flux_ned
-        if a.direction is None:
-            sign = self._initial_sign(r)
+        d = full_field_distance(r)
+        heard = self.record.readings.get(r.channel, [])
+        if len(heard) >= COARSE_FIT_READINGS and d > self.config.sensor.found_range_m:
+            a.guess = fit_dipole(
+                heard[-COARSE_FIT_WINDOW:],
+                max_distance_m=self.config.sensor.range_m,
+                min_readings=COARSE_FIT_READINGS,
+                warm_start=a.guess,
+            )
+            to = [g - p for g, p in zip(a.guess.pos_ned_m, r.pos_ned_m, strict=True)]
+        elif a.direction is not None:
+            to = list(a.direction)
         else:
-            p = a.direction
-            sign = 1.0 if u[0] * p[0] + u[1] * p[1] + u[2] * p[2] >= 0 else -1.0
-        # Trend: getting farther than the best since the last flip (by more than the reading
-        # noise, ~2 % of the distance) means the wrong way.
-        if r.distance_m > a.best_since_flip_m + max(FLIP_MARGIN_M, 0.06 * a.best_since_flip_m):
-            sign = -sign
-            a.best_since_flip_m = r.distance_m
+            to = list(self.link.telemetry.vel_ned_m_s)
+        sign = 1.0 if u[0] * to[0] + u[1] * to[1] + u[2] * to[2] >= 0 else -1.0
         a.direction = (u[0] * sign, u[1] * sign, u[2] * sign)
-        a.best_since_flip_m = min(a.best_since_flip_m, r.distance_m)
-        if r.distance_m < a.best_m - STALL_PROGRESS_M:
-            a.best_m = r.distance_m
+        if d < a.best_m - STALL_PROGRESS_M:
+            a.best_m = d
             a.readings_without_progress = 0
         else:
             a.readings_without_progress += 1
-        a.last_distance_m = r.distance_m
+        a.last_distance_m = d
         a.last_reading_s = r.time_s
-
-    def _initial_sign(self, r: ArvaReading) -> float:
-        """The flux axis's sign at the start of an approach.
-
-        A coarse dipole fit of the readings tracked so far says roughly where the transmitter
-        is: take the sign pointing toward it. With too few readings, the sign that keeps the
-        vehicle going forward (the distance has been falling along its motion). The distance
-        trend corrects a wrong choice later.
-        """
-        u = r.flux_ned
-        heard = self.record.readings.get(r.channel, [])
-        if len(heard) >= COARSE_FIT_READINGS:
-            guess = fit_dipole(
-                heard,
-                max_distance_m=self.config.sensor.track_range_m,
-                min_readings=COARSE_FIT_READINGS,
-            )
-            to = [g - p for g, p in zip(guess.pos_ned_m, r.pos_ned_m, strict=True)]
-        else:
-            to = list(self.link.telemetry.vel_ned_m_s)
-        return 1.0 if u[0] * to[0] + u[1] * to[1] + u[2] * to[2] >= 0 else -1.0
 
     def _tick_approach(self, now_s: float, readings: list[ArvaReading]) -> None:
         a = self._need_approach()
@@ -562,10 +559,14 @@ class Mission:
                 a = self.approach
         n, e, d = self._position()
         floor = self._floor_down(n, e)
-        at_floor = d >= floor - 0.3
-        if a.last_distance_m <= self.config.sensor.found_range_m or (
-            at_floor and a.readings_without_progress >= STALL_READINGS
-        ):
+        # Stalled: down at the terrain offset, close, and no longer getting closer (a deep
+        # burial). Far away, low altitude is only where the last fine search ended.
+        stalled = (
+            d >= floor - 0.3
+            and a.best_m <= STALL_MAX_DISTANCE_M
+            and a.readings_without_progress >= STALL_READINGS
+        )
+        if a.last_distance_m <= self.config.sensor.found_range_m or stalled:
             why = (
                 "found range"
                 if a.last_distance_m <= self.config.sensor.found_range_m
@@ -634,7 +635,11 @@ class Mission:
     def _locate(self, now_s: float) -> None:
         a = self._need_approach()
         readings = self.record.readings.get(a.channel, [])
-        estimate = fit_dipole(readings)
+        fit = fit_dipole(readings)
+        # The fit is relative to the vehicle's own position estimate: add the GNSS's error.
+        tm = self.link.telemetry
+        gnss = 2.0 * tm.gps_h_acc_m**2 + tm.gps_v_acc_m**2
+        estimate = replace(fit, uncertainty_m=math.sqrt(fit.uncertainty_m**2 + gnss))
         baseline = baseline_estimate([r for r in readings if r.has_signal])
         g = geodetic_from_ned(self._need_site().home, *estimate.pos_ned_m)
         victim = FoundVictim(len(self.victims) + 1, a.channel, estimate, baseline, now_s, g)

@@ -127,6 +127,9 @@ class Telemetry:
     system_status: int = 0
     landed_state: int = 0
     gps_fix: int = 0
+    gps_h_acc_m: float = 0.5
+    """The GNSS's own 1-σ accuracy (GPS_RAW_INT h_acc), or a typical value until reported."""
+    gps_v_acc_m: float = 0.8
     ekf_flags: int = 0
     pos_ned_m: Vec3 | None = None
     vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
@@ -310,6 +313,11 @@ class VehicleLink:
             tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
         elif mtype == "GPS_RAW_INT":
             tm.gps_fix = msg.fix_type
+            # h_acc/v_acc (mm) are MAVLink 2 extensions: 0 when the autopilot leaves them out.
+            if getattr(msg, "h_acc", 0):
+                tm.gps_h_acc_m = msg.h_acc / 1000.0
+            if getattr(msg, "v_acc", 0):
+                tm.gps_v_acc_m = msg.v_acc / 1000.0
         elif mtype == "EKF_STATUS_REPORT":
             tm.ekf_flags = msg.flags
         elif mtype == "EXTENDED_SYS_STATE":

@@ -45,6 +45,9 @@ class Telemetry:
         self.vehicle = vehicle
         self.home = home
         self.boot_unix_us = boot_unix_us
+        # The receiver's accuracy estimate (1-σ), as a GNSS module reports it.
+        self.h_acc_m = max(vehicle.noise.gps_horizontal_m, 0.01)
+        self.v_acc_m = max(vehicle.noise.gps_vertical_m, 0.01)
 
     @property
     def time_boot_ms(self) -> int:
@@ -144,6 +147,12 @@ class Telemetry:
             int(math.hypot(vn, ve) * 100),
             int(cog * 100),
             SATELLITES if ok else 0,
+            int(round(g.alt_m * 1000)) if ok else 0,
+            int(self.h_acc_m * 1000) if ok else 0,
+            int(self.v_acc_m * 1000) if ok else 0,
+            30 if ok else 0,
+            0,
+            0,
         )
 
     def global_position_int(self) -> mavlink.MAVLink_message:

@@ -62,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument(
         "--truth", type=pathlib.Path, help="ground truth to evaluate against (simulations)"
     )
+    fly.add_argument(
+        "--wait",
+        type=_positive,
+        default=60.0,
+        metavar="S",
+        help="seconds to wait for the vehicle's first heartbeat (default 60)",
+    )
 
     sim = sub.add_parser("sim", help="fly the search against the bundled SITL, started here")
     sim.add_argument(
@@ -106,6 +113,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("companion: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if args.verbose:
+            raise
+        print(
+            f"companion: internal error: {exc!r} (run with -v for the traceback)", file=sys.stderr
+        )
+        return 1
     return EXIT_USAGE
 
 
@@ -148,7 +162,7 @@ def _fly(args: argparse.Namespace) -> int:
         tlog.close()
         raise
     try:
-        mission = run_mission(config, link, progress=Progress())
+        mission = run_mission(config, link, progress=Progress(), connect_timeout_s=args.wait)
     finally:
         link.close()
         tlog.close()

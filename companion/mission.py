@@ -675,7 +675,8 @@ class Mission:
                 "marking channel %d on the receiver failed (%s)", self.victims[-1].channel, result
             )
         self.approach = None
-        if len(self.victims) >= self.config.expected_victims:
+        expected = self.config.expected_victims
+        if expected and len(self.victims) >= expected:
             self.outcome = Outcome.ALL_FOUND
             self._goto(Phase.RETURN, now_s, f"all {len(self.victims)} expected victims found")
             return

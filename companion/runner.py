@@ -91,6 +91,7 @@ def run_mission(
     progress: Progress | None = None,
     abort_check: Callable[[], str | None] = lambda: None,
     link_timeout_s: float = LINK_TIMEOUT_S,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> Mission:
     """Fly the mission to its end (landed, aborted or link lost); returns the mission."""
     mission = Mission(config, link)
@@ -142,7 +143,7 @@ def run_mission(
                 mission.fail(Outcome.ERROR, link.telemetry.time_s, reason)
                 break
             silent = now - last_rx
-            if not link.telemetry.heartbeat_seen and now - started > CONNECT_TIMEOUT_S:
+            if not link.telemetry.heartbeat_seen and now - started > connect_timeout_s:
                 mission.fail(
                     Outcome.ERROR, 0.0, f"no heartbeat from the vehicle on {link.endpoint}"
                 )

@@ -34,8 +34,13 @@ gps: {horizontal_m: 0.05, vertical_m: 0.05, tau_s: 60}
 def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body (FRD) → NED for ZYX Euler angles, written out independently of the product."""
     cr, sr, cp, sp, cy, sy = (
-        math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
-    )  # fmt: skip
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
     return np.array(
         [
             [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
@@ -87,9 +92,11 @@ def _fly_to(gs: GroundStation, ned: tuple[float, float, float], yaw: float) -> N
 
     gs.position_target(POS_YAW, pos=ned, yaw=yaw)
     gs.until(
-        lambda g: math.dist(g.local_ned(), ned) < 0.3
-        and g.speed() < 0.1
-        and abs(math.remainder(g.latest["ATTITUDE"].yaw - yaw, 2 * math.pi)) < 0.03,
+        lambda g: (
+            math.dist(g.local_ned(), ned) < 0.3
+            and g.speed() < 0.1
+            and abs(math.remainder(g.latest["ATTITUDE"].yaw - yaw, 2 * math.pi)) < 0.03
+        ),
         60.0,
         send,
     )
@@ -115,7 +122,9 @@ def world(tmp_path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def test_arva_readings_follow_the_dipole_and_marking_silences_it(launch: Launch, world: pathlib.Path) -> None:
+def test_arva_readings_follow_the_dipole_and_marking_silences_it(
+    launch: Launch, world: pathlib.Path
+) -> None:
     gs = launch(speedup=10.0, world=world).gs
     gs.set_interval(mavlink.MAVLINK_MSG_ID_ATTITUDE, 50)
     gs.set_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10)
@@ -142,7 +151,9 @@ def test_arva_readings_follow_the_dipole_and_marking_silences_it(launch: Launch,
     assert after and all(d[0] == -1 and d[5] == -1 for _, d in after)
 
 
-def test_marking_an_unknown_channel_is_refused_with_a_reason(launch: Launch, world: pathlib.Path) -> None:
+def test_marking_an_unknown_channel_is_refused_with_a_reason(
+    launch: Launch, world: pathlib.Path
+) -> None:
     gs = launch(speedup=10.0, world=world).gs
     before = len(gs.statustexts)
     assert gs.command(mavlink.MAV_CMD_USER_1, 7, component=158) == mavlink.MAV_RESULT_DENIED

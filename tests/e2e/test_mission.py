@@ -1,0 +1,282 @@
+"""Whole missions over real UDP between real processes (issue 4).
+
+The small world (tests/e2e/data) keeps each mission to a few seconds of wall time in lockstep;
+the full-size acceptance (seeds 1..10 on the default avalanche) is measured with the same
+command and reported in the README.
+"""
+
+import ast
+import json
+import math
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from companion.config import load_search_config
+from companion.tlog import read_tlog
+from tests.e2e.mavclient import REPO, ground_station, mavlink, sitl
+
+DATA = pathlib.Path(__file__).parent / "data"
+SEARCH = DATA / "small_search.yaml"
+WORLD = DATA / "small_world.yaml"
+OUTPUTS = ("report.json", "flight.tlog", "victims.geojson", "victims.kml", "mission.png")
+
+
+def _companion(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "companion", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def _sim(out: pathlib.Path, seed: int) -> subprocess.CompletedProcess[str]:
+    return _companion(
+        "sim",
+        "--fast",
+        "--seed",
+        str(seed),
+        "--search",
+        str(SEARCH),
+        "--world",
+        str(WORLD),
+        "--out-dir",
+        str(out),
+    )
+
+
+@pytest.fixture(scope="module")
+def fast_run(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    out = tmp_path_factory.mktemp("mission") / "seed3"
+    res = _sim(out, 3)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "Traceback" not in res.stderr
+    return out
+
+
+def test_fast_sim_finds_every_victim_and_writes_every_output(fast_run: pathlib.Path) -> None:
+    for name in OUTPUTS:
+        assert (fast_run / name).stat().st_size > 0, name
+    report = json.loads((fast_run / "report.json").read_text())
+    assert set(report) == {
+        "seed",
+        "outcome",
+        "expected_victims",
+        "found",
+        "mission_time_s",
+        "path_length_m",
+        "coverage_fraction",
+        "victims",
+    }
+    assert report["seed"] == 3
+    assert report["outcome"] == "ALL_FOUND"
+    assert report["found"] == report["expected_victims"] == 2
+    assert 0.0 < report["coverage_fraction"] <= 1.0
+    assert report["mission_time_s"] > 60.0
+    for v in report["victims"]:
+        assert set(v) == {
+            "id",
+            "estimate_ned_m",
+            "lat_deg",
+            "lon_deg",
+            "alt_m",
+            "uncertainty_m",
+            "time_found_s",
+            "truth_ned_m",
+            "error_m",
+        }
+        # The paper's survey averaged 0.653 m (L1); one victim may be off more than that,
+        # never by metres.
+        assert v["error_m"]["l1"] < 1.5
+        assert v["error_m"]["horizontal"] < 1.0
+        assert 0.0 < v["uncertainty_m"] < 2.0
+    mean_l1 = sum(v["error_m"]["l1"] for v in report["victims"]) / len(report["victims"])
+    assert mean_l1 < 0.653
+
+
+def test_the_same_seed_gives_a_byte_identical_report(
+    fast_run: pathlib.Path, tmp_path: pathlib.Path
+) -> None:
+    again = tmp_path / "again"
+    res = _sim(again, 3)
+    assert res.returncode == 0, res.stderr
+    assert (again / "report.json").read_bytes() == (fast_run / "report.json").read_bytes()
+
+
+def _setpoints(tlog: pathlib.Path) -> np.ndarray:
+    """(t, pos, vel, acc) of every SET_POSITION_TARGET_LOCAL_NED the companion sent."""
+    rows = []
+    for item in read_tlog(tlog):
+        m = item.msg
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcComponent() == 191:  # type: ignore[attr-defined]
+            rows.append(
+                [m.time_boot_ms / 1e3, m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz]  # type: ignore[attr-defined]
+            )
+    return np.array(rows)
+
+
+def test_the_commanded_stream_respects_every_limit(fast_run: pathlib.Path) -> None:
+    limits = load_search_config(SEARCH).limits
+    period = load_search_config(SEARCH).setpoint_period_s
+    sp = _setpoints(fast_run / "flight.tlog")
+    assert len(sp) > 1000
+    dt = np.diff(sp[:, 0])
+    assert np.allclose(dt, period, atol=1e-3), "one setpoint per control period, none skipped"
+    tol = 1e-3
+    vel, acc = sp[:, 4:7], sp[:, 7:10]
+    assert np.max(np.hypot(vel[:, 0], vel[:, 1])) <= limits.speed_m_s + tol
+    assert np.max(-vel[:, 2]) <= limits.climb_m_s + tol
+    assert np.max(vel[:, 2]) <= limits.descent_m_s + tol
+    assert np.max(np.hypot(acc[:, 0], acc[:, 1])) <= limits.accel_m_s2 + tol
+    assert np.max(np.abs(acc[:, 2])) <= limits.vertical_accel_m_s2 + tol
+    jerk = np.diff(acc, axis=0) / period
+    assert np.max(np.hypot(jerk[:, 0], jerk[:, 1])) <= limits.jerk_m_s3 * (1 + 1e-3) + tol
+    assert np.max(np.abs(jerk[:, 2])) <= limits.vertical_jerk_m_s3 * (1 + 1e-3) + tol
+    # Never a jump: each position follows from the last within what the speed allows.
+    step = np.linalg.norm(np.diff(sp[:, 1:4], axis=0), axis=1)
+    assert np.max(step) <= math.hypot(limits.speed_m_s, limits.climb_m_s) * period + 0.01
+
+
+def test_the_tlog_holds_the_parameters_and_replays_in_flight_time(fast_run: pathlib.Path) -> None:
+    names = set()
+    stamps = []
+    boot = []
+    for item in read_tlog(fast_run / "flight.tlog"):
+        m = item.msg
+        if m.get_type() == "PARAM_VALUE":  # type: ignore[attr-defined]
+            names.add(m.param_id)  # type: ignore[attr-defined]
+        if m.get_type() == "ATTITUDE":  # type: ignore[attr-defined]
+            stamps.append(item.timestamp_s)
+            boot.append(m.time_boot_ms / 1e3)  # type: ignore[attr-defined]
+    assert {"WPNAV_SPEED", "GUID_TIMEOUT", "SYSID_THISMAV"} <= names
+    # Stamps are start time + vehicle time: a lockstep run logs the pace the vehicle flew.
+    assert stamps[-1] - stamps[0] == pytest.approx(boot[-1] - boot[0], abs=0.05)
+
+
+def test_companion_never_imports_the_simulator() -> None:
+    for path in (REPO / "companion").glob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] != "sitl", f"{path.name} imports {name}"
+    code = (
+        "import sys, pkgutil, importlib, companion\n"
+        "for m in pkgutil.iter_modules(companion.__path__):\n"
+        "    importlib.import_module('companion.' + m.name)\n"
+        "print(sorted(n for n in sys.modules if n.split('.')[0] == 'sitl'))\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    assert res.stdout.strip() == "[]"
+
+
+FLIGHT_AUDIT = r"""
+import json, pathlib, subprocess, sys, time
+opened = []
+def hook(event, args):
+    if event == "open" and isinstance(args[0], (str, pathlib.Path)):
+        opened.append(str(args[0]))
+sys.addaudithook(hook)
+from companion.config import load_search_config
+from companion.runner import run_mission
+from companion.tlog import TlogWriter
+from companion.vehicle import VehicleLink
+out = pathlib.Path(sys.argv[1])
+config = load_search_config(pathlib.Path(sys.argv[2]))
+tlog = TlogWriter(out / "flight.tlog", start_unix_us=0)
+link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog)
+port = link.conn.port.getsockname()[1]
+proc = subprocess.Popen(
+    [sys.executable, "-m", "sitl", "--lockstep", "--lockstep-rate", "25", "--world", sys.argv[3],
+     "--seed", "3", "--out", f"udpout:127.0.0.1:{port}", "--log-dir", str(out / "sitl")],
+    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+before = len(opened)
+mission = run_mission(config, link, lockstep=True)
+flight_opened = opened[before:]
+proc.terminate(); proc.wait(10); link.close(); tlog.close()
+print(json.dumps({"outcome": mission.outcome.value, "opened": flight_opened}))
+"""
+
+
+def test_the_mission_reads_no_ground_truth(tmp_path: pathlib.Path) -> None:
+    """During the flight the companion opens no file at all: it knows only its config and
+    MAVLink. (The truth is read afterwards, by the evaluation step, in simulations only.)"""
+    script = tmp_path / "audit.py"
+    script.write_text(FLIGHT_AUDIT)
+    res = subprocess.run(
+        [sys.executable, str(script), str(tmp_path), str(SEARCH), str(WORLD)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr
+    result = json.loads(res.stdout.strip().splitlines()[-1])
+    assert result["outcome"] == "ALL_FOUND"
+    assert not [p for p in result["opened"] if "truth" in p or p.endswith((".yaml", ".json"))]
+
+
+def test_fly_against_a_separately_started_sitl_at_speedup_10(tmp_path: pathlib.Path) -> None:
+    """``python -m sitl`` alone plus ``python -m companion fly --connect udpin:...`` at 10×."""
+    probe = ground_station()  # only to reserve a free port for the companion's udpin
+    port = probe.port
+    probe.close()
+    with sitl(
+        tmp_path, [f"udpout:127.0.0.1:{port}"], speedup=10.0, world=WORLD, extra=("--seed", "3")
+    ) as proc:
+        res = _companion(
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--search",
+            str(SEARCH),
+            "--out-dir",
+            str(tmp_path / "fly"),
+            "--truth",
+            str(proc.log_dir / "truth.json"),
+            timeout=300,
+        )
+    assert res.returncode == 0, res.stdout + res.stderr
+    report = json.loads((tmp_path / "fly" / "report.json").read_text())
+    assert report["outcome"] == "ALL_FOUND"
+    assert report["found"] == 2
+    assert all(v["error_m"]["horizontal"] < 1.0 for v in report["victims"])
+    for name in OUTPUTS:
+        assert (tmp_path / "fly" / name).exists(), name
+
+
+def test_a_mission_against_no_vehicle_fails_cleanly(tmp_path: pathlib.Path) -> None:
+    """No heartbeat at all: one line, exit code 1, and the (empty) report is still written."""
+    probe = ground_station()
+    port = probe.port
+    probe.close()
+    res = _companion(
+        "fly",
+        "--connect",
+        f"udpin:127.0.0.1:{port}",
+        "--search",
+        str(SEARCH),
+        "--out-dir",
+        str(tmp_path / "none"),
+        "--wait",
+        "2",
+        timeout=120,
+    )
+    assert res.returncode != 0
+    assert "Traceback" not in res.stderr
+    report = json.loads((tmp_path / "none" / "report.json").read_text())
+    assert report["outcome"] == "ERROR"
+    _ = mavlink  # the dialect the companion speaks is the one the test station speaks

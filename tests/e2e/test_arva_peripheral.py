@@ -82,7 +82,7 @@ def _readings(gs: GroundStation, seconds: float) -> list[tuple[np.ndarray, list[
 
 def _axis_error_deg(flux_ned: np.ndarray, field: np.ndarray) -> float:
     c = abs(float(flux_ned @ field)) / (np.linalg.norm(flux_ned) * np.linalg.norm(field))
-    return math.degrees(math.acos(min(1.0, c)))
+    return math.degrees(math.acos(min(1.0, float(c))))
 
 
 def _fly_to(gs: GroundStation, ned: tuple[float, float, float], yaw: float) -> None:

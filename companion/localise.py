@@ -159,7 +159,7 @@ def fit_dipole(
     if warm_start is not None and warm_start.moment_ned is not None:
         mx, my, mz = warm_start.moment_ned
         theta, phi = math.acos(max(-1.0, min(1.0, mz))), math.atan2(my, mx)
-        starts = [np.array([*warm_start.pos_ned_m, theta, phi]), starts[0], starts[3]]
+        starts = [np.array([*warm_start.pos_ned_m, theta, phi])]
     solutions = [
         least_squares(problem.residuals, x0, method="lm", x_scale=[1, 1, 1, 0.5, 0.5])
         for x0 in starts

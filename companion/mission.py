@@ -47,6 +47,8 @@ MARK_TIMEOUT_S = 5.0
 PASSING_MARGIN_M = 2.0
 PASSING_SHARE = 0.05
 """A tracked signal farther than its closest reading by this (and the margin): passing by."""
+FLUX_ARROW_SPACING_M = 4.0
+"""The plot's flux arrows: at most one per this much flown distance."""
 COARSE_FIT_READINGS = 4
 COARSE_FIT_WINDOW = 30
 """The most recent readings a fit during the approach uses (the nearest, and bounded cost)."""
@@ -245,8 +247,10 @@ class Mission:
     def _heard(self, r: ArvaReading) -> None:
         """Record a reading; keep track of every transmitter heard and not yet found."""
         self.record.readings.setdefault(r.channel, []).append(r)
-        if r.distance_m <= self.config.sensor.track_range_m:
-            self.record.flux.append(
+        flux = self.record.flux
+        spaced = not flux or math.dist(flux[-1][:2], r.pos_ned_m[:2]) >= FLUX_ARROW_SPACING_M
+        if r.distance_m <= self.config.sensor.track_range_m and spaced:
+            flux.append(
                 (
                     r.pos_ned_m[0],
                     r.pos_ned_m[1],
@@ -447,6 +451,10 @@ class Mission:
     # --- flying -------------------------------------------------------------------------------
 
     def _tick_transit(self, now_s: float, readings: list[ArvaReading]) -> None:
+        if self._watch_for_signal(now_s):
+            # Heard on the way in: found first, the pattern then starts from its beginning.
+            self._tick_approach(now_s, [])
+            return
         plan = self._need_plan()
         self._send(plan.gen.goto(plan.trajectory.state_at(0.0)))
         if plan.gen.finished:

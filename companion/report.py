@@ -287,15 +287,21 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
             label="flown track",
         )
     if data.flux:
+        # The measured axis has no sign (457 kHz): drawn as a headless segment through the
+        # reading's position.
         ax.quiver(
             [f[1] for f in data.flux],
             [f[0] for f in data.flux],
             [f[3] for f in data.flux],
             [f[2] for f in data.flux],
             color="#d9822b",
-            scale=30,
-            width=0.003,
-            label="flux axis (tracked)",
+            scale=40,
+            width=0.0025,
+            headwidth=0,
+            headlength=0,
+            headaxislength=0,
+            pivot="middle",
+            label="flux axis where tracked",
         )
     for v in report.victims:
         n, e, _ = v.estimate_ned_m

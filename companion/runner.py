@@ -41,6 +41,7 @@ DRAIN_S = 0.2
 class RunResult:
     report: MissionReport
     exit_code: int
+    mission: Mission
 
 
 class Progress:
@@ -234,4 +235,4 @@ def finish(
         if mission.error:
             print(f"mission: {mission.error}", file=sys.stderr)
     ok = report.outcome in (Outcome.ALL_FOUND.value, Outcome.AREA_COVERED.value)
-    return RunResult(report, 0 if ok else 1)
+    return RunResult(report, 0 if ok else 1, mission)

@@ -240,11 +240,13 @@ class Simulation:
                 self.vehicle.tick()
             self._sense()
             self._send_due()
-            self._flush()
             if self.options.lockstep:
+                # The peer reads nothing before the frame's TIMESYNC: send it all at once then.
                 if clock.tick % self.lockstep_ticks == 0:
                     self._lockstep_wait()
-            elif math.isfinite(speedup):
+                continue
+            self._flush()
+            if math.isfinite(speedup):
                 wall_due = wall0 + (clock.time_s - sim0) / speedup
                 delay = wall_due - time.monotonic()
                 if delay > 0:

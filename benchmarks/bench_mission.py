@@ -11,6 +11,7 @@ process and of the SITL process.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import pathlib
@@ -32,7 +33,7 @@ def _lower_bound_s(mission: Mission, config: SearchConfig) -> float:
     changes = [(t, to) for t, _, to, _ in mission.record.transitions]
     bound = 0.0
     track = mission.record.track
-    for (t0, n0, e0, d0), (t1, n1, e1, d1) in zip(track, track[1:], strict=False):
+    for (t0, n0, e0, d0), (_, n1, e1, d1) in itertools.pairwise(track):
         phase = max((c for c in changes if c[0] <= t0), default=(0.0, "connect"))[1]
         step = math.dist((n0, e0, d0), (n1, e1, d1))
         if phase in ("connect", "wait-healthy", "set-guided", "arm", "takeoff", "land", "done"):

@@ -147,7 +147,7 @@ class Telemetry:
             int(math.hypot(vn, ve) * 100),
             int(cog * 100),
             SATELLITES if ok else 0,
-            int(round(g.alt_m * 1000)) if ok else 0,
+            round(g.alt_m * 1000) if ok else 0,
             int(self.h_acc_m * 1000) if ok else 0,
             int(self.v_acc_m * 1000) if ok else 0,
             30 if ok else 0,

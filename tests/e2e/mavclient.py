@@ -4,6 +4,7 @@ Every wait is for a message or a state, bounded by a wall-clock timeout so that 
 build fails instead of hanging; the simulation's own clock comes from the messages.
 """
 
+import math
 import os
 import pathlib
 import subprocess
@@ -28,6 +29,8 @@ class GroundStation:
     conn: mavutil.mavfile
     latest: dict[str, mavlink.MAVLink_message] = field(default_factory=dict)
     statustexts: list[str] = field(default_factory=list)
+    severities: list[int] = field(default_factory=list)
+    """MAV_SEVERITY of each of ``statustexts``."""
     time_boot_ms: int = 0
 
     @property
@@ -41,6 +44,7 @@ class GroundStation:
         self.latest[t] = msg
         if t == "STATUSTEXT":
             self.statustexts.append(msg.text)
+            self.severities.append(int(msg.severity))
         tb = getattr(msg, "time_boot_ms", None)
         if tb is not None and msg.get_srcComponent() == 1:
             self.time_boot_ms = max(self.time_boot_ms, tb)
@@ -118,6 +122,80 @@ class GroundStation:
                 raise TimeoutError(f"condition not met within {sim_timeout_s} sim s")
         raise TimeoutError(f"condition not met within {wall_timeout_s} s wall")
 
+    # --- conveniences built on the above ------------------------------------------------
+
+    def vehicle_heartbeat(self, timeout_s: float = 30.0) -> mavlink.MAVLink_message:
+        """The next HEARTBEAT of the autopilot (component 1)."""
+        return self.wait_type("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout_s)
+
+    @property
+    def mode(self) -> int:
+        return int(self.latest["HEARTBEAT"].custom_mode)
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.latest["HEARTBEAT"].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def wait_gps_fix(self, timeout_s: float = 30.0) -> mavlink.MAVLink_message:
+        return self.wait_type("GPS_RAW_INT", lambda m: m.fix_type >= 3, timeout_s)
+
+    def wait_statustext(self, prefix: str, timeout_s: float = 30.0, since: int = 0) -> str:
+        """The first STATUSTEXT (from index ``since`` of ``statustexts``) starting with prefix."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for text in self.statustexts[since:]:
+                if text.startswith(prefix):
+                    return text
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no STATUSTEXT {prefix!r} within {timeout_s} s wall")
+            self.pump(0.2)
+
+    def sim_wait(
+        self,
+        seconds: float,
+        on_message: Callable[["GroundStation", mavlink.MAVLink_message], None] | None = None,
+        wall_timeout_s: float = 120.0,
+    ) -> None:
+        """Let ``seconds`` of simulation time pass (as the vehicle's messages tell it)."""
+        t0 = self.sim_s
+        self.until(lambda g: g.sim_s - t0 >= seconds, seconds + 1.0, on_message, wall_timeout_s)
+
+    def position_target(
+        self,
+        type_mask: int,
+        pos: Sequence[float] = (0.0, 0.0, 0.0),
+        vel: Sequence[float] = (0.0, 0.0, 0.0),
+        acc: Sequence[float] = (0.0, 0.0, 0.0),
+        yaw: float = 0.0,
+        yaw_rate: float = 0.0,
+        frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED to the autopilot."""
+        self.conn.mav.set_position_target_local_ned_send(
+            self.sim_s_ms, 1, 1, frame, type_mask, *pos, *vel, *acc, yaw, yaw_rate
+        )
+
+    @property
+    def sim_s_ms(self) -> int:
+        return self.time_boot_ms & 0xFFFFFFFF
+
+    def local_ned(self) -> tuple[float, float, float]:
+        m = self.latest["LOCAL_POSITION_NED"]
+        return float(m.x), float(m.y), float(m.z)
+
+    def speed(self) -> float:
+        m = self.latest["LOCAL_POSITION_NED"]
+        return math.sqrt(m.vx * m.vx + m.vy * m.vy + m.vz * m.vz)
+
+    def take_off(self, alt_m: float, sim_timeout_s: float = 20.0) -> float:
+        """GUIDED, arm, take off and wait until within 0.5 m of ``alt_m``; the sim time taken."""
+        self.wait_gps_fix()
+        assert self.set_mode(4) == mavlink.MAV_RESULT_ACCEPTED
+        assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m) == 0
+        self.wait_type("LOCAL_POSITION_NED")
+        return self.until(lambda g: abs(-g.local_ned()[2] - alt_m) < 0.5, sim_timeout_s)
+
     def close(self) -> None:
         self.conn.close()
 
@@ -131,10 +209,13 @@ def ground_station() -> GroundStation:
 
 @dataclass
 class SitlProcess:
-    proc: subprocess.Popen[str]
+    proc: subprocess.Popen[bytes]
     log_dir: pathlib.Path
+    output: pathlib.Path
+    """Where its stdout and stderr go: a file, since a pipe nobody reads would block it."""
 
     def stop(self) -> str:
+        """Stop it (SIGTERM, as a user's Ctrl-C) and return everything it printed."""
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
@@ -142,8 +223,7 @@ class SitlProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        out = self.proc.stdout.read() if self.proc.stdout else ""
-        return out
+        return self.output.read_text(errors="replace") if self.output.exists() else ""
 
 
 @contextmanager
@@ -162,10 +242,11 @@ def sitl(
     if world is not None:
         args += ["--world", str(world)]
     args += list(extra)
-    proc = subprocess.Popen(
-        args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    handle = SitlProcess(proc, tmp / "sitl")
+    tmp.mkdir(parents=True, exist_ok=True)
+    output = tmp / f"sitl-{len(list(tmp.glob('sitl-*.out')))}.out"
+    with output.open("wb") as out:
+        proc = subprocess.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    handle = SitlProcess(proc, tmp / "sitl", output)
     try:
         yield handle
     finally:

@@ -1,0 +1,162 @@
+"""MAVProxy, a real ground station, connects to the SITL and flies it from its command line.
+
+MAVProxy runs headless: its commands come through stdin (a pipe: it reads it as its console),
+its output goes to a file that the test reads. It listens on ``udpin:127.0.0.1:0`` (a free
+port the kernel picks, read back from the process's sockets: no guessed port), the SITL sends
+to it and to this test's own pymavlink listener. HOME and the working directory are the
+test's tmp_path, where MAVProxy leaves its mav.tlog and mav.parm.
+"""
+
+import os
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack
+
+import psutil  # type: ignore[import-untyped]
+import pytest
+
+from sitl.autopilot.params import PARAMS
+from tests.e2e.mavclient import GroundStation, ground_station, sitl
+
+MAVPROXY = shutil.which("mavproxy.py", path=str(pathlib.Path(sys.executable).parent))
+
+
+class MavProxy:
+    """A MAVProxy process driven through its stdin, its output read from a file."""
+
+    def __init__(self, home: pathlib.Path) -> None:
+        assert MAVPROXY is not None
+        self.output = home / "mavproxy.out"
+        env = dict(os.environ, HOME=str(home), PYTHONUNBUFFERED="1")
+        env.pop("DISPLAY", None)  # no GUI modules
+        with self.output.open("wb") as out:
+            self.proc = subprocess.Popen(
+                [MAVPROXY, "--master", "udpin:127.0.0.1:0", "--source-system", "255"],
+                cwd=home,
+                env=env,
+                stdin=subprocess.PIPE,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
+        self.seen = 0
+        """How much of the output ``expect`` has consumed."""
+
+    def port(self, timeout_s: float = 60.0) -> int:
+        """The UDP port MAVProxy's master link is bound to (once it has bound it)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            assert self.proc.poll() is None, self.text()
+            ports = [
+                c.laddr.port
+                for c in psutil.Process(self.proc.pid).net_connections(kind="udp4")
+                if c.laddr and c.laddr.ip == "127.0.0.1"
+            ]
+            if len(ports) == 1:
+                return int(ports[0])
+            time.sleep(0.05)  # waiting for MAVProxy's start-up, not for the simulation
+        raise TimeoutError(f"MAVProxy bound no UDP port within {timeout_s} s:\n{self.text()}")
+
+    def text(self) -> str:
+        return self.output.read_text(errors="replace")
+
+    def send(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line.encode() + b"\n")
+        self.proc.stdin.flush()
+
+    def expect(
+        self, pattern: str, timeout_s: float = 60.0, anywhere: bool = False
+    ) -> re.Match[str]:
+        """The next match of ``pattern`` in MAVProxy's output after the previous one.
+
+        ``anywhere``: in all of the output so far, for lines that come in no fixed order.
+        """
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            text = self.text()
+            m = regex.search(text, 0 if anywhere else self.seen)
+            if m is not None:
+                self.seen = max(self.seen, m.end())
+                return m
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                raise AssertionError(
+                    f"MAVProxy never printed {pattern!r}; its output:\n{text[-4000:]}"
+                )
+            time.sleep(0.05)  # polling a file MAVProxy writes, not the simulation
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.send("exit")
+                self.proc.stdin.close()  # type: ignore[union-attr]
+                self.proc.wait(15)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.terminate()
+                try:
+                    self.proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    self.proc.kill()
+                    self.proc.wait()
+
+
+@pytest.fixture
+def mavproxy(tmp_path: pathlib.Path) -> Iterator[tuple[MavProxy, GroundStation, pathlib.Path]]:
+    if MAVPROXY is None:
+        pytest.fail("mavproxy.py is not installed next to this Python (pip install MAVProxy)")
+    with ExitStack() as stack:
+        mp = MavProxy(tmp_path)
+        stack.callback(mp.stop)
+        listener = ground_station()
+        stack.callback(listener.close)
+        outs = [f"udpout:127.0.0.1:{mp.port()}", f"udpout:127.0.0.1:{listener.port}"]
+        stack.enter_context(sitl(tmp_path / "sitl-run", outs, speedup=5.0))
+        yield mp, listener, tmp_path
+
+
+def test_mavproxy_connects_loads_parameters_and_flies(mavproxy) -> None:
+    mp, listener, home = mavproxy
+    # It recognises the vehicle and shows its mode by name.
+    mp.expect(r"Detected vehicle 1:1 on link 0", anywhere=True)
+    mp.expect(r"STABILIZE> Mode STABILIZE", anywhere=True)
+    # It loads every parameter (MAVFTP is refused, so through the parameter protocol).
+    m = mp.expect(r"Received (\d+) parameters", anywhere=True)
+    assert int(m.group(1)) == len(PARAMS)
+    mp.expect(r"GPS lock at 2600 meters", anywhere=True)
+    mp.send("param show SYSID_THISMAV")
+    mp.expect(r"SYSID_THISMAV\s+1(\.0)?\b")
+    mp.send("param show WPNAV_SPEED")
+    mp.expect(r"WPNAV_SPEED\s+1000(\.0)?\b")
+    # Mode, arm, take off: as a pilot would type them.
+    mp.send("mode GUIDED")
+    mp.expect(r"DO_SET_MODE: ACCEPTED")
+    mp.expect(r"GUIDED>")
+    mp.send("arm throttle")
+    mp.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
+    mp.expect(r"ARMED")
+    mp.send("takeoff 10")
+    mp.expect(r"NAV_TAKEOFF: ACCEPTED")
+    # The vehicle climbs to 10 m (seen by our own listener on the SITL's second link).
+    listener.wait_type("LOCAL_POSITION_NED")
+    listener.until(lambda g: abs(-g.local_ned()[2] - 10.0) < 0.5, 30.0)
+    listener.sim_wait(2.0)
+    assert abs(-listener.local_ned()[2] - 10.0) < 0.5
+    hb = listener.vehicle_heartbeat()
+    assert hb.custom_mode == 4 and listener.armed
+    # And lands when told to.
+    mp.send("mode LAND")
+    mp.expect(r"LAND>")
+    listener.until(lambda g: not g.armed, 60.0)
+    mp.expect(r"DISARMED")
+    text = mp.text()
+    assert "fence breach" not in text  # no fence here: nothing to breach
+    assert "Traceback" not in text
+    # MAVProxy's files are where we asked.
+    assert (home / "mav.tlog").stat().st_size > 0
+    parm = (home / "mav.parm").read_text()
+    assert re.search(r"^SYSID_THISMAV\s+1", parm, re.MULTILINE)

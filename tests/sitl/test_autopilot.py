@@ -1,0 +1,631 @@
+"""The autopilot through the Vehicle (no MAVLink): arming, modes, GUIDED, landing, failsafes.
+
+Everything is on the simulation clock: the vehicle is ticked, never waited for.
+"""
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from avalanche import TerrainPlane
+from sitl.autopilot import guided
+from sitl.autopilot.modes import CommandResult, LandedState, Mode, Severity
+from sitl.autopilot.params import PARAMS, ParamError, ParamStore, ParamType
+from sitl.vehicle import GPS_FIX_AFTER_S, Vehicle
+
+HOME_ALT_M = 2600.0
+
+
+def vehicle(seed: int = 1, ground_slope: tuple[float, float] = (0.0, 0.0), **params: float):
+    store = ParamStore()
+    for name, value in params.items():
+        store.set(name, value)
+    return Vehicle(
+        terrain=TerrainPlane(HOME_ALT_M, *ground_slope),
+        home_alt_m=HOME_ALT_M,
+        rng=np.random.default_rng(seed),
+        params=store,
+    )
+
+
+def texts(v: Vehicle) -> list[str]:
+    return [t for _, t in v.autopilot.messages]
+
+
+def run_until(v: Vehicle, cond: Callable[[Vehicle], bool], timeout_s: float) -> float:
+    """Tick until ``cond`` holds; the sim time it took (fails after ``timeout_s`` sim s)."""
+    t0 = v.time_s
+    while not cond(v):
+        assert v.time_s - t0 < timeout_s, f"not within {timeout_s} sim s"
+        v.tick()
+    return v.time_s - t0
+
+
+def height(v: Vehicle) -> float:
+    s = v.state
+    return v.ground_down_m(s.pos_n_m, s.pos_e_m) - s.pos_d_m
+
+
+def speed(v: Vehicle) -> float:
+    return math.hypot(*v.state.vel_ned_m_s)
+
+
+def ready(v: Vehicle) -> Vehicle:
+    v.run_for(GPS_FIX_AFTER_S + 0.1)
+    return v
+
+
+def airborne(v: Vehicle, alt_m: float = 10.0) -> Vehicle:
+    """Fix, GUIDED, arm, take off to ``alt_m`` and settle there."""
+    ready(v)
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    assert ap.takeoff(alt_m, v.time_s).ok
+    run_until(v, lambda v: abs(height(v) - alt_m) < 0.05 and speed(v) < 0.05, 30.0)
+    return v
+
+
+def send(v: Vehicle, mask: int, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0)):
+    est = v.estimate
+    target = guided.decode_local(
+        type_mask=mask,
+        frame=guided.Frame.LOCAL_NED,
+        pos=pos,
+        vel=vel,
+        acc=acc,
+        yaw=0.0,
+        yaw_rate=0.0,
+        current_pos_ned_m=est.pos_ned_m,
+        current_yaw_rad=est.yaw_rad,
+    )
+    return v.autopilot.set_guided_target(target, v.time_s)
+
+
+def stream(v: Vehicle, seconds: float, mask: int, **target) -> None:
+    """A companion streaming the same setpoint at 50 Hz for ``seconds``."""
+    for k in range(v.clock.ticks(seconds)):
+        if k % 8 == 0:
+            send(v, mask, **target)
+        v.tick()
+
+
+def landed_disarmed(v: Vehicle) -> bool:
+    return not v.autopilot.armed
+
+
+# --- arming -----------------------------------------------------------------------------------
+
+
+def test_arming_before_gps_fix_names_the_check() -> None:
+    v = vehicle()
+    v.run_for(GPS_FIX_AFTER_S - 0.5)
+    out = v.autopilot.arm(v.time_s)
+    assert out.result is CommandResult.DENIED
+    assert out.text is not None and out.text.startswith("PreArm: GPS")
+    assert (Severity.CRITICAL, out.text) in v.autopilot.messages
+    assert not v.autopilot.armed
+    # Once the fix is there, the same request succeeds.
+    v.run_for(1.0)
+    assert v.autopilot.arm(v.time_s).ok
+    assert "Arming motors" in texts(v)
+
+
+@pytest.mark.parametrize("mode", [Mode.LAND, Mode.RTL])
+def test_arming_in_land_or_rtl_is_refused(mode: Mode) -> None:
+    v = ready(vehicle())
+    ap = v.autopilot
+    assert ap.set_mode(mode, v.time_s).ok
+    out = ap.arm(v.time_s)
+    assert (out.result, out.text) == (CommandResult.DENIED, "Arm: Mode not armable")
+    assert "Arm: Mode not armable" in texts(v)
+    # Even a forced arm: the mode cannot fly from the ground.
+    assert not ap.arm(v.time_s, force=True).ok
+
+
+@pytest.mark.parametrize("low_volt", [16.9, 17.0, 25.0])
+def test_arming_with_a_low_battery_names_the_check(low_volt: float) -> None:
+    v = ready(vehicle(BATT_LOW_VOLT=low_volt))
+    out = v.autopilot.arm(v.time_s)
+    assert out.result is CommandResult.DENIED
+    assert out.text == "PreArm: Battery 1 below minimum arming voltage (16.8 V)"
+    # A forced arm (MAVLink param2 = 2989) skips the checks, as ArduCopter's.
+    assert v.autopilot.arm(v.time_s, force=True).ok
+
+
+def test_arming_outside_the_polygon_fence_is_refused() -> None:
+    v = ready(vehicle(FENCE_ENABLE=1))
+    v.autopilot.fence_polygon_ne_m = ((50.0, 50.0), (50.0, 100.0), (100.0, 100.0), (100.0, 50.0))
+    out = v.autopilot.arm(v.time_s)
+    assert out.text == "PreArm: Vehicle outside polygon fence"
+    v.autopilot.fence_polygon_ne_m = ((-50.0, -50.0), (-50.0, 50.0), (50.0, 50.0), (50.0, -50.0))
+    assert v.autopilot.arm(v.time_s).ok
+
+
+def test_arming_check_zero_skips_the_checks() -> None:
+    v = vehicle(ARMING_CHECK=0)
+    v.run_for(0.5)
+    assert v.autopilot.arm(v.time_s).ok
+
+
+@pytest.mark.parametrize("slope", [(0.0, 0.0), (0.3, -0.2)])
+def test_arming_sets_home_where_the_vehicle_stands(slope: tuple[float, float]) -> None:
+    v = ready(vehicle(ground_slope=slope))
+    assert v.autopilot.arm(v.time_s).ok
+    assert v.autopilot.home_ned_m == pytest.approx(v.state.pos_ned_m, abs=1e-9)
+
+
+# --- modes and take-off -----------------------------------------------------------------------
+
+
+def test_takeoff_only_when_armed_in_guided() -> None:
+    v = ready(vehicle())
+    ap = v.autopilot
+    # GUIDED, disarmed.
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    out = ap.takeoff(10.0, v.time_s)
+    assert (out.result, out.text) == (CommandResult.DENIED, "Takeoff: vehicle not armed")
+    # Armed, but not in GUIDED.
+    assert ap.set_mode(Mode.STABILIZE, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    out = ap.takeoff(10.0, v.time_s)
+    assert (out.result, out.text) == (CommandResult.DENIED, "Takeoff: only in GUIDED")
+    v.run_for(2.0)
+    assert height(v) == 0.0
+    # Armed in GUIDED: up it goes.
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.takeoff(10.0, v.time_s).ok
+    assert ap.landed_state is LandedState.TAKEOFF
+    t = run_until(v, lambda v: abs(height(v) - 10.0) < 0.5, 20.0)
+    assert t < 10.0
+    run_until(v, lambda v: ap.landed_state is LandedState.IN_AIR, 5.0)
+    out = ap.takeoff(20.0, v.time_s)
+    assert out.text == "Takeoff: already flying"
+
+
+@pytest.mark.parametrize("alt_m", [math.nan, math.inf, 0.0, 0.2, -5.0, 5000.0])
+def test_takeoff_to_an_absurd_altitude_is_refused(alt_m: float) -> None:
+    v = ready(vehicle())
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    out = ap.takeoff(alt_m, v.time_s)
+    assert out.result is CommandResult.DENIED
+    assert out.text is not None and "rejected" in out.text
+
+
+@pytest.mark.parametrize("alt_m", [2.0, 10.0, 25.0])
+def test_takeoff_reaches_the_altitude_and_holds(alt_m: float) -> None:
+    v = airborne(vehicle(), alt_m)
+    s0 = v.state
+    v.run_for(5.0)
+    assert abs(height(v) - alt_m) < 0.05
+    assert math.dist(v.state.pos_ned_m[:2], s0.pos_ned_m[:2]) < 0.02
+    assert v.autopilot.landed_state is LandedState.IN_AIR
+
+
+@pytest.mark.parametrize(
+    ("mode", "result", "reason"),
+    [
+        (99, CommandResult.UNSUPPORTED, "Mode change failed: unknown mode 99"),
+        (-1, CommandResult.UNSUPPORTED, "Mode change failed: unknown mode -1"),
+        (Mode.AUTO, CommandResult.DENIED, "Mode change failed: AUTO not available"),
+        (Mode.ACRO, CommandResult.DENIED, "Mode change failed: ACRO not available"),
+    ],
+)
+def test_unknown_or_unimplemented_mode_is_refused(
+    mode: int, result: CommandResult, reason: str
+) -> None:
+    v = ready(vehicle())
+    out = v.autopilot.set_mode(mode, v.time_s)
+    assert (out.result, out.text) == (result, reason)
+    assert reason in texts(v)
+    assert v.autopilot.mode is Mode.STABILIZE
+
+
+@pytest.mark.parametrize("mode", [Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.BRAKE])
+def test_position_modes_need_a_gps_fix(mode: Mode) -> None:
+    v = vehicle()
+    v.run_for(0.5)
+    out = v.autopilot.set_mode(mode, v.time_s)
+    assert out.text == f"Mode change failed: {mode.name} requires position"
+    v.run_for(GPS_FIX_AFTER_S)
+    assert v.autopilot.set_mode(mode, v.time_s).ok
+
+
+def test_disarm_in_flight_is_refused_unless_forced() -> None:
+    v = airborne(vehicle())
+    out = v.autopilot.disarm(v.time_s)
+    assert out.text == "Disarm: vehicle is flying"
+    assert v.autopilot.armed
+    assert v.autopilot.disarm(v.time_s, force=True).ok
+    v.run_for(0.2)
+    out = v.autopilot.arm(v.time_s)  # falling
+    assert out.text == "PreArm: Vehicle is not on the ground"
+    run_until(v, lambda v: height(v) == 0.0, 5.0)  # it falls
+
+
+def test_setpoints_are_ignored_outside_guided() -> None:
+    v = airborne(vehicle())
+    assert v.autopilot.set_mode(Mode.LOITER, v.time_s).ok
+    assert not send(v, 3576, pos=(20.0, 0.0, -10.0))
+    v.run_for(10.0)
+    assert math.hypot(v.state.pos_n_m, v.state.pos_e_m) < 0.05
+
+
+# --- GUIDED timeouts --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("timeout_s", [1.0, 3.0])
+@pytest.mark.parametrize(
+    ("mask", "target"),
+    [
+        (3527, {"vel": (3.0, 0.0, 0.0)}),
+        (3527, {"vel": (0.0, -2.0, -0.5)}),
+        (3135, {"acc": (0.5, 0.0, 0.0)}),
+    ],
+)
+def test_guid_timeout_brakes_and_holds_when_a_stream_stops(
+    timeout_s: float, mask: int, target: dict
+) -> None:
+    v = airborne(vehicle(GUID_TIMEOUT=timeout_s))
+    stream(v, 4.0, mask, **target)
+    moving = speed(v)
+    assert moving > 1.0
+    # The last setpoint holds until the timeout...
+    v.run_for(timeout_s - 0.1)
+    assert speed(v) >= 0.9 * moving
+    assert "Guided: setpoint timeout, braking" not in texts(v)
+    # ...then the vehicle brakes, announces it, stops and holds where it stopped.
+    v.run_for(0.2)
+    assert "Guided: setpoint timeout, braking" in texts(v)
+    run_until(v, lambda v: speed(v) < 0.1, 5.0)
+    stopped = v.state.pos_ned_m
+    v.run_for(5.0)
+    assert math.dist(v.state.pos_ned_m, stopped) < 0.15
+    assert speed(v) < 0.05
+
+
+def test_position_and_velocity_target_times_out_into_a_hold() -> None:
+    """As ArduCopter: the position target runs on with the last velocity until the timeout,
+    then stays where it got to; the vehicle brakes, comes back to it and holds there."""
+    v = airborne(vehicle())
+    # A companion's trajectory stream: position moving east at 2 m/s, then silence.
+    t0 = v.time_s
+    last_e = 0.0
+    for k in range(v.clock.ticks(5.0)):
+        if k % 8 == 0:
+            last_e = 2.0 * (v.time_s - t0)
+            send(v, 3520, pos=(0.0, last_e, -10.0), vel=(0.0, 2.0, 0.0))
+        v.tick()
+    assert v.state.vel_e_m_s == pytest.approx(2.0, abs=0.05)
+    v.run_for(2.9)
+    assert v.state.vel_e_m_s == pytest.approx(2.0, abs=0.05)
+    v.run_for(0.2)
+    assert "Guided: setpoint timeout, braking" in texts(v)
+    hold = (0.0, last_e + 2.0 * 3.0, -10.0)  # where the target had run on to
+    v.run_for(10.0)
+    assert math.dist(v.state.pos_ned_m, hold) < 0.2
+    held = v.state.pos_ned_m
+    v.run_for(5.0)
+    assert math.dist(v.state.pos_ned_m, held) < 0.02
+    assert speed(v) < 0.02
+
+
+@pytest.mark.parametrize("goal", [(20.0, 0.0, -10.0), (-15.0, 25.0, -18.0)])
+def test_a_position_target_has_no_timeout(goal: tuple[float, float, float]) -> None:
+    v = airborne(vehicle())
+    assert send(v, 3576, pos=goal)
+    v.run_for(40.0)
+    assert math.dist(v.state.pos_ned_m, goal) < 0.05
+    assert speed(v) < 0.02
+    assert "Guided: setpoint timeout, braking" not in texts(v)
+
+
+def test_wpnav_speed_limits_the_flight_to_a_position() -> None:
+    v = airborne(vehicle(WPNAV_SPEED=400))
+    send(v, 3576, pos=(60.0, 0.0, -10.0))
+    top = 0.0
+    for _ in range(v.clock.ticks(25.0)):
+        v.tick()
+        top = max(top, math.hypot(v.state.vel_n_m_s, v.state.vel_e_m_s))
+    assert 3.8 < top < 4.1
+    assert math.dist(v.state.pos_ned_m, (60.0, 0.0, -10.0)) < 0.1
+
+
+# --- landing ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("alt_m", "slope"), [(3.0, (0.0, 0.0)), (15.0, (0.0, 0.0)), (8.0, (0.2, 0.1))]
+)
+def test_land_ends_disarmed_on_the_ground(alt_m: float, slope: tuple[float, float]) -> None:
+    v = airborne(vehicle(ground_slope=slope), alt_m)
+    ap = v.autopilot
+    start = v.state.pos_ned_m
+    assert ap.set_mode(Mode.LAND, v.time_s).ok
+    descent = []
+    for _ in range(v.clock.ticks(2.0)):
+        v.tick()
+    assert ap.landed_state is LandedState.LANDING
+    while ap.armed:
+        assert v.time_s < 120.0
+        v.tick()
+        descent.append((height(v), v.state.vel_d_m_s))
+    assert height(v) == pytest.approx(0.0, abs=1e-9)
+    assert ap.landed_state is LandedState.ON_GROUND
+    assert texts(v)[-2:] == ["Land complete", "Disarming motors: landed"]
+    assert math.dist(v.state.pos_ned_m[:2], start[:2]) < 0.1
+    # Above LAND_ALT_LOW (10 m) at WPNAV_SPEED_DN, below at LAND_SPEED.
+    high = [vd for h, vd in descent if h > 11.0]
+    low = [vd for h, vd in descent if 0.5 < h < 9.0]
+    if high:
+        assert max(high) == pytest.approx(1.5, abs=0.05)
+    assert np.median(low) == pytest.approx(0.5, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    ("rtl_alt_cm", "start_alt_m", "start_ne"),
+    [(1500, 10.0, (40.0, 30.0)), (2500, 10.0, (-30.0, 10.0)), (1500, 22.0, (25.0, -25.0))],
+)
+def test_rtl_climbs_returns_home_and_lands(
+    rtl_alt_cm: int, start_alt_m: float, start_ne: tuple[float, float]
+) -> None:
+    v = airborne(vehicle(RTL_ALT=rtl_alt_cm), start_alt_m)
+    ap = v.autopilot
+    send(v, 3576, pos=(*start_ne, -start_alt_m))
+    run_until(v, lambda v: math.dist(v.state.pos_ned_m[:2], start_ne) < 0.1 and speed(v) < 0.1, 30)
+    assert ap.set_mode(Mode.RTL, v.time_s).ok
+    return_alt = max(rtl_alt_cm / 100.0, start_alt_m)
+    far = math.hypot(*start_ne)
+    track = []
+    while ap.armed:
+        assert v.time_s < 200.0
+        v.tick()
+        track.append((math.hypot(v.state.pos_n_m, v.state.pos_e_m), height(v)))
+    dist = np.array([d for d, _ in track])
+    alt = np.array([h for _, h in track])
+    # It climbs (never descends) before it comes home: at RTL_ALT once it has moved 2 m.
+    homing = np.argmax(dist < far - 2.0)
+    assert alt[homing] > return_alt - 1.0
+    assert np.all(np.diff(alt[:homing]) > -0.01)
+    assert alt.max() < return_alt + 0.3
+    # The return is flown at that altitude, then it lands at home and disarms.
+    cruise = alt[homing : np.argmax(dist < 2.0)]
+    assert np.all(np.abs(cruise - return_alt) < 0.5)
+    assert dist[-1] < 0.5
+    assert height(v) == pytest.approx(0.0, abs=1e-9)
+    assert texts(v)[-2:] == ["Land complete", "Disarming motors: landed"]
+
+
+# --- auto-disarm ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("delay_s", [3, 10])
+def test_disarm_delay_disarms_a_vehicle_that_never_took_off(delay_s: int) -> None:
+    v = ready(vehicle(DISARM_DELAY=delay_s))
+    assert v.autopilot.set_mode(Mode.GUIDED, v.time_s).ok
+    assert v.autopilot.arm(v.time_s).ok
+    v.run_for(delay_s - 0.1)
+    assert v.autopilot.armed
+    v.run_for(0.2)
+    assert not v.autopilot.armed
+    assert "Disarming motors: landed, no take-off" in texts(v)
+
+
+def test_disarm_delay_zero_keeps_it_armed() -> None:
+    v = ready(vehicle(DISARM_DELAY=0))
+    assert v.autopilot.arm(v.time_s).ok
+    v.run_for(30.0)
+    assert v.autopilot.armed
+
+
+def test_disarm_delay_does_not_cut_a_flight() -> None:
+    v = airborne(vehicle(DISARM_DELAY=3))
+    v.run_for(20.0)
+    assert v.autopilot.armed and height(v) > 9.0
+
+
+# --- failsafes --------------------------------------------------------------------------------
+
+
+def fly_with_gcs(v: Vehicle, seconds: float, sysid: int = 255, period_s: float = 1.0) -> None:
+    """Fly while a ground station's heartbeats arrive every ``period_s``."""
+    next_beat = v.time_s
+    for _ in range(v.clock.ticks(seconds)):
+        if v.time_s >= next_beat:
+            v.autopilot.gcs_heartbeat(sysid, v.time_s)
+            next_beat += period_s
+        v.tick()
+
+
+@pytest.mark.parametrize(
+    ("enable", "timeout_s", "action"),
+    [(1, 5.0, Mode.RTL), (1, 10.0, Mode.RTL), (5, 5.0, Mode.LAND)],
+)
+def test_gcs_failsafe_after_heartbeats_stop(enable: int, timeout_s: float, action: Mode) -> None:
+    v = airborne(vehicle(FS_GCS_ENABLE=enable, FS_GCS_TIMEOUT=timeout_s))
+    fly_with_gcs(v, 20.0)
+    assert v.autopilot.mode is Mode.GUIDED  # heartbeats every second: no failsafe
+    last = v.autopilot.last_gcs_heartbeat_s
+    assert last is not None
+    t = run_until(v, lambda v: v.autopilot.mode is not Mode.GUIDED, 2 * timeout_s)
+    assert v.time_s - last == pytest.approx(timeout_s, abs=0.05)
+    assert t <= timeout_s
+    assert v.autopilot.mode is action
+    assert f"GCS Failsafe: {action.name}" in texts(v)
+    run_until(v, landed_disarmed, 60.0)
+    assert math.hypot(v.state.pos_n_m, v.state.pos_e_m) < 0.5
+
+
+def test_gcs_failsafe_off_or_other_systems_do_not_trigger_it() -> None:
+    v = airborne(vehicle(FS_GCS_ENABLE=0))
+    fly_with_gcs(v, 3.0)
+    v.run_for(20.0)
+    assert v.autopilot.mode is Mode.GUIDED
+    # Enabled, but the only heartbeats come from another system (a companion, sysid 1):
+    # the failsafe is armed only by SYSID_MYGCS's heartbeats.
+    v = airborne(vehicle(FS_GCS_ENABLE=1))
+    fly_with_gcs(v, 20.0, sysid=1)
+    assert v.autopilot.mode is Mode.GUIDED
+
+
+@pytest.mark.parametrize(
+    ("param", "action_param", "action", "text"),
+    [
+        ("BATT_LOW_MAH", {}, Mode.RTL, "Battery 1 is low"),
+        ("BATT_LOW_MAH", {"BATT_FS_LOW_ACT": 1}, Mode.LAND, "Battery 1 is low"),
+        ("BATT_CRT_MAH", {}, Mode.LAND, "Battery 1 is critical"),
+        ("BATT_CRT_MAH", {"BATT_FS_CRT_ACT": 2}, Mode.RTL, "Battery 1 is critical"),
+    ],
+)
+def test_low_battery_failsafe(param: str, action_param: dict, action: Mode, text: str) -> None:
+    """The failsafe fires when the remaining charge crosses the threshold, then lands."""
+    v = airborne(vehicle(**action_param))
+    cap = v.params["BATT_CAPACITY"]
+    remaining = cap - v.battery.consumed_mah
+    v.params.set(param, math.floor(remaining) - 5.0)  # 5 mAh more: about 1 s of hover
+    draw_a = v.battery.current_a
+    t = run_until(v, lambda v: v.autopilot.mode is not Mode.GUIDED, 10.0)
+    expected = (remaining - math.floor(remaining) + 5.0) / draw_a * 3.6
+    assert t == pytest.approx(expected, abs=0.15)  # battery sampled at 10 Hz
+    assert v.autopilot.mode is action
+    assert any(m.startswith(text) for m in texts(v))
+    run_until(v, landed_disarmed, 120.0)
+
+
+def test_low_battery_voltage_failsafe() -> None:
+    v = airborne(vehicle())
+    v.params.set("BATT_LOW_VOLT", round(v.battery.voltage_v - 0.005, 3))
+    run_until(v, lambda v: v.autopilot.mode is Mode.RTL, 30.0)
+    assert any(m.startswith("Battery 1 is low") for m in texts(v))
+
+
+def test_low_battery_with_no_action_only_warns() -> None:
+    v = airborne(vehicle(BATT_LOW_MAH=9990.0, BATT_FS_LOW_ACT=0))
+    v.run_for(5.0)
+    assert v.autopilot.mode is Mode.GUIDED
+    assert any(t.startswith("Battery 1 is low") for t in texts(v))
+
+
+@pytest.mark.parametrize(
+    ("action", "mode", "stop_within_m"),
+    [(1, Mode.RTL, 7.5), (2, Mode.LAND, 7.5), (3, Mode.RTL, 7.5), (4, Mode.BRAKE, 5.0)],
+)
+def test_circle_fence_breach_triggers_the_action(
+    action: int, mode: Mode, stop_within_m: float
+) -> None:
+    """Flying out at 5 m/s: RTL and LAND stop within WPNAV_ACCEL's braking distance (measured
+    6.4 m), BRAKE within its harder one (3.9 m)."""
+    v = airborne(vehicle(FENCE_ENABLE=1, FENCE_RADIUS=30.0, FENCE_ACTION=action, WPNAV_SPEED=500))
+    send(v, 3576, pos=(50.0, 0.0, -10.0))
+    run_until(v, lambda v: v.autopilot.mode is not Mode.GUIDED, 30.0)
+    assert v.autopilot.mode is mode
+    assert "Fence Breach: circle" in texts(v)
+    assert v.state.pos_n_m == pytest.approx(30.0, abs=0.1)
+    furthest = 0.0
+    for _ in range(v.clock.ticks(10.0)):
+        v.tick()
+        furthest = max(furthest, v.state.pos_n_m)
+    assert furthest < 30.0 + stop_within_m
+    if mode is Mode.BRAKE:
+        assert speed(v) < 0.05 and v.autopilot.armed
+    else:
+        run_until(v, landed_disarmed, 120.0)
+        assert v.state.pos_n_m < (0.5 if mode is Mode.RTL else furthest)
+
+
+def test_fence_action_zero_only_reports() -> None:
+    v = airborne(vehicle(FENCE_ENABLE=1, FENCE_RADIUS=30.0, FENCE_ACTION=0))
+    send(v, 3576, pos=(40.0, 0.0, -10.0))
+    v.run_for(15.0)
+    assert v.autopilot.mode is Mode.GUIDED
+    assert "Fence Breach: circle" in texts(v)
+    assert v.autopilot.fence_breached == "circle"
+    send(v, 3576, pos=(0.0, 0.0, -10.0))
+    v.run_for(15.0)
+    assert "Fence breach cleared" in texts(v) and v.autopilot.fence_breached is None
+
+
+def test_altitude_fence_breach_returns_home() -> None:
+    v = airborne(vehicle(FENCE_ENABLE=1, FENCE_ALT_MAX=12.0, RTL_ALT=1000), 8.0)
+    send(v, 3576, pos=(10.0, 0.0, -20.0))
+    run_until(v, lambda v: v.autopilot.mode is Mode.RTL, 20.0)
+    assert "Fence Breach: altitude" in texts(v)
+    assert height(v) == pytest.approx(12.0, abs=0.2)
+    run_until(v, landed_disarmed, 120.0)
+    assert math.hypot(v.state.pos_n_m, v.state.pos_e_m) < 0.5
+
+
+def test_polygon_fence_breach() -> None:
+    v = vehicle(FENCE_ENABLE=1, FENCE_TYPE=4, FENCE_ACTION=2)
+    v.autopilot.fence_polygon_ne_m = ((-20.0, -20.0), (-20.0, 20.0), (20.0, 20.0), (20.0, -20.0))
+    airborne(v)
+    send(v, 3576, pos=(0.0, 0.0, -10.0))
+    v.run_for(2.0)
+    assert v.autopilot.mode is Mode.GUIDED  # inside: nothing happens
+    send(v, 3576, pos=(0.0, 40.0, -10.0))
+    run_until(v, lambda v: v.autopilot.mode is Mode.LAND, 20.0)
+    assert "Fence Breach: polygon" in texts(v)
+    assert v.state.pos_e_m == pytest.approx(20.0, abs=0.5)
+
+
+# --- parameters -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "reason"),
+    [
+        ("NO_SUCH_PARAM", 1.0, "unknown parameter NO_SUCH_PARAM"),
+        ("", 1.0, "unknown parameter"),
+        ("ANGLE_MAX", 9000.0, "ANGLE_MAX: 9000 outside [1000, 8000]"),
+        ("GUID_TIMEOUT", -1.0, "GUID_TIMEOUT: -1 outside"),
+        ("FS_GCS_TIMEOUT", 1.0, "FS_GCS_TIMEOUT: 1 outside"),
+        ("WPNAV_SPEED", math.nan, "WPNAV_SPEED: nan is not a number"),
+        ("RTL_ALT", math.inf, "RTL_ALT: inf is not a number"),
+    ],
+)
+def test_param_set_refuses_with_the_reason(name: str, value: float, reason: str) -> None:
+    store = ParamStore()
+    before = {n: store[n] for n in store}
+    with pytest.raises(ParamError, match=reason.replace("[", r"\[")):
+        store.set(name, value)
+    assert {n: store[n] for n in store} == before
+
+
+def test_param_defaults_are_in_range_and_integers_integral() -> None:
+    store = ParamStore()
+    assert len(store) == len(PARAMS) == len(set(store))
+    for i, name in enumerate(store):
+        spec = store.spec(name)
+        assert store.index(name) == i and store.name_at(i) == name
+        assert spec.low <= store[name] <= spec.high
+        assert len(name) <= 16  # MAVLink param_id
+        if spec.ptype is not ParamType.REAL32:
+            assert store[name] == int(store[name])
+    assert store.name_at(len(store)) is None and store.name_at(-1) is None
+
+
+def test_param_set_rounds_integers_and_notifies() -> None:
+    store = ParamStore()
+    seen: list[tuple[str, float]] = []
+    store.on_change(lambda n, v: seen.append((n, v)))
+    assert store.set("DISARM_DELAY", 3.4) == 3.0
+    assert store.set("GUID_TIMEOUT", 1.25) == 1.25
+    assert seen == [("DISARM_DELAY", 3.0), ("GUID_TIMEOUT", 1.25)]
+    assert store["DISARM_DELAY"] == 3.0
+
+
+def test_gain_change_in_flight_takes_effect() -> None:
+    """Lowering ANGLE_MAX in flight caps the lean of the next manoeuvre."""
+    v = airborne(vehicle())
+    v.params.set("ANGLE_MAX", 1000)
+    send(v, 3527, vel=(10.0, 0.0, 0.0))
+    tilt = 0.0
+    for _ in range(v.clock.ticks(3.0)):
+        v.tick()
+        s = v.state
+        tilt = max(tilt, math.acos(1.0 - 2.0 * (s.qx * s.qx + s.qy * s.qy)))
+    assert math.degrees(tilt) < 10.5

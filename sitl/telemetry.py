@@ -229,7 +229,7 @@ class Telemetry:
         BODY_OFFSET_NED with absolute coordinates would misplace the target.
         """
         ap = self.vehicle.autopilot
-        ref, mask, _ = ap.target_in_use
+        ref, mask = ap.target_in_use
         yaw = ap.yaw_target_rad
         if ap.yaw_rate_target_rad_s:
             mask |= 0x400

@@ -626,19 +626,19 @@ class Autopilot:
     # --- what telemetry reports ------------------------------------------------------------
 
     @property
-    def target_in_use(self) -> tuple[Reference, int, int]:
-        """(target, type_mask, frame) for POSITION_TARGET_LOCAL_NED: what GUIDED flies to."""
+    def target_in_use(self) -> tuple[Reference, int]:
+        """(target, type_mask) for POSITION_TARGET_LOCAL_NED: what GUIDED flies to, in NED.
+
+        A position-only target reports its destination; every other kind the reference the
+        position controller tracks (the streamed target advanced to now).
+        """
         g = self.guided
-        yaw_bits = 0
-        if g is None:
-            mask = 3576 if self.pos_target is not None else 3527
-            frame = 1
-        else:
-            mask, frame = g.type_mask, g.frame
+        # Without a GUIDED message (take-off, hold) the mask says which kind of target it is.
+        implicit = 3576 if self.pos_target is not None else 3527
+        mask = implicit if g is None else g.type_mask
         if self.pos_target is not None and (g is None or g.kind is TargetKind.POSITION):
-            n, e, d = self.pos_target
-            return Reference(n, e, d), mask | yaw_bits, frame
-        return self.ref, mask | yaw_bits, frame
+            return Reference(*self.pos_target), mask
+        return self.ref, mask
 
 
 def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:

@@ -125,12 +125,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _sim(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
-    from companion.lockstep import SimRequest, simulate
 
     config = load_search_config(args.search)
     if args.world is not None and not args.world.is_file():
         print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
         return EXIT_USAGE
+    # The flight's modules (trajectory, plots) take a second to import: only once the input
+    # is known good, so that errors are quick.
+    from companion.lockstep import SimRequest, simulate
+
     out = _run_dir(args.out_dir)
     result = simulate(
         SimRequest(
@@ -148,19 +151,26 @@ def _sim(args: argparse.Namespace) -> int:
 
 def _fly(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
-    from companion.runner import Progress, finish, run_mission
-    from companion.tlog import TlogWriter
-    from companion.vehicle import VehicleLink
+    from companion.vehicle import LinkError, VehicleLink
 
     config = load_search_config(args.search)
-    out = _run_dir(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
+    # A bad endpoint fails here, before a run folder and an empty log are left behind.
     try:
-        link = VehicleLink(args.connect, tlog=tlog)
-    except AvalancheError:
-        tlog.close()
+        link = VehicleLink(args.connect)
+    except LinkError as exc:
+        print(f"companion: error: --connect: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    from companion.runner import Progress, finish, run_mission
+    from companion.tlog import TlogWriter
+
+    out = _run_dir(args.out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
+    except BaseException:
+        link.close()
         raise
+    link.tlog = tlog
     try:
         mission = run_mission(config, link, progress=Progress(), connect_timeout_s=args.wait)
     finally:
@@ -181,13 +191,21 @@ def _replay(args: argparse.Namespace) -> int:
     if kind != "udpout" or not host or not port_text.isdigit():
         print(f"companion: error: --to: {args.to!r} is not udpout:HOST:PORT", file=sys.stderr)
         return EXIT_USAGE
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    addr = (host, int(port_text))
+    port = int(port_text)
+    try:
+        if not 0 < port < 65536:
+            raise ValueError(f"port {port} is not in 1..65535")
+        addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+    except (OSError, ValueError) as exc:
+        reason = exc.args[-1] if exc.args else exc
+        print(f"companion: error: --to: {args.to!r}: {reason}", file=sys.stderr)
+        return EXIT_USAGE
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
 
-    def send(raw: bytes) -> None:
-        sock.sendto(raw, addr)
+        def send(raw: bytes) -> None:
+            sock.sendto(raw, addr)
 
-    n = replay(args.tlog, send, speed=args.speed)
+        n = replay(args.tlog, send, speed=args.speed)
     print(f"replayed {n} messages to {args.to}")
     return 0
 

@@ -244,6 +244,16 @@ class Mission:
         """The lowest the vehicle may go (eq. 9–10): terrain plane + offset_to_plane."""
         return self._terrain_down(n, e) - self.config.approach.offset_to_plane_m
 
+    def _max_descent(self, n: float, e: float, d: float, vn: float, ve: float) -> float:
+        """The fastest descent (down velocity, m/s) that stays above the floor (eq. 9–10).
+
+        Closes the gap to the floor at FLOOR_GAIN_PER_S and feeds forward how fast the floor
+        rises under the horizontal velocity (vn, ve) m/s: without it, flying uphill on a slope
+        sinks below the floor by slope · speed / gain.
+        """
+        floor = self._floor_down(n, e)
+        return FLOOR_GAIN_PER_S * (floor - d) + (self._floor_down(n + vn, e + ve) - floor)
+
     def _heard(self, r: ArvaReading) -> None:
         """Record a reading; keep track of every transmitter heard and not yet found."""
         self.record.readings.setdefault(r.channel, []).append(r)
@@ -583,7 +593,7 @@ class Mission:
             self._start_fine_search(now_s, why)
             return
         if now_s - a.last_reading_s > cfg.signal_hold_s:
-            self._abandon(now_s, f"signal lost for {cfg.signal_hold_s:.0f} s")
+            self._abandon(now_s, f"signal lost for {cfg.signal_hold_s:g} s")
             return
         if now_s - a.started_s > MAX_APPROACH_S:
             self._abandon(now_s, "approach took too long")
@@ -594,7 +604,7 @@ class Mission:
         )
         vn, ve, vd = (c * speed for c in direction)
         # Eq. (9–10): never closer to the terrain plane than the offset.
-        vd = min(vd, FLOOR_GAIN_PER_S * (floor - d))
+        vd = min(vd, self._max_descent(n, e, d, vn, ve))
         self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
 
     def _abandon(self, now_s: float, why: str) -> None:
@@ -637,8 +647,10 @@ class Mission:
         dist = math.hypot(dn, de)
         # Slow down into each point (sqrt profile), constant height.
         v = min(speed, math.sqrt(2.0 * 0.5 * dist) + 0.05)
-        vd = FLOOR_GAIN_PER_S * (a.fine_height_d - d)
-        self._send(self._need_plan().gen.track_velocity((dn / dist * v, de / dist * v, vd)))
+        vn, ve = dn / dist * v, de / dist * v
+        # Constant height, but on a slope never below the floor on the uphill side.
+        vd = min(FLOOR_GAIN_PER_S * (a.fine_height_d - d), self._max_descent(n, e, d, vn, ve))
+        self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
 
     def _locate(self, now_s: float) -> None:
         a = self._need_approach()

@@ -22,6 +22,8 @@ from companion.errors import CompanionError
 log = logging.getLogger(__name__)
 
 _STAMP = struct.Struct(">Q")
+MAX_STAMP_JUMP_S = 3600.0
+"""No flight pauses an hour between two messages: a stamp that jumps further is corrupt."""
 
 
 class TlogError(CompanionError):
@@ -71,6 +73,8 @@ def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
     except Exception as exc:
         raise TlogError(f"{path}: cannot open: {exc}") from None
     count = 0
+    last_good: float | None = None
+    last_seen: float | None = None
     try:
         while True:
             try:
@@ -82,8 +86,21 @@ def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
                 break
             if m.get_type() == "BAD_DATA":
                 continue
+            t = float(getattr(m, "_timestamp", 0.0))
+            # A stamp far from both the last kept one and the one just before is corrupt (a
+            # flipped high bit): kept, it would make a replay sleep for years. A real jump
+            # (a log appended to later) costs one message: the next is near this one.
+            plausible = last_good is None or any(
+                prev is not None and abs(t - prev) <= MAX_STAMP_JUMP_S
+                for prev in (last_good, last_seen)
+            )
+            last_seen = t
+            if not plausible:
+                log.warning("%s: skipped a message with a corrupt timestamp (%.0f)", path, t)
+                continue
+            last_good = t
             count += 1
-            yield LoggedMessage(float(getattr(m, "_timestamp", 0.0)), m)
+            yield LoggedMessage(t, m)
     finally:
         conn.close()
     if count == 0:

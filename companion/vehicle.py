@@ -341,9 +341,15 @@ class VehicleLink:
             tm.acks[msg.command] = msg.result
         elif mtype == "DEBUG_FLOAT_ARRAY" and comp == ARVA_COMPID:
             name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
-            if name.rstrip("\x00") == "ARVA":
-                self._raw_readings.append((msg.time_usec / 1e6, msg))
-                self._resolve_readings()
+            if name.rstrip("\x00") != "ARVA":
+                return
+            if not all(math.isfinite(v) for v in msg.data[:6]):
+                # A corrupt reading (NaN flux) would derail the approach: drop it.
+                self.bad += 1
+                log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
+                return
+            self._raw_readings.append((msg.time_usec / 1e6, msg))
+            self._resolve_readings()
         elif mtype == "TIMESYNC" and msg.tc1 == 0 and self.on_timesync is not None:
             self.on_timesync(msg.ts1)
 

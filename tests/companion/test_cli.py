@@ -1,0 +1,123 @@
+"""``python -m companion`` through the real command line: bad input is one clear line, exit 2.
+
+Every refusal must name the flag or the field and the reason on exactly one line of stderr,
+without a traceback, and leave nothing behind (no run folder, no empty log).
+"""
+
+import os
+import pathlib
+import socket
+import subprocess
+import sys
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.tlog import TlogWriter
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+AREA = "area:\n  corners_ne_m: [[20.0, -150.0], [20.0, 150.0], [170.0, 150.0], [170.0, -150.0]]\n"
+FILES = {
+    "bad-key.yaml": AREA + "sensor:\n  rnage_m: 50.0\n",
+    "overlap.yaml": AREA + "sensor:\n  range_m: 50.0\n  overlap_m: 100.0\n",
+    "not-yaml.yaml": AREA + "sensor: [unclosed\n",
+    "empty.yaml": "",
+    "notes.tlog": "these are my notes, not a log\n" * 10,
+}
+
+
+def run(args: list[str], cwd: pathlib.Path) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run(
+        [sys.executable, "-m", "companion", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+@pytest.fixture
+def workdir(tmp_path: pathlib.Path) -> pathlib.Path:
+    for name, text in FILES.items():
+        (tmp_path / name).write_text(text)
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["flyy"], "invalid choice: 'flyy'"),
+        ([], "required: command"),
+        (["sim", "--speedup", "-1"], "--speedup: '-1' must be positive"),
+        (["sim", "--speedup", "0"], "--speedup: '0' must be positive"),
+        (["sim", "--speedup", "fast"], "--speedup: 'fast' is not a number"),
+        (["sim", "--fast", "--speedup", "2"], "--speedup: not allowed with argument --fast"),
+        (["sim", "--seed", "one"], "--seed: invalid int value: 'one'"),
+        (["sim", "--search", "bad-key.yaml"], "sensor.rnage_m: unknown key"),
+        (["sim", "--search", "overlap.yaml"], "sensor.overlap_m: 100 must be less than 2·range_m"),
+        (["sim", "--search", "missing.yaml"], "missing.yaml: no such file"),
+        (["sim", "--search", "not-yaml.yaml"], "not-yaml.yaml: not valid YAML"),
+        (["sim", "--search", "empty.yaml"], "empty.yaml: empty"),
+        (["sim", "--world", "missing.yaml"], "--world: missing.yaml: no such file"),
+        (["replay", "missing.tlog"], "missing.tlog: no such file"),
+        (["replay", "notes.tlog"], "notes.tlog: no MAVLink messages"),
+        (["replay", "--to", "bogus", "notes.tlog"], "--to: 'bogus' is not udpout:HOST:PORT"),
+        (["replay", "--to", "udpin:127.0.0.1:5", "x.tlog"], "--to: 'udpin:127.0.0.1:5' is not"),
+        (["replay", "--to", "udpout:127.0.0.1:99999", "notes.tlog"], "port 99999"),
+        (["replay", "--speed", "0", "x.tlog"], "--speed: '0' must be positive"),
+        (["replay"], "required: tlog"),
+        (["fly"], "required: --connect"),
+        (["fly", "--connect", "no-such-device"], "--connect: cannot open no-such-device"),
+        (["fly", "--connect", "udpin:127.0.0.1:0", "--search", "bad-key.yaml"], "sensor.rnage_m"),
+        (["fly", "--connect", "udpin:127.0.0.1:0", "--wait", "-3"], "--wait: '-3' must be"),
+    ],
+    ids=lambda v: " ".join(v) if isinstance(v, list) else None,
+)
+def test_bad_input_is_one_line_naming_it_and_exit_code_2(
+    workdir: pathlib.Path, args: list[str], words: str
+) -> None:
+    before = sorted(p.name for p in workdir.iterdir())
+    proc = run(args, workdir)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("companion: error: ")
+    assert words in lines[0]
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert proc.stdout == ""
+    assert sorted(p.name for p in workdir.iterdir()) == before  # no run folder, no log
+
+
+def test_help_lists_the_commands(tmp_path: pathlib.Path) -> None:
+    proc = run(["--help"], tmp_path)
+    assert proc.returncode == 0
+    for command in ("fly", "sim", "replay"):
+        assert command in proc.stdout
+
+
+def test_replay_streams_a_log_to_a_ground_station(tmp_path: pathlib.Path) -> None:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    raws = []
+    tlog = TlogWriter(tmp_path / "flight.tlog", 1_765_000_000_000_000)
+    for i in range(20):
+        msg = mavlink.MAVLink_attitude_message(i * 10, 0.0, 0.0, 0.01 * i, 0.0, 0.0, 0.0)
+        raw = bytes(msg.pack(mav))
+        mav.seq += 1
+        raws.append(raw)
+        tlog.write(i * 10_000, raw)  # 10 ms apart: 0.19 s of flight
+    tlog.close()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(10.0)
+        port = gcs.getsockname()[1]
+        proc = run(["replay", "flight.tlog", "--to", f"udpout:127.0.0.1:{port}"], tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip() == f"replayed 20 messages to udpout:127.0.0.1:{port}"
+        got = [gcs.recv(2048) for _ in raws]
+    assert got == raws  # one datagram per message, in order, byte for byte

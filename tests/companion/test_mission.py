@@ -1,0 +1,517 @@
+"""The mission's state machine, driven tick by tick against a scripted vehicle over real UDP.
+
+The vehicle (tests/companion/scripted.py) answers as ArduCopter would and sits where the last
+setpoint put it; its ARVA readings are scripted, or taken from the simulator's receiver model
+around buried transmitters. Each test asserts what a rescue team or a drone developer would
+see: the phases, the commands and setpoints sent, where the victims are reported.
+"""
+
+import json
+import math
+import pathlib
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.config import SearchConfig, parse_search_config
+from companion.mission import Mission, Outcome, Phase
+from companion.runner import finish, run_mission
+from companion.vehicle import ARVA_COMPID, VehicleLink
+from tests.companion.scripted import (
+    GUIDED,
+    HOME,
+    LAND,
+    RTL,
+    SMALL_AREA,
+    WIDE_AREA,
+    Flight,
+    LockstepPeer,
+    Pulses,
+    Received,
+    ScriptedVehicle,
+    buried,
+    fly,
+    fly_over,
+    in_phase,
+    phases,
+    search_config,
+    transition,
+)
+
+LOITER, BRAKE = 5, 17
+ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
+MARK = mavlink.MAV_CMD_USER_1
+
+
+@pytest.fixture
+def link() -> Iterator[VehicleLink]:
+    link = VehicleLink("udpin:127.0.0.1:0")
+    yield link
+    link.close()
+
+
+@pytest.fixture
+def vehicle(link: VehicleLink) -> Iterator[ScriptedVehicle]:
+    vehicle = ScriptedVehicle.on(link)
+    yield vehicle
+    vehicle.close()
+
+
+def after(items: list[Received], t_s: float) -> list[Received]:
+    return [r for r in items if r.t_s >= t_s - 1e-9]
+
+
+def intervals_hz(vehicle: ScriptedVehicle) -> dict[int, float]:
+    return {
+        int(r.msg.param1): 1e6 / r.msg.param2
+        for r in vehicle.commands(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+    }
+
+
+def assert_continuous(setpoints: list[Received], cfg: SearchConfig) -> None:
+    """No jump: each setpoint within one period's motion of the last (position, velocity)."""
+    lim, dt = cfg.limits, cfg.setpoint_period_s
+    p = np.array([[r.msg.x, r.msg.y, r.msg.z] for r in setpoints])
+    v = np.array([[r.msg.vx, r.msg.vy, r.msg.vz] for r in setpoints])
+    slack = 1.0 + 1e-4
+    assert np.all(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1) <= lim.speed_m_s * dt * slack)
+    assert np.all(np.abs(np.diff(p[:, 2])) <= max(lim.climb_m_s, lim.descent_m_s) * dt * slack)
+    assert np.all(np.linalg.norm(np.diff(v[:, :2], axis=0), axis=1) <= lim.accel_m_s2 * dt * slack)
+    assert np.all(np.abs(np.diff(v[:, 2])) <= lim.vertical_accel_m_s2 * dt * slack)
+    assert np.all(np.isfinite(p)) and np.all(np.isfinite(v))
+
+
+# --- start-up --------------------------------------------------------------------------------
+
+
+def test_connect_waits_for_the_autopilot_then_asks_for_streams_and_parameters(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    # The ARVA peripheral's heartbeat is not the vehicle's.
+    vehicle.send(
+        mavlink.MAVLink_heartbeat_message(0, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3),
+        ARVA_COMPID,
+    )
+    vehicle.time_s = 0.02
+    vehicle.attitude()
+    vehicle.deliver()
+    mission.tick(0.04)
+    got = vehicle.receive()
+    assert mission.phase is Phase.CONNECT
+    assert [r.msg.get_type() for r in got] == ["HEARTBEAT"]  # our own, once a second
+    assert got[0].msg.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert got[0].msg.get_srcSystem() == 255  # ArduPilot's SYSID_MYGCS: its GCS failsafe
+
+    vehicle.heartbeat()
+    vehicle.step(0.06)
+    mission.tick(0.08)
+    vehicle.receive()
+    assert mission.phase is Phase.WAIT_HEALTHY
+    hz = intervals_hz(vehicle)
+    assert hz[mavlink.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(50.0)
+    assert hz[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(25.0)  # control rate
+    assert {
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+        mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    } <= hz.keys()
+    (home,) = vehicle.commands(mavlink.MAV_CMD_REQUEST_MESSAGE)
+    assert home.msg.param1 == mavlink.MAVLINK_MSG_ID_HOME_POSITION
+    (params,) = vehicle.of_type("PARAM_REQUEST_LIST")  # so that the tlog holds them
+    assert (params.msg.target_system, params.msg.target_component) == (1, 1)
+    assert all(r.msg.target_system == 1 for r in vehicle.commands())
+
+
+@pytest.mark.parametrize(
+    ("gps_fix", "home", "healthy"),
+    [(3, HOME, True), (2, HOME, False), (0, HOME, False), (3, None, False)],
+    ids=["3d-fix-and-home", "2d-fix", "no-fix", "no-home"],
+)
+def test_guided_is_asked_for_only_with_a_3d_fix_and_a_home(
+    link: VehicleLink, vehicle: ScriptedVehicle, gps_fix: int, home: Any, healthy: bool
+) -> None:
+    vehicle.gps_fix, vehicle.home = gps_fix, home
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, None, max_s=10.0)
+    modes = [r.msg.param2 for r in vehicle.commands(SET_MODE)]
+    if healthy:
+        assert phases(mission)[:4] == ["connect", "wait-healthy", "set-guided", "arm"]
+        assert modes[0] == GUIDED
+        assert mission.site is not None and mission.site.home == HOME
+    else:
+        assert mission.phase is Phase.WAIT_HEALTHY
+        assert modes == [] and vehicle.commands(ARM) == []
+        # It keeps asking for the home position meanwhile.
+        assert len(vehicle.commands(mavlink.MAV_CMD_REQUEST_MESSAGE)) >= 3
+
+
+def test_a_vehicle_that_never_gets_healthy_is_an_error_without_arming(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    vehicle.gps_fix = 1
+    mission = Mission(search_config(), link)
+    t = fly(mission, vehicle, lambda m: m.done, max_s=90.0)
+    assert t == pytest.approx(60.0, abs=0.5)
+    assert mission.outcome is Outcome.ERROR and mission.phase is Phase.ABORTED
+    assert mission.error is not None and "no GPS fix or home position" in mission.error
+    assert vehicle.commands(ARM) == [] and vehicle.setpoints() == []
+
+
+REASON = "PreArm: Compass not calibrated"
+
+
+@pytest.mark.parametrize("refusals", [0, 3, None], ids=["at-once", "third-time", "never"])
+def test_a_refused_arming_is_retried_then_reported_with_the_vehicles_reason(
+    link: VehicleLink, vehicle: ScriptedVehicle, refusals: int | None
+) -> None:
+    tries: list[float] = []
+
+    def answer(msg: mavlink.MAVLink_message) -> int:
+        tries.append(vehicle.time_s)
+        if refusals is None or len(tries) <= refusals:
+            vehicle.statustext(REASON)  # ArduCopter says why, then refuses
+            return mavlink.MAV_RESULT_DENIED
+        vehicle.armed = True
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    vehicle.answers[ARM] = answer
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, in_phase(Phase.TAKEOFF, Phase.ABORTED), max_s=60.0)
+    gaps = np.diff(tries)
+    assert np.all(gaps >= 1.0) and np.all(gaps < 1.3), gaps  # once a second
+    if refusals is None:
+        assert mission.phase is Phase.ABORTED and mission.outcome is Outcome.ERROR
+        assert mission.error == f"arming refused: {REASON}"
+        assert 25 <= len(tries) <= 31  # for the 30 s the pre-arm checks may need to settle
+        assert vehicle.commands(TAKEOFF) == []
+    else:
+        assert len(tries) == refusals + 1
+        assert mission.phase is Phase.TAKEOFF
+        (takeoff,) = vehicle.commands(TAKEOFF)
+        assert takeoff.msg.param7 == 10.0  # takeoff.altitude_m
+
+
+def test_takeoff_climbs_without_setpoints_then_plans_and_starts_where_the_vehicle_is(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    cfg = search_config()
+    mission = Mission(cfg, link)
+    t_takeoff = fly(mission, vehicle, in_phase(Phase.TAKEOFF))
+    # Not yet at altitude, still climbing: no plan, no setpoint (it would cancel the climb).
+    fly(mission, vehicle, lambda m: vehicle.pos_ned_m[2] < -9.7)
+    assert mission.phase is Phase.TAKEOFF and mission.plan is None
+    t_transit = fly(mission, vehicle, in_phase(Phase.TRANSIT))
+    assert t_transit - t_takeoff == pytest.approx(10.0 / 2.0, abs=0.2)  # the climb at 2 m/s
+    assert mission.plan is not None and mission.plan.pattern.n_lines >= 1
+    at = vehicle.pos_ned_m
+    assert at[2] == pytest.approx(-10.0)
+    fly(mission, vehicle, None, max_s=2.0)
+    sp = vehicle.setpoints()
+    assert min(r.t_s for r in sp) >= t_transit - 1e-9
+    first = sp[0].msg
+    assert (
+        math.dist((first.x, first.y, first.z), at) <= cfg.limits.speed_m_s * cfg.setpoint_period_s
+    )
+    assert first.type_mask == mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    assert first.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+
+
+def test_a_refused_takeoff_lands_the_armed_vehicle_and_says_why(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    def refuse(msg: mavlink.MAVLink_message) -> int:
+        vehicle.statustext("Takeoff: motors not spinning")
+        return mavlink.MAV_RESULT_FAILED
+
+    vehicle.answers[TAKEOFF] = refuse
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, lambda m: m.done, max_s=30.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error == "take-off refused: Takeoff: motors not spinning"
+    assert phases(mission)[-3:] == ["takeoff", "land", "done"]
+    assert vehicle.commands(SET_MODE)[-1].msg.param2 == LAND
+    assert not vehicle.armed
+
+
+# --- search and approach ---------------------------------------------------------------------
+
+
+def searching(mission: Mission, vehicle: ScriptedVehicle) -> float:
+    """Fly the start-up until the pattern is being searched; the time."""
+    return fly(mission, vehicle, in_phase(Phase.SEARCH))
+
+
+@pytest.mark.parametrize(
+    ("distances", "why"),
+    [
+        ([40.0, 38.0, 36.0, 36.0, 35.5], None),
+        ([40.0, 36.0, 34.9], "channel 1 at 34.9 m, in approach range"),
+        ([20.0], "channel 1 at 20.0 m, in approach range"),
+        ([48.0, 44.0, 41.0, 42.0, 43.5], "channel 1 at 43.5 m, passing by"),
+        ([49.0, 50.0, 50.0], None),
+    ],
+    ids=["stays-beyond-35m", "at-35m", "close-at-once", "passed-by", "faint-and-steady"],
+)
+def test_search_turns_into_an_approach_at_35m_or_when_a_signal_fades_again(
+    link: VehicleLink, vehicle: ScriptedVehicle, distances: list[float], why: str | None
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    pulses = Pulses.of(distances, t0 + 0.5)
+    vehicle.readings = pulses
+    duration = 0.5 + 0.9 * len(distances) + 0.2
+    fly(mission, vehicle, None if why is None else in_phase(Phase.APPROACH), max_s=duration)
+    if why is None:
+        assert mission.phase is Phase.SEARCH
+        return
+    t, _, _, reason = transition(mission, Phase.APPROACH)
+    assert reason == why
+    assert t == pytest.approx(pulses.times[-1])  # at the reading that decided it
+    assert mission.leave_tau_s > 0.0  # where to come back to
+
+
+@pytest.mark.parametrize(
+    ("distance_m", "speed_m_s"),
+    [(2.0, 0.5), (3.0, 0.6), (6.0, 1.2), (8.5, 1.7), (30.0, 2.0)],
+)
+def test_the_approach_speed_is_a_fifth_of_the_distance_between_its_limits(
+    link: VehicleLink, vehicle: ScriptedVehicle, distance_m: float, speed_m_s: float
+) -> None:
+    """Eq. (8): v = clamp(d / 5, 0.5, 2) m/s (found at 1 m here, to see the lower limit)."""
+    cfg = search_config(sensor={"found_range_m": 1.0})
+    mission = Mission(cfg, link)
+    searching(mission, vehicle)
+    # The vehicle hovers where it is (it does not follow): the reading stays the same.
+    vehicle.follow_setpoints = False
+    vehicle.readings = Pulses(lambda t: distance_m, flux_body=(0.0, 1.0, 0.0))
+    t0 = fly(mission, vehicle, in_phase(Phase.APPROACH), max_s=3.0)
+    fly(mission, vehicle, None, max_s=10.0)
+    assert mission.phase is Phase.APPROACH
+    sp = after(vehicle.setpoints(), t0)
+    speeds = np.array([math.hypot(r.msg.vx, r.msg.vy, r.msg.vz) for r in sp])
+    settled = speeds[np.array([r.t_s for r in sp]) >= t0 + 6.0]
+    np.testing.assert_allclose(settled, speed_m_s, rtol=1e-3)
+    # Along the flux axis (body y = east, the vehicle's nose north), level.
+    last = sp[-1].msg
+    assert abs(last.vx) < 1e-3 and abs(last.vz) < 1e-6
+    assert_continuous(vehicle.setpoints(), cfg)
+
+
+@pytest.mark.parametrize("hold_s", [3.0, 1.5])
+def test_a_signal_lost_for_the_hold_time_ends_the_approach_and_the_pattern_resumes(
+    link: VehicleLink, vehicle: ScriptedVehicle, hold_s: float
+) -> None:
+    cfg = search_config(approach={"signal_hold_s": hold_s})
+    mission = Mission(cfg, link)
+    t0 = searching(mission, vehicle)
+    pulses = Pulses.of([30.0, 29.0, 28.0], t0 + 0.5)
+    vehicle.readings = pulses
+    fly(mission, vehicle, in_phase(Phase.REJOIN), max_s=10.0)
+    t_rejoin, _, _, why = transition(mission, Phase.REJOIN)
+    assert why == f"signal lost for {hold_s:g} s"
+    assert hold_s - 1e-6 < t_rejoin - pulses.times[-1] <= hold_s + 2 * cfg.setpoint_period_s
+    # Until then it kept flying on the last reliable reading.
+    held = [r for r in vehicle.setpoints() if pulses.times[-1] < r.t_s < t_rejoin]
+    assert min(math.hypot(r.msg.vx, r.msg.vy) for r in held) > 0.5
+    fly(mission, vehicle, in_phase(Phase.SEARCH), max_s=60.0)
+    assert phases(mission)[-4:] == ["search", "approach", "rejoin", "search"]
+    assert_continuous(vehicle.setpoints(), cfg)
+
+
+# --- whole flights over buried transmitters ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def search_flight() -> Flight:
+    """Two victims expected, one buried shallow: found, marked, then the whole area searched."""
+    cfg = search_config(WIDE_AREA, expected=2)
+    return fly_over(cfg, [buried((60.0, 40.0), 0.5, (0.0, 0.0, 1.0))])
+
+
+@pytest.fixture(scope="module")
+def all_found_flight() -> Flight:
+    cfg = search_config(WIDE_AREA, expected=1)
+    return fly_over(cfg, [buried((60.0, 40.0), 0.5, (0.0, 0.0, 1.0))])
+
+
+def test_a_victim_is_found_marked_announced_and_the_search_goes_on(search_flight: Flight) -> None:
+    f = search_flight
+    m = f.mission
+    assert phases(m) == [
+        "connect",
+        "wait-healthy",
+        "set-guided",
+        "arm",
+        "takeoff",
+        "transit",
+        "search",
+        "approach",
+        "fine-search",
+        "mark",
+        "rejoin",
+        "search",
+        "land",
+        "done",
+    ]
+    assert transition(m, Phase.FINE_SEARCH)[3] == "found range"  # ≤ 2.5 m
+    assert m.outcome is Outcome.AREA_COVERED
+    (victim,) = m.victims
+    truth = f.transmitters[0]
+    assert victim.channel == truth.channel
+    assert math.dist(victim.estimate.pos_ned_m, truth.pos_ned_m) < 0.1
+    # Marked on the receiver: MAV_CMD_USER_1 to the ARVA (component 158) with the channel.
+    (mark,) = f.vehicle.commands(MARK)
+    assert (mark.msg.target_system, mark.msg.target_component) == (1, ARVA_COMPID)
+    assert mark.msg.param1 == truth.channel
+    assert mark.t_s == pytest.approx(f.at(Phase.MARK))
+    assert victim.marked and f.receiver.marked_channels == {truth.channel}
+    # Announced to the ground station by STATUSTEXT, as an alert, with where to dig.
+    texts = [r.msg for r in f.vehicle.of_type("STATUSTEXT")]
+    (alert,) = [t for t in texts if t.text.startswith("VICTIM")]
+    assert alert.severity == mavlink.MAV_SEVERITY_ALERT
+    word, vid, lat, lon, pm = alert.text.split()
+    assert (word, vid) == ("VICTIM", "1")
+    assert float(lat) == pytest.approx(victim.geodetic.lat_deg, abs=1e-6)
+    assert float(lon) == pytest.approx(victim.geodetic.lon_deg, abs=1e-6)
+    assert pm == f"+-{victim.estimate.uncertainty_m:.1f}m"
+    assert victim.time_found_s == pytest.approx(f.at(Phase.MARK))
+
+
+def test_the_search_resumes_where_it_left_the_pattern(search_flight: Flight) -> None:
+    f = search_flight
+    sp = f.vehicle.setpoints()
+    left = [r for r in sp if r.t_s < f.at(Phase.APPROACH)][-1].msg
+    t_back = [t[0] for t in f.mission.record.transitions if t[2] == "search"][-1]
+    back = next(r for r in sp if r.t_s >= t_back - 1e-9).msg
+    assert math.dist((left.x, left.y, left.z), (back.x, back.y, back.z)) < 1.0
+    assert_continuous(sp, f.config)
+
+
+def test_all_expected_victims_found_returns_home_and_lands(all_found_flight: Flight) -> None:
+    f = all_found_flight
+    m = f.mission
+    assert phases(m)[-4:] == ["mark", "return", "land", "done"]
+    assert m.outcome is Outcome.ALL_FOUND and len(m.victims) == 1
+    # Home at the pattern height, then ArduCopter's LAND does the rest.
+    t_land = f.at(Phase.LAND)
+    last = [r for r in f.vehicle.setpoints() if r.t_s <= t_land][-1].msg
+    assert math.dist((last.x, last.y, last.z), (0.0, 0.0, -f.config.pattern.altitude_m)) < 0.05
+    assert f.vehicle.commands(SET_MODE)[-1].msg.param2 == LAND
+    assert not after(f.vehicle.setpoints(), t_land + 0.05)
+    assert m.mission_end_s == pytest.approx(f.at(Phase.DONE))
+    assert not f.vehicle.armed and m.done
+    assert_continuous(f.vehicle.setpoints(), f.config)
+
+
+def plane(grad_n: float, grad_e: float) -> Callable[[float, float], float]:
+    """The terrain's down coordinate for a plane through home rising grad_n, grad_e (m/m)."""
+    return lambda n, e: -(grad_n * n + grad_e * e)
+
+
+@pytest.mark.parametrize(
+    ("grad", "depth_m", "moment"),
+    [
+        ((0.0, 0.0), 2.0, (0.0, 0.0, 1.0)),
+        ((0.2, 0.0), 2.0, (0.0, 0.0, 1.0)),
+        ((0.0, 0.1), 0.5, (1.0, 0.0, 0.0)),
+        ((-0.1, 0.08), 1.0, (0.0, 0.6, 0.8)),
+    ],
+    ids=["flat-deep", "rising-north-deep", "rising-east-flat-moment", "sloped-tilted"],
+)
+def test_the_approach_never_goes_below_the_terrain_offset(
+    grad: tuple[float, float], depth_m: float, moment: tuple[float, float, float]
+) -> None:
+    """Eq. (9–10): never closer to the terrain plane than approach.offset_to_plane_m."""
+    ground = plane(*grad)
+    alts = [HOME.alt_m - ground(n, e) for n, e in SMALL_AREA]
+    cfg = parse_search_config(
+        {"area": {"corners_ne_m": SMALL_AREA, "corner_alt_m": alts}, "victims": {"expected": 1}}
+    )
+    f = fly_over(cfg, [buried((35.0, 10.0), depth_m, moment, ground)])
+    offset = cfg.approach.offset_to_plane_m
+    clearance = np.array(
+        [ground(r.msg.x, r.msg.y) - r.msg.z - offset for r in f.vehicle.setpoints()]
+    )
+    assert clearance.min() > -0.02, clearance.min()
+    assert clearance.min() < 0.2  # it did go down to the offset: the test means something
+    assert f.mission.outcome is Outcome.ALL_FOUND
+    (victim,) = f.mission.victims
+    assert math.dist(victim.estimate.pos_ned_m, f.transmitters[0].pos_ned_m) < 0.3
+    assert_continuous(f.vehicle.setpoints(), cfg)
+
+
+# --- the vehicle takes over --------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("phase", "mode"),
+    [
+        (Phase.TRANSIT, RTL),
+        (Phase.SEARCH, RTL),
+        (Phase.SEARCH, LAND),
+        (Phase.SEARCH, LOITER),
+        (Phase.APPROACH, BRAKE),
+    ],
+)
+def test_the_vehicle_leaving_guided_aborts_the_mission(
+    link: VehicleLink, vehicle: ScriptedVehicle, phase: Phase, mode: int
+) -> None:
+    cfg = search_config()
+    mission = Mission(cfg, link)
+    if phase is Phase.APPROACH:
+        t0 = searching(mission, vehicle)
+        vehicle.readings = Pulses.of([20.0] * 20, t0 + 0.5)
+    fly(mission, vehicle, in_phase(phase))
+    fly(mission, vehicle, None, max_s=1.0)
+    vehicle.mode = mode  # a failsafe, or the pilot
+    vehicle.heartbeat()
+    t_abort = fly(mission, vehicle, in_phase(Phase.ABORTED), max_s=0.2)
+    assert mission.outcome is Outcome.ABORTED_FAILSAFE
+    assert mission.error == f"vehicle left GUIDED (mode {mode})"
+    # Hands off: no more setpoints or mode changes while the vehicle flies its failsafe.
+    fly(mission, vehicle, None, max_s=3.0)
+    assert not after(vehicle.setpoints(), t_abort)
+    assert not after(vehicle.commands(SET_MODE), t_abort)
+    assert mission.phase is Phase.ABORTED and not mission.done
+    vehicle.armed = False  # down and disarmed: the mission is over
+    vehicle.heartbeat()
+    fly(mission, vehicle, lambda m: m.done, max_s=0.2)
+    assert mission.phase is Phase.DONE and mission.outcome is Outcome.ABORTED_FAILSAFE
+    assert_continuous(vehicle.setpoints(), cfg)
+
+
+# --- the runner's safety net ---------------------------------------------------------------
+
+
+def test_a_fault_inside_the_mission_never_escapes_the_runner(tmp_path: pathlib.Path) -> None:
+    """A search file for another site (339 km away) raises inside the tick: the runner logs it,
+    hands the vehicle to LAND, and the report is still written."""
+    cfg = parse_search_config(
+        {
+            "area": {
+                "corners_latlon_deg": [[46.0, 7.0], [46.0, 7.002], [46.001, 7.002], [46.001, 7.0]]
+            }
+        }
+    )
+    link = VehicleLink("udpin:127.0.0.1:0")
+    vehicle = ScriptedVehicle(int(link.conn.port.getsockname()[1]))
+    try:
+        with LockstepPeer(vehicle, cfg.setpoint_period_s):
+            mission = run_mission(cfg, link, lockstep=True)
+    finally:
+        link.close()
+        vehicle.close()
+    assert mission.outcome is Outcome.ERROR and mission.done
+    assert mission.error is not None and mission.error.startswith("mission fault:")
+    assert "area.corners_latlon_deg[0]" in mission.error and "20 km" in mission.error
+    assert [r.msg.param2 for r in vehicle.commands(SET_MODE)] == [LAND]
+    result = finish(mission, tmp_path, seed=None, truth_path=None, quiet=True)
+    assert result.exit_code == 1
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["outcome"] == "ERROR" and report["victims"] == []

@@ -8,6 +8,7 @@ it with this package so that they agree on its meaning; neither imports the othe
 import logging
 
 from avalanche.area import Parallelogram
+from avalanche.areaspec import AreaSpec, parse_area
 from avalanche.errors import AvalancheError, ConfigError
 from avalanche.geodesy import Geodetic, geodetic_from_ned, ned_from_geodetic
 from avalanche.terrain import TerrainPlane
@@ -15,6 +16,7 @@ from avalanche.terrain import TerrainPlane
 logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = [
+    "AreaSpec",
     "AvalancheError",
     "ConfigError",
     "Geodetic",
@@ -22,4 +24,5 @@ __all__ = [
     "TerrainPlane",
     "geodetic_from_ned",
     "ned_from_geodetic",
+    "parse_area",
 ]

@@ -43,6 +43,9 @@ class TerrainPlane:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ConfigError(field, f"expected finite numbers, got {corner_alt_m!r}")
             alts.append(float(v))
+        if len(set(alts)) == 1:
+            # Equal corners: exactly flat, without the least-squares fit's 1e-13 m round-off.
+            return cls.flat(alts[0])
         design = np.array([[1.0, n, e] for n, e in area.corners_ne_m])
         coef, *_ = np.linalg.lstsq(design, np.array(alts), rcond=None)
         residual = float(np.max(np.abs(design @ coef - np.array(alts))))

@@ -15,17 +15,14 @@ terrain plane.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import math
 import pathlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-import yaml
-
-from avalanche import ConfigError, Geodetic, Parallelogram, TerrainPlane, ned_from_geodetic
+from avalanche import AreaSpec, ConfigError, parse_area, yamlfile
 
 __all__ = [
     "ApproachSpec",
@@ -39,10 +36,6 @@ __all__ = [
     "parse_search_config",
 ]
 
-Corner = tuple[float, float]
-
-# The flat-earth lat/lon conversion (avalanche.geodesy) is centimetre-accurate over a few km.
-MAX_LATLON_CORNER_DISTANCE_M = 20_000.0
 # ArduCopter streams guided setpoints at up to ~50 Hz; above 100 Hz MAVLink itself saturates.
 MAX_CONTROL_RATE_HZ = 100.0
 # A guard against typos such as `expected: 4000`.
@@ -60,86 +53,6 @@ def _positive(value: float, field: str) -> None:
 
 # ---------------------------------------------------------------------------------------------
 # The configuration objects
-
-
-@dataclass(frozen=True)
-class AreaSpec:
-    """The search area as the file gives it: the same ``area`` block as the world file.
-
-    Exactly one of ``corners_ne_m`` (local (north, east) metres from home) and
-    ``corners_latlon_deg`` (WGS84 (lat, lon) degrees) is set: four corners in order around a
-    parallelogram. ``corner_alt_m``: the corners' altitudes AMSL in metres (the terrain is the
-    plane through them), or ``None`` for flat terrain at the home altitude.
-    """
-
-    corners_ne_m: tuple[Corner, Corner, Corner, Corner] | None = None
-    corners_latlon_deg: tuple[Corner, Corner, Corner, Corner] | None = None
-    corner_alt_m: tuple[float, float, float, float] | None = None
-
-    def __post_init__(self) -> None:
-        ne, latlon = self.corners_ne_m, self.corners_latlon_deg
-        if (ne is None) == (latlon is None):
-            raise ConfigError(
-                "area",
-                "give exactly one of corners_ne_m (metres from home) and corners_latlon_deg"
-                + (", not both" if ne is not None else ""),
-            )
-        if ne is not None:
-            # Local corners need no home: check the shape and the terrain now, at the edge.
-            area = Parallelogram.from_corners(ne, "area.corners_ne_m")
-            if self.corner_alt_m is not None:
-                TerrainPlane.through_corners(area, self.corner_alt_m, "area.corner_alt_m")
-        elif latlon is not None:
-            name = "area.corners_latlon_deg"
-            _require(
-                len(latlon) == 4,
-                name,
-                f"expected 4 corners [[lat, lon], ...], got {len(latlon)}",
-            )
-            for i, (lat, lon) in enumerate(latlon):
-                _require(
-                    -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0,
-                    f"{name}[{i}]",
-                    f"latitude/longitude out of range: {lat}, {lon}",
-                )
-            if self.corner_alt_m is not None:
-                _require(
-                    len(self.corner_alt_m) == 4,
-                    "area.corner_alt_m",
-                    f"expected 4 altitudes, one a corner, got {len(self.corner_alt_m)}",
-                )
-
-    def resolve(self, home: Geodetic) -> tuple[Parallelogram, TerrainPlane]:
-        """The area and terrain in the local frame of ``home`` (the vehicle's home position).
-
-        Latitude/longitude corners become local (north, east) metres around ``home``; without
-        corner altitudes the terrain is flat at ``home.alt_m``.
-
-        Raises:
-            ConfigError: the corners are not a parallelogram in the local frame, lie more than
-                20 km from home, or their altitudes are not on one plane.
-        """
-        if self.corners_latlon_deg is None:
-            area = Parallelogram.from_corners(self.corners_ne_m, "area.corners_ne_m")
-        else:
-            name = "area.corners_latlon_deg"
-            corners = []
-            for i, (lat, lon) in enumerate(self.corners_latlon_deg):
-                n, e, _ = ned_from_geodetic(home, Geodetic(lat, lon, home.alt_m))
-                _require(
-                    math.hypot(n, e) <= MAX_LATLON_CORNER_DISTANCE_M,
-                    f"{name}[{i}]",
-                    f"{math.hypot(n, e) / 1000:.1f} km from home: corners must lie within "
-                    f"{MAX_LATLON_CORNER_DISTANCE_M / 1000:.0f} km",
-                )
-                corners.append((n, e))
-            area = Parallelogram.from_corners(corners, name)
-        if self.corner_alt_m is None:
-            return area, TerrainPlane.flat(home.alt_m)
-        if len(set(self.corner_alt_m)) == 1:
-            # Equal corners: exactly flat, without the least-squares fit's 1e-13 m round-off.
-            return area, TerrainPlane.flat(self.corner_alt_m[0])
-        return area, TerrainPlane.through_corners(area, self.corner_alt_m, "area.corner_alt_m")
 
 
 @dataclass(frozen=True)
@@ -353,27 +266,6 @@ def default_search_path() -> pathlib.Path:
     return pathlib.Path(__file__).resolve().parent.parent / "configs" / "search.yaml"
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """A safe loader that refuses a key given twice (PyYAML silently keeps the last)."""
-
-
-def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    seen: set[object] = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"found the key {key!r} twice", key_node.start_mark
-            )
-        seen.add(key)
-    return loader.construct_mapping(node)
-
-
-_UniqueKeyLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping
-)
-
-
 def load_search_config(path: pathlib.Path | None = None) -> SearchConfig:
     """Read and validate a search file (``None``: :func:`default_search_path`).
 
@@ -381,96 +273,8 @@ def load_search_config(path: pathlib.Path | None = None) -> SearchConfig:
         ConfigError: the file is missing, unreadable, not YAML, or a value is refused.
     """
     path = default_search_path() if path is None else pathlib.Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), f"cannot read it: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(str(path), f"not valid YAML: {problem}{where}") from None
+    data = yamlfile.load_yaml(path)
     return parse_search_config(data, source=str(path))
-
-
-def _join(section: str, key: str) -> str:
-    return f"{section}.{key}" if section else key
-
-
-def _mapping(value: object, name: str, allowed: Sequence[str]) -> Mapping[str, object]:
-    # A section whose keys are all commented out reads as null: the defaults.
-    if value is None:
-        return {}
-    if not isinstance(value, Mapping):
-        raise ConfigError(name, f"expected a mapping of {', '.join(allowed)}, got {value!r}")
-    for key in value:
-        if not isinstance(key, str) or key not in allowed:
-            raise ConfigError(
-                _join(name, str(key)), f"unknown key (expected one of: {', '.join(allowed)})"
-            )
-    return value
-
-
-def _number(value: object, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        hint = ""
-        if isinstance(value, str):
-            with contextlib.suppress(ValueError):
-                float(value)
-                hint = " (YAML reads 1e-3 as text: write 1.0e-3)"
-        raise ConfigError(name, f"expected a number, got {value!r}{hint}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise ConfigError(name, f"expected a finite number, got {value!r}")
-    return out
-
-
-def _numbers(value: object, name: str, what: str) -> tuple[float, ...]:
-    if not isinstance(value, Sequence) or isinstance(value, str):
-        raise ConfigError(name, f"expected {what}, got {value!r}")
-    return tuple(_number(v, f"{name}[{i}]") for i, v in enumerate(value))
-
-
-def _corners(value: object, name: str, what: str) -> tuple[Corner, Corner, Corner, Corner]:
-    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 4:
-        got = len(value) if isinstance(value, Sequence) else type(value).__name__
-        raise ConfigError(name, f"expected 4 corners [{what}], ...], got {got}")
-    out = []
-    for i, corner in enumerate(value):
-        pair = _numbers(corner, f"{name}[{i}]", f"[{what}]")
-        if len(pair) != 2:
-            raise ConfigError(f"{name}[{i}]", f"expected [{what}], got {corner!r}")
-        out.append((pair[0], pair[1]))
-    return out[0], out[1], out[2], out[3]
-
-
-def _parse_area(value: object) -> AreaSpec:
-    keys = ("corners_ne_m", "corners_latlon_deg", "corner_alt_m")
-    if value is None:
-        raise ConfigError("area", "missing: give corners_ne_m or corners_latlon_deg")
-    area = _mapping(value, "area", keys)
-    ne = area.get("corners_ne_m")
-    ll = area.get("corners_latlon_deg")
-    alts = area.get("corner_alt_m")
-    corner_alt = None
-    if alts is not None:
-        parsed = _numbers(alts, "area.corner_alt_m", "4 altitudes in metres")
-        if len(parsed) != 4:
-            raise ConfigError(
-                "area.corner_alt_m", f"expected 4 altitudes, one a corner, got {len(parsed)}"
-            )
-        corner_alt = (parsed[0], parsed[1], parsed[2], parsed[3])
-    return AreaSpec(
-        corners_ne_m=None if ne is None else _corners(ne, "area.corners_ne_m", "north, east"),
-        corners_latlon_deg=(
-            None if ll is None else _corners(ll, "area.corners_latlon_deg", "lat, lon")
-        ),
-        corner_alt_m=corner_alt,
-    )
 
 
 _Section = TypeVar("_Section", SensorSpec, PatternSpec, Limits, ApproachSpec)
@@ -478,13 +282,13 @@ _Section = TypeVar("_Section", SensorSpec, PatternSpec, Limits, ApproachSpec)
 
 def _parse_section(value: object, name: str, cls: type[_Section]) -> _Section:
     keys = tuple(f.name for f in dataclasses.fields(cls))
-    section = _mapping(value, name, keys)
-    return cls(**{key: _number(section[key], f"{name}.{key}") for key in section})
+    section = yamlfile.mapping(value, name, keys, null_is_empty=True)
+    return cls(**{key: yamlfile.number(section[key], f"{name}.{key}") for key in section})
 
 
 def _single(value: object, name: str, key: str) -> object | None:
     """The one value of a one-key section (``victims: {expected: 4}``), or None if absent."""
-    section = _mapping(value, name, (key,))
+    section = yamlfile.mapping(value, name, (key,), null_is_empty=True)
     return section.get(key)
 
 
@@ -513,11 +317,11 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
         raise ConfigError(source, f"empty: expected the sections {', '.join(sections)}")
     if not isinstance(data, Mapping):
         raise ConfigError(source, f"expected a mapping of {', '.join(sections)}, got {data!r}")
-    top = _mapping(data, "", sections)
+    top = yamlfile.mapping(data, "", sections, null_is_empty=True)
     if "area" not in top:
         raise ConfigError("area", "missing: give corners_ne_m or corners_latlon_deg")
     kwargs: dict[str, Any] = {
-        "area": _parse_area(top["area"]),
+        "area": parse_area(top["area"]),
         "sensor": _parse_section(top.get("sensor"), "sensor", SensorSpec),
         "pattern": _parse_section(top.get("pattern"), "pattern", PatternSpec),
         "limits": _parse_section(top.get("limits"), "limits", Limits),
@@ -530,8 +334,8 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
         kwargs["expected_victims"] = expected
     rate = _single(top.get("control"), "control", "rate_hz")
     if rate is not None:
-        kwargs["control_rate_hz"] = _number(rate, "control.rate_hz")
+        kwargs["control_rate_hz"] = yamlfile.number(rate, "control.rate_hz")
     takeoff = _single(top.get("takeoff"), "takeoff", "altitude_m")
     if takeoff is not None:
-        kwargs["takeoff_alt_m"] = _number(takeoff, "takeoff.altitude_m")
+        kwargs["takeoff_alt_m"] = yamlfile.number(takeoff, "takeoff.altitude_m")
     return SearchConfig(**kwargs)

@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
-import yaml
 
 from avalanche import (
     ConfigError,
@@ -31,7 +30,8 @@ from avalanche import (
     Parallelogram,
     TerrainPlane,
     geodetic_from_ned,
-    ned_from_geodetic,
+    parse_area,
+    yamlfile,
 )
 
 __all__ = [
@@ -59,8 +59,6 @@ PERIOD_MIN_S = PULSE_PERIOD_NOMINAL_S - PULSE_PERIOD_TOLERANCE_S
 PERIOD_MAX_S = PULSE_PERIOD_NOMINAL_S + PULSE_PERIOD_TOLERANCE_S
 # How far home.alt_m may sit off the terrain plane: the vehicle starts on the ground.
 HOME_ON_PLANE_TOLERANCE_M = 1.0
-# The flat-earth lat/lon conversion is centimetre-accurate over a few km only.
-MAX_LATLON_CORNER_DISTANCE_M = 20_000.0
 # A guard against typos such as `count: 40000`, which would only waste the run.
 MAX_TRANSMITTERS = 1000
 # Tolerances of the World invariants (floating-point noise, not physics).
@@ -336,104 +334,20 @@ def default_world_path() -> pathlib.Path:
     return pathlib.Path(__file__).resolve().parent.parent / "configs" / "world.yaml"
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """A safe loader that refuses a key given twice (PyYAML silently keeps the last)."""
-
-
-def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    seen: set[object] = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"found the key {key!r} twice", key_node.start_mark
-            )
-        seen.add(key)
-    return loader.construct_mapping(node)
-
-
-_UniqueKeyLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping
-)
-
-
 def load_world_config(path: pathlib.Path | None = None) -> WorldConfig:
     """Read and validate a world file (``None``: :func:`default_world_path`)."""
     path = default_world_path() if path is None else pathlib.Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), f"cannot read it: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(str(path), f"not valid YAML: {problem}{where}") from None
+    data = yamlfile.load_yaml(path)
     return parse_world_config(data, source=str(path))
 
 
-def _join(section: str, key: str) -> str:
-    return f"{section}.{key}" if section else key
-
-
-def _mapping(
-    value: object, name: str, allowed: Sequence[str], required: Sequence[str] = ()
-) -> Mapping[str, object]:
-    if not isinstance(value, Mapping):
-        raise ConfigError(name, f"expected a mapping of {', '.join(allowed)}, got {value!r}")
-    for key in value:
-        if not isinstance(key, str) or key not in allowed:
-            raise ConfigError(
-                _join(name, str(key)), f"unknown key (expected one of: {', '.join(allowed)})"
-            )
-    for key in required:
-        if key not in value:
-            raise ConfigError(_join(name, key), "missing")
-    return value
-
-
-def _number(
-    value: object,
-    name: str,
-    *,
-    minimum: float | None = None,
-    allow_inf: bool = False,
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        hint = ""
-        if isinstance(value, str):
-            with contextlib.suppress(ValueError):
-                float(value)
-                hint = " (YAML reads 1e-3 as text: write 1.0e-3)"
-        raise ConfigError(name, f"expected a number, got {value!r}{hint}")
-    out = float(value)
-    if math.isnan(out) or (math.isinf(out) and not allow_inf):
-        raise ConfigError(name, f"expected a finite number, got {value!r}")
-    if minimum is not None and out < minimum:
-        raise ConfigError(name, f"must be >= {minimum}, got {value!r}")
-    return out
-
-
-def _numbers(value: object, name: str, count: int, what: str) -> tuple[float, ...]:
-    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != count:
-        raise ConfigError(name, f"expected {what}, got {value!r}")
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ConfigError(name, f"expected finite numbers, got {value!r}")
-        out.append(float(v))
-    return tuple(out)
-
-
 def _parse_home(value: object) -> Geodetic:
-    home = _mapping(value, "home", ("lat_deg", "lon_deg", "alt_m"), ("lat_deg", "lon_deg", "alt_m"))
-    lat = _number(home["lat_deg"], "home.lat_deg")
-    lon = _number(home["lon_deg"], "home.lon_deg")
-    alt = _number(home["alt_m"], "home.alt_m")
+    home = yamlfile.mapping(
+        value, "home", ("lat_deg", "lon_deg", "alt_m"), ("lat_deg", "lon_deg", "alt_m")
+    )
+    lat = yamlfile.number(home["lat_deg"], "home.lat_deg")
+    lon = yamlfile.number(home["lon_deg"], "home.lon_deg")
+    alt = yamlfile.number(home["alt_m"], "home.alt_m")
     if not -90.0 <= lat <= 90.0:
         raise ConfigError("home.lat_deg", f"must be in [-90, 90] degrees, got {lat}")
     if not -180.0 <= lon <= 180.0:
@@ -441,49 +355,8 @@ def _parse_home(value: object) -> Geodetic:
     return Geodetic(lat, lon, alt)
 
 
-def _corners_from_latlon(value: object, home: Geodetic) -> list[tuple[float, float]]:
-    name = "area.corners_latlon_deg"
-    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 4:
-        got = len(value) if isinstance(value, Sequence) else type(value).__name__
-        raise ConfigError(name, f"expected 4 corners [[lat, lon], ...], got {got}")
-    corners = []
-    for i, corner in enumerate(value):
-        lat, lon = _numbers(corner, f"{name}[{i}]", 2, "[lat, lon] in degrees")
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise ConfigError(f"{name}[{i}]", f"latitude/longitude out of range: {lat}, {lon}")
-        n, e, _ = ned_from_geodetic(home, Geodetic(lat, lon, home.alt_m))
-        if math.hypot(n, e) > MAX_LATLON_CORNER_DISTANCE_M:
-            raise ConfigError(
-                f"{name}[{i}]",
-                f"{math.hypot(n, e) / 1000:.1f} km from home: corners must lie within "
-                f"{MAX_LATLON_CORNER_DISTANCE_M / 1000:.0f} km",
-            )
-        corners.append((n, e))
-    return corners
-
-
 def _parse_area(value: object, home: Geodetic) -> tuple[Parallelogram, TerrainPlane]:
-    keys = ("corners_ne_m", "corners_latlon_deg", "corner_alt_m")
-    area = _mapping(value, "area", keys)
-    has_ne, has_ll = "corners_ne_m" in area, "corners_latlon_deg" in area
-    if has_ne == has_ll:
-        raise ConfigError(
-            "area",
-            "give exactly one of corners_ne_m (metres from home) and corners_latlon_deg"
-            + (", not both" if has_ne else ""),
-        )
-    if has_ne:
-        parallelogram = Parallelogram.from_corners(area["corners_ne_m"], "area.corners_ne_m")
-    else:
-        corners = _corners_from_latlon(area["corners_latlon_deg"], home)
-        parallelogram = Parallelogram.from_corners(corners, "area.corners_latlon_deg")
-    if "corner_alt_m" not in area:
-        return parallelogram, TerrainPlane.flat(home.alt_m)
-    terrain = TerrainPlane.through_corners(parallelogram, area["corner_alt_m"], "area.corner_alt_m")
-    alts = area["corner_alt_m"]
-    if isinstance(alts, Sequence) and len(set(alts)) == 1:
-        # Equal corners: exactly flat, without the least-squares fit's 1e-13 m round-off.
-        terrain = TerrainPlane.flat(float(alts[0]))
+    parallelogram, terrain = parse_area(value).resolve(home)
     plane_at_home = terrain.alt_m(0.0, 0.0)
     off = home.alt_m - plane_at_home
     if abs(off) > HOME_ON_PLANE_TOLERANCE_M:
@@ -497,7 +370,7 @@ def _parse_area(value: object, home: Geodetic) -> tuple[Parallelogram, TerrainPl
 
 
 def _parse_depth_range(value: object, name: str) -> tuple[float, float]:
-    lo, hi = _numbers(value, name, 2, "[min, max] in metres")
+    lo, hi = yamlfile.numbers(value, name, "[min, max] in metres", 2)
     if lo < 0:
         raise ConfigError(name, f"depths must be >= 0, got {lo}")
     if lo > hi:
@@ -516,24 +389,26 @@ def _parse_explicit(value: object, area: Parallelogram) -> tuple[ExplicitTransmi
     out = []
     for i, item in enumerate(value):
         here = f"{name}[{i}]"
-        tx = _mapping(
+        tx = yamlfile.mapping(
             item,
             here,
             ("ne_m", "depth_m", "moment_ned", "period_s"),
             ("ne_m", "depth_m", "moment_ned"),
         )
-        n, e = _numbers(tx["ne_m"], f"{here}.ne_m", 2, "[north, east] in metres")
+        n, e = yamlfile.numbers(tx["ne_m"], f"{here}.ne_m", "[north, east] in metres", 2)
         if not area.contains(n, e):
             off = area.distance_outside_m(n, e)
             raise ConfigError(f"{here}.ne_m", f"({n}, {e}) m is outside the area (by {off:.2f} m)")
-        depth = _number(tx["depth_m"], f"{here}.depth_m", minimum=0.0)
-        mx, my, mz = _numbers(tx["moment_ned"], f"{here}.moment_ned", 3, "[n, e, d] direction")
+        depth = yamlfile.number(tx["depth_m"], f"{here}.depth_m", minimum=0.0)
+        mx, my, mz = yamlfile.numbers(
+            tx["moment_ned"], f"{here}.moment_ned", "[n, e, d] direction", 3
+        )
         norm = math.sqrt(mx * mx + my * my + mz * mz)
         if norm < 1e-9:
             raise ConfigError(f"{here}.moment_ned", "the moment direction is zero")
         period = None
         if "period_s" in tx:
-            period = _number(tx["period_s"], f"{here}.period_s")
+            period = yamlfile.number(tx["period_s"], f"{here}.period_s")
             if not PERIOD_MIN_S <= period <= PERIOD_MAX_S:
                 raise ConfigError(
                     f"{here}.period_s",
@@ -552,9 +427,9 @@ def _parse_settings(
 ) -> _Settings:
     keys = tuple(f.name for f in dataclasses.fields(cls))
     # A section whose keys are all commented out reads as null: the defaults.
-    section = _mapping({} if value is None else value, name, keys)
+    section = yamlfile.mapping({} if value is None else value, name, keys)
     kwargs = {
-        key: _number(section[key], f"{name}.{key}", allow_inf=key in infinite)
+        key: yamlfile.number(section[key], f"{name}.{key}", allow_inf=key in infinite)
         for key in keys
         if key in section
     }
@@ -572,11 +447,11 @@ def parse_world_config(data: object, source: str = "world.yaml") -> WorldConfig:
     sections = ("home", "area", "transmitters", "arva", "wind", "gps")
     if not isinstance(data, Mapping):
         raise ConfigError(source, f"expected a mapping of {', '.join(sections)}, got {data!r}")
-    top = _mapping(data, "", sections, ("home", "area", "transmitters"))
+    top = yamlfile.mapping(data, "", sections, ("home", "area", "transmitters"))
     home = _parse_home(top["home"])
     area, terrain = _parse_area(top["area"], home)
 
-    tx = _mapping(top["transmitters"], "transmitters", ("count", "depth_m", "explicit"))
+    tx = yamlfile.mapping(top["transmitters"], "transmitters", ("count", "depth_m", "explicit"))
     explicit = _parse_explicit(tx["explicit"], area) if "explicit" in tx else ()
     count = 0
     if "count" in tx:

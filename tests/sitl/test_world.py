@@ -131,7 +131,7 @@ BAD_CONFIGS = {
     ),
     "text in a corner": (
         edited("area.corners_ne_m", [CORNERS[0], CORNERS[1], ["x", 150.0], CORNERS[3]]),
-        "area.corners_ne_m[2]",
+        "area.corners_ne_m[2][0]",
     ),
     "both corner forms": (
         edited("area.corners_latlon_deg", [[47.42, 10.98]] * 4),

@@ -1,0 +1,116 @@
+"""Reading YAML configuration files into checked values, with one-line errors.
+
+Both the search configuration and the world file are YAML read once at the edge: these
+helpers load a file (refusing a key given twice, which PyYAML would silently keep the last
+of) and check its values, raising :class:`~avalanche.errors.ConfigError` that names the
+dotted field (``area.corners_ne_m[2]``) and the reason.
+"""
+
+import contextlib
+import math
+import pathlib
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import yaml
+
+from avalanche.errors import ConfigError
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe loader that refuses a key given twice."""
+
+
+def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    seen: set[object] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"found the key {key!r} twice", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping
+)
+
+
+def load_yaml(path: pathlib.Path) -> object:
+    """The parsed content of a YAML file; a missing, unreadable or malformed file is an error."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), f"cannot read it: {exc}") from None
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(str(path), f"not valid YAML: {problem}{where}") from None
+
+
+def join(section: str, key: str) -> str:
+    """The dotted name of ``key`` inside ``section`` (the top level has no name)."""
+    return f"{section}.{key}" if section else key
+
+
+def mapping(
+    value: object,
+    name: str,
+    allowed: Sequence[str],
+    required: Sequence[str] = (),
+    *,
+    null_is_empty: bool = False,
+) -> Mapping[str, object]:
+    """A mapping whose keys are all ``allowed`` and include every ``required`` one.
+
+    With ``null_is_empty`` a section whose keys are all commented out (YAML reads it as null)
+    counts as empty: the defaults.
+    """
+    if value is None and null_is_empty:
+        value = {}
+    if not isinstance(value, Mapping):
+        raise ConfigError(name, f"expected a mapping of {', '.join(allowed)}, got {value!r}")
+    for key in value:
+        if not isinstance(key, str) or key not in allowed:
+            raise ConfigError(
+                join(name, str(key)), f"unknown key (expected one of: {', '.join(allowed)})"
+            )
+    for key in required:
+        if key not in value:
+            raise ConfigError(join(name, key), "missing")
+    return value
+
+
+def number(
+    value: object, name: str, *, minimum: float | None = None, allow_inf: bool = False
+) -> float:
+    """A finite number (booleans and numeric-looking text refused, with a hint for the latter)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        hint = ""
+        if isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                float(value)
+                hint = " (YAML reads 1e-3 as text: write 1.0e-3)"
+        raise ConfigError(name, f"expected a number, got {value!r}{hint}")
+    out = float(value)
+    if math.isnan(out) or (math.isinf(out) and not allow_inf):
+        raise ConfigError(name, f"expected a finite number, got {value!r}")
+    if minimum is not None and out < minimum:
+        raise ConfigError(name, f"must be >= {minimum}, got {value!r}")
+    return out
+
+
+def numbers(value: object, name: str, what: str, count: int | None = None) -> tuple[float, ...]:
+    """A list of finite numbers (``count`` of them when given), described as ``what``."""
+    if not isinstance(value, Sequence) or isinstance(value, str):
+        raise ConfigError(name, f"expected {what}, got {value!r}")
+    if count is not None and len(value) != count:
+        raise ConfigError(name, f"expected {what}, got {value!r}")
+    return tuple(number(v, f"{name}[{i}]") for i, v in enumerate(value))

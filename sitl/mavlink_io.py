@@ -129,24 +129,17 @@ class UdpEndpoint(Endpoint):
             out.append((addr, data))
 
 
-class TcpServerEndpoint(Endpoint):
+class _TcpEndpoint(Endpoint):
+    """TCP streams to some clients: send to all, read from each, forget the closed ones."""
+
     stream = True
 
     def __init__(self, spec: EndpointSpec) -> None:
         super().__init__(spec)
-        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            self.listener.bind((spec.host, spec.port))
-            self.listener.listen(4)
-        except OSError as exc:
-            self.listener.close()
-            raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
-        self.listener.setblocking(False)
         self.clients: dict[int, socket.socket] = {}
 
     def sockets(self) -> list[socket.socket]:
-        return [self.listener, *self.clients.values()]
+        return list(self.clients.values())
 
     def send(self, data: bytes) -> None:
         for key, c in list(self.clients.items()):
@@ -155,22 +148,17 @@ class TcpServerEndpoint(Endpoint):
             except OSError:
                 self._drop(key)
 
+    def _add(self, sock: socket.socket) -> None:
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.clients[sock.fileno()] = sock
+
     def _drop(self, key: int) -> None:
         sock = self.clients.pop(key, None)
         if sock is not None:
             sock.close()
 
     def receive(self) -> list[tuple[Peer, bytes]]:
-        while True:
-            try:
-                conn, _ = self.listener.accept()
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                break
-            conn.setblocking(False)
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.clients[conn.fileno()] = conn
         out: list[tuple[Peer, bytes]] = []
         for key, c in list(self.clients.items()):
             while True:
@@ -190,42 +178,52 @@ class TcpServerEndpoint(Endpoint):
     def close(self) -> None:
         for key in list(self.clients):
             self._drop(key)
+
+
+class TcpServerEndpoint(_TcpEndpoint):
+    """``tcpin:HOST:PORT``: accepts any number of clients (as ArduPilot's SITL on 5760)."""
+
+    def __init__(self, spec: EndpointSpec) -> None:
+        super().__init__(spec)
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind((spec.host, spec.port))
+            self.listener.listen(4)
+        except OSError as exc:
+            self.listener.close()
+            raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
+        self.listener.setblocking(False)
+
+    def sockets(self) -> list[socket.socket]:
+        return [self.listener, *super().sockets()]
+
+    def receive(self) -> list[tuple[Peer, bytes]]:
+        while True:
+            try:
+                conn, _ = self.listener.accept()
+            except OSError:  # BlockingIOError: nobody waiting
+                break
+            self._add(conn)
+        return super().receive()
+
+    def close(self) -> None:
+        super().close()
         self.listener.close()
 
 
-class TcpClientEndpoint(TcpServerEndpoint):
+class TcpClientEndpoint(_TcpEndpoint):
+    """``tcp:HOST:PORT``: one connection to a listening peer."""
+
     def __init__(self, spec: EndpointSpec) -> None:
-        Endpoint.__init__(self, spec)
+        super().__init__(spec)
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         try:
             sock.connect((spec.host, spec.port))
         except OSError as exc:
             sock.close()
             raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
-        sock.setblocking(False)
-        self.clients = {sock.fileno(): sock}
-        self.listener = socket.socket()  # placeholder so close() and sockets() stay uniform
-        self.listener.close()
-
-    def sockets(self) -> list[socket.socket]:
-        return list(self.clients.values())
-
-    def receive(self) -> list[tuple[Peer, bytes]]:
-        out: list[tuple[Peer, bytes]] = []
-        for key, c in list(self.clients.items()):
-            while True:
-                try:
-                    data = c.recv(65536)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:
-                    self._drop(key)
-                    break
-                if not data:
-                    self._drop(key)
-                    break
-                out.append((key, data))
-        return out
+        self._add(sock)
 
 
 def open_endpoint(spec: EndpointSpec) -> Endpoint:

@@ -4,7 +4,7 @@
     python -m companion sim  [--search S.yaml] [--world W.yaml] [--seed N]
                              [--fast | --speedup K] [--out-dir D]
     python -m companion replay FLIGHT.tlog [--to ENDPOINT] [--speed X]
-    python -m companion report FLIGHT.tlog [--out-dir D]
+    python -m companion campaign --runs N [--workers W | --scheduler tcp://HOST:8786] [--seed S]
 
 Errors in flags and files are one line naming the field and the reason, exit code 2.
 """
@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from avalanche import AvalancheError
 
@@ -87,6 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
 
+    camp = sub.add_parser("campaign", help="many seeded simulated missions, summarised")
+    camp.add_argument("--runs", type=int, required=True, help="how many missions")
+    where = camp.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:8786", help="a Dask scheduler to run on")
+    camp.add_argument("--seed", type=int, default=1, help="seed of the first run (default 1)")
+    camp.add_argument(
+        "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
+    )
+    camp.add_argument("--world", type=pathlib.Path, help="world (default configs/world.yaml)")
+    camp.add_argument(
+        "--out-dir", type=pathlib.Path, help="campaign folder (default runs/<timestamp>)"
+    )
+
     rep = sub.add_parser("replay", help="re-stream a tlog to ground tools")
     rep.add_argument("tlog", type=pathlib.Path)
     rep.add_argument("--to", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
@@ -107,6 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _fly(args)
         if args.command == "replay":
             return _replay(args)
+        if args.command == "campaign":
+            return _campaign(args)
     except AvalancheError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -179,6 +195,55 @@ def _fly(args: argparse.Namespace) -> int:
     result = finish(mission, out, seed=None, truth_path=args.truth)
     print(f"outputs in {out}")
     return result.exit_code
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from companion.config import load_search_config
+
+    if args.runs < 1:
+        print(f"companion: error: --runs: {args.runs} must be at least 1", file=sys.stderr)
+        return EXIT_USAGE
+    if args.workers is not None and args.workers < 1:
+        print(f"companion: error: --workers: {args.workers} must be at least 1", file=sys.stderr)
+        return EXIT_USAGE
+    if args.scheduler is not None and not args.scheduler.startswith(
+        ("tcp://", "tls://", "inproc://")
+    ):
+        print(
+            f"companion: error: --scheduler: {args.scheduler!r} is not tcp://HOST:PORT",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+    config = load_search_config(args.search)
+    if args.world is not None and not args.world.is_file():
+        print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    from companion.campaign import run_campaign, table
+
+    out = _run_dir(args.out_dir)
+
+    def progress(r: dict[str, Any], done: int, total: int) -> None:
+        l1 = [v["error_m"]["l1"] for v in r.get("victims", []) if v.get("error_m")]
+        err = f", mean L1 {sum(l1) / len(l1):.2f} m" if l1 else ""
+        print(
+            f"[{done}/{total}] seed {r['seed']}: {r['outcome']} {r.get('found', 0)}/"
+            f"{r.get('expected_victims', '?')}{err} ({r.get('wall_s', 0)} s)",
+            flush=True,
+        )
+
+    summary = run_campaign(
+        config,
+        runs=args.runs,
+        seed=args.seed,
+        out_dir=out,
+        world_path=args.world.resolve() if args.world else None,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        on_result=progress,
+    )
+    print(table(summary))
+    print(f"summary in {out / 'campaign.json'}")
+    return 0
 
 
 def _replay(args: argparse.Namespace) -> int:

@@ -1,0 +1,219 @@
+"""Monte Carlo campaigns: many seeded missions, summarised.
+
+Each run is a whole ``companion sim --fast`` mission (the SITL and the companion in lockstep,
+so a seed gives one result) with its own folder of outputs. Runs go to a local process pool
+by default, or to a Dask cluster when a scheduler address is given; either way the summary
+depends only on the seeds: recall, localisation error percentiles, mission time percentiles,
+outcomes.
+"""
+
+import gc
+import json
+import logging
+import os
+import pathlib
+import resource
+import time
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.config import SearchConfig
+from companion.errors import CompanionError
+from companion.lockstep import SimRequest, simulate
+from companion.report import write_json, write_text_atomic
+
+log = logging.getLogger(__name__)
+
+PERCENTILES = (50, 90, 95, 100)
+
+
+class CampaignError(CompanionError):
+    """The campaign could not run (no cluster at the address, every run failed, ...)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One mission of a campaign (picklable: it travels to a worker process or machine)."""
+
+    seed: int
+    config: SearchConfig
+    out_dir: pathlib.Path
+    world_path: pathlib.Path | None
+
+
+def run_one(spec: RunSpec) -> dict[str, Any]:
+    """Fly one seeded mission in lockstep; its report.json as a dict (plus the worker's RSS)."""
+    t0 = time.perf_counter()
+    try:
+        result = simulate(
+            SimRequest(
+                config=spec.config,
+                out_dir=spec.out_dir,
+                seed=spec.seed,
+                world_path=spec.world_path,
+                progress=False,
+                quiet=True,
+            )
+        )
+        report = result.report.to_json()
+    except Exception as exc:  # one failed run must not end a campaign of hundreds
+        log.exception("seed %d failed", spec.seed)
+        report = {"seed": spec.seed, "outcome": "ERROR", "error": repr(exc), "victims": []}
+    report["wall_s"] = round(time.perf_counter() - t0, 2)
+    gc.collect()
+    report["worker_rss_mb"] = round(_resident_mb(), 1)
+    report["worker_pid"] = os.getpid()
+    return report
+
+
+def _resident_mb() -> float:
+    """This process's resident memory now (Linux), else its peak so far."""
+    try:
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _percentiles(values: Sequence[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    arr = np.asarray(values, dtype=float)
+    return {f"p{p}": round(float(np.percentile(arr, p)), 4) for p in PERCENTILES} | {
+        "mean": round(float(arr.mean()), 4)
+    }
+
+
+def summarise(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Campaign statistics from the runs' reports (in seed order, so independent of timing)."""
+    reports = sorted(reports, key=lambda r: r["seed"])
+    expected = sum(int(r.get("expected_victims", 0)) for r in reports)
+    found = sum(int(r.get("found", 0)) for r in reports)
+    errors: dict[str, list[float]] = {"l1": [], "horizontal": [], "euclidean": []}
+    for r in reports:
+        for v in r["victims"]:
+            err = v.get("error_m")
+            if err:
+                for k, values in errors.items():
+                    values.append(float(err[k]))
+    outcomes: dict[str, int] = {}
+    for r in reports:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+    times = [float(r["mission_time_s"]) for r in reports if "mission_time_s" in r]
+    return {
+        "runs": len(reports),
+        "seeds": [r["seed"] for r in reports],
+        "outcomes": dict(sorted(outcomes.items())),
+        "victims_expected": expected,
+        "victims_found": found,
+        "recall": round(found / expected, 4) if expected else None,
+        "error_m": {k: _percentiles(v) for k, v in errors.items()},
+        "mission_time_s": _percentiles(times),
+    }
+
+
+def table(summary: dict[str, Any]) -> str:
+    lines = [
+        f"{summary['runs']} runs: {summary['victims_found']}/{summary['victims_expected']} victims "
+        f"found (recall {100 * (summary['recall'] or 0):.1f} %), outcomes {summary['outcomes']}",
+    ]
+    for key, label in (("l1", "L1"), ("horizontal", "horizontal"), ("euclidean", "3-D")):
+        p = summary["error_m"][key]
+        if p:
+            lines.append(
+                f"  error {label:<10} mean {p['mean']:.3f} m  p50 {p['p50']:.3f}  "
+                f"p90 {p['p90']:.3f}  p95 {p['p95']:.3f}  max {p['p100']:.3f}"
+            )
+    t = summary["mission_time_s"]
+    if t:
+        lines.append(
+            f"  mission time     mean {t['mean']:.0f} s  p50 {t['p50']:.0f}  p90 {t['p90']:.0f}  "
+            f"max {t['p100']:.0f}"
+        )
+    return "\n".join(lines)
+
+
+def _local(specs: Sequence[RunSpec], workers: int) -> Iterator[dict[str, Any]]:
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures: list[Future[dict[str, Any]]] = [pool.submit(run_one, s) for s in specs]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def _dask(specs: Sequence[RunSpec], scheduler: str) -> Iterator[dict[str, Any]]:
+    try:
+        # Optional (the "cluster" extra): only a campaign on a cluster needs it.
+        from distributed import Client  # noqa: PLC0415
+        from distributed import as_completed as dask_completed  # noqa: PLC0415
+    except ImportError:
+        raise CampaignError(
+            "--scheduler needs dask.distributed: pip install '.[cluster]'"
+        ) from None
+    try:
+        client = Client(scheduler, timeout=5)
+    except (OSError, TimeoutError) as exc:
+        raise CampaignError(f"--scheduler: no Dask scheduler at {scheduler} ({exc})") from None
+    try:
+        futures = client.map(run_one, specs, pure=False)
+        for f in dask_completed(futures):
+            yield f.result()
+    finally:
+        client.close()
+
+
+def run_campaign(
+    config: SearchConfig,
+    *,
+    runs: int,
+    seed: int,
+    out_dir: pathlib.Path,
+    world_path: pathlib.Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    on_result: Callable[[dict[str, Any], int, int], None] = lambda r, done, total: None,
+) -> dict[str, Any]:
+    """Fly ``runs`` missions with seeds ``seed .. seed+runs-1``; write and return the summary."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    specs = [
+        RunSpec(seed + i, config, (out_dir / f"seed-{seed + i:05d}").resolve(), world_path)
+        for i in range(runs)
+    ]
+    started = time.perf_counter()
+    if scheduler is not None:
+        results = _dask(specs, scheduler)
+    else:
+        results = _local(specs, workers or max(1, os.cpu_count() or 1))
+    reports = []
+    for r in results:
+        reports.append(r)
+        on_result(r, len(reports), runs)
+    if all(r["outcome"] == "ERROR" for r in reports):
+        raise CampaignError(f"every run failed (e.g. {reports[0].get('error', 'see the runs')})")
+    summary = summarise(reports)
+    wall = time.perf_counter() - started
+    by_seed = sorted(reports, key=lambda x: x["seed"])
+    pids = sorted({r["worker_pid"] for r in reports})
+    # How the campaign ran (timing, each worker's resident memory after each of its runs): kept
+    # apart from the summary, which depends on the seeds alone.
+    runtime = {
+        "wall_s": round(wall, 1),
+        "workers": len(pids),
+        "worker_rss_mb": {
+            str(pid): [r["worker_rss_mb"] for r in by_seed if r["worker_pid"] == pid]
+            for pid in pids
+        },
+        "run_wall_s": {str(r["seed"]): r["wall_s"] for r in by_seed},
+    }
+    write_json(out_dir / "campaign.json", summary)
+    write_json(out_dir / "runtime.json", runtime)
+    lines = [
+        json.dumps({k: v for k, v in r.items() if not k.startswith(("worker", "wall"))})
+        for r in by_seed
+    ]
+    write_text_atomic(out_dir / "runs.jsonl", "\n".join(lines) + "\n")
+    return summary

@@ -1,0 +1,166 @@
+"""Campaigns of seeded missions: on the local process pool and on a real Dask cluster."""
+
+import json
+import pathlib
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from tests.e2e.mavclient import REPO
+
+DATA = pathlib.Path(__file__).parent / "data"
+SMALL = ("--search", str(DATA / "small_search.yaml"), "--world", str(DATA / "small_world.yaml"))
+
+
+def _campaign(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "companion", "campaign", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    out = tmp_path_factory.mktemp("campaign") / "local"
+    res = _campaign("--runs", "2", "--workers", "2", "--seed", "1", *SMALL, "--out-dir", str(out))
+    assert res.returncode == 0, res.stdout + res.stderr
+    return out
+
+
+def test_a_local_campaign_summarises_every_seeded_run(local: pathlib.Path) -> None:
+    summary = json.loads((local / "campaign.json").read_text())
+    assert summary["runs"] == 2
+    assert summary["seeds"] == [1, 2]
+    assert summary["outcomes"] == {"ALL_FOUND": 2}
+    assert summary["victims_found"] == summary["victims_expected"] == 4
+    assert summary["recall"] == 1.0
+    l1 = summary["error_m"]["l1"]
+    assert 0.0 < l1["p50"] <= l1["p90"] <= l1["p100"] < 1.5
+    assert summary["mission_time_s"]["mean"] > 60.0
+    runs = [json.loads(line) for line in (local / "runs.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in runs] == [1, 2]
+    for seed in (1, 2):
+        report = json.loads((local / f"seed-{seed:05d}" / "report.json").read_text())
+        assert report["seed"] == seed
+        assert (local / f"seed-{seed:05d}" / "flight.tlog").stat().st_size > 0
+    runtime = json.loads((local / "runtime.json").read_text())
+    assert runtime["workers"] == 2
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def dask_cluster(tmp_path: pathlib.Path) -> Iterator[str]:
+    """A Dask scheduler and one worker process with two single-threaded workers."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    logs = [open(tmp_path / name, "w") for name in ("scheduler.log", "worker.log")]  # noqa: SIM115
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "distributed.cli.dask_scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--no-dashboard",
+            ],
+            cwd=REPO,
+            stdout=logs[0],
+            stderr=subprocess.STDOUT,
+        )
+    ]
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            break
+        except OSError:
+            if time.monotonic() > deadline or procs[0].poll() is not None:
+                raise RuntimeError("the Dask scheduler did not start") from None
+            time.sleep(0.2)  # waiting for a process to start, not for the simulation
+    procs.append(
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "distributed.cli.dask_worker",
+                address,
+                "--nworkers",
+                "2",
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+            ],
+            cwd=REPO,
+            stdout=logs[1],
+            stderr=subprocess.STDOUT,
+        )
+    )
+    try:
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for f in logs:
+            f.close()
+
+
+def test_a_dask_campaign_gives_the_same_summary_as_the_local_pool(
+    local: pathlib.Path, dask_cluster: str, tmp_path: pathlib.Path
+) -> None:
+    out = tmp_path / "dask"
+    res = _campaign(
+        "--runs", "2", "--scheduler", dask_cluster, "--seed", "1", *SMALL, "--out-dir", str(out)
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert (out / "campaign.json").read_bytes() == (local / "campaign.json").read_bytes()
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        (("--runs", "0"), "--runs"),
+        (("--runs", "2", "--workers", "0"), "--workers"),
+        (("--runs", "2", "--scheduler", "localhost:8786"), "--scheduler"),
+    ],
+)
+def test_bad_campaign_flags_are_one_line_errors(args: tuple[str, ...], field: str) -> None:
+    res = _campaign(*args, timeout=60)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0] and "Traceback" not in res.stderr
+
+
+def test_no_scheduler_at_the_address_is_a_one_line_error(tmp_path: pathlib.Path) -> None:
+    res = _campaign(
+        "--runs",
+        "1",
+        "--scheduler",
+        f"tcp://127.0.0.1:{_free_port()}",
+        *SMALL,
+        "--out-dir",
+        str(tmp_path / "none"),
+        timeout=120,
+    )
+    assert res.returncode == 2
+    assert "no Dask scheduler" in res.stderr and "Traceback" not in res.stderr

@@ -4,6 +4,7 @@
     python -m companion sim  [--search S.yaml] [--world W.yaml] [--seed N]
                              [--fast | --speedup K] [--out-dir D]
     python -m companion replay FLIGHT.tlog [--to ENDPOINT] [--speed X]
+    python -m companion report FLIGHT.tlog [--out-dir D] [--search S.yaml] [--truth T.json]
     python -m companion campaign --runs N [--workers W | --scheduler tcp://HOST:8786] [--seed S]
 
 Errors in flags and files are one line naming the field and the reason, exit code 2.
@@ -87,6 +88,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
 
+    rpt = sub.add_parser("report", help="rebuild a flight's report and plots from its tlog")
+    rpt.add_argument("tlog", type=pathlib.Path)
+    rpt.add_argument(
+        "--search",
+        type=pathlib.Path,
+        help="the flight's search config (default configs/search.yaml)",
+    )
+    rpt.add_argument(
+        "--truth", type=pathlib.Path, help="ground truth (default: sitl/truth.json beside the log)"
+    )
+    rpt.add_argument(
+        "--out-dir", type=pathlib.Path, help="where to write (default: <log folder>/rebuilt)"
+    )
+
     camp = sub.add_parser("campaign", help="many seeded simulated missions, summarised")
     camp.add_argument("--runs", type=int, required=True, help="how many missions")
     where = camp.add_mutually_exclusive_group()
@@ -123,6 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _replay(args)
         if args.command == "campaign":
             return _campaign(args)
+        if args.command == "report":
+            return _report(args)
     except AvalancheError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -195,6 +212,28 @@ def _fly(args: argparse.Namespace) -> int:
     result = finish(mission, out, seed=None, truth_path=args.truth)
     print(f"outputs in {out}")
     return result.exit_code
+
+
+def _report(args: argparse.Namespace) -> int:
+    from companion.config import load_search_config
+
+    config = load_search_config(args.search)
+    truth = args.truth
+    if truth is None and (args.tlog.parent / "sitl" / "truth.json").is_file():
+        truth = args.tlog.parent / "sitl" / "truth.json"
+    if truth is not None and not truth.is_file():
+        print(f"companion: error: --truth: {truth}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    from companion.rebuild import rebuild
+    from companion.report import table, write_outputs
+
+    report, plot, home = rebuild(args.tlog, config, truth)
+    out = args.out_dir or args.tlog.parent / "rebuilt"
+    out.mkdir(parents=True, exist_ok=True)
+    write_outputs(out, report, home, plot)
+    print(table(report))
+    print(f"outputs in {out}")
+    return 0
 
 
 def _campaign(args: argparse.Namespace) -> int:

@@ -16,7 +16,7 @@ companion knows the transceiver standard, not the simulator.
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -182,3 +182,17 @@ def fit_dipole(
         "dipole-fit",
         len(near),
     )
+
+
+def locate(
+    readings: Sequence[ArvaReading], gps_h_acc_m: float, gps_v_acc_m: float
+) -> tuple[VictimEstimate, VictimEstimate]:
+    """A victim from its transmitter's readings: the dipole fit, and eq. (11) for comparison.
+
+    The fit is relative to the vehicle's own position estimate, so its uncertainty adds the
+    GNSS's (1-σ horizontal per axis, vertical) in quadrature.
+    """
+    fit = fit_dipole(readings)
+    gnss = 2.0 * gps_h_acc_m**2 + gps_v_acc_m**2
+    estimate = replace(fit, uncertainty_m=math.sqrt(fit.uncertainty_m**2 + gnss))
+    return estimate, baseline_estimate([r for r in readings if r.has_signal])

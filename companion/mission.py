@@ -14,7 +14,7 @@ MAVLink; it reads no ground truth and imports nothing of the simulator. Time is 
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -23,7 +23,7 @@ from avalanche import Geodetic, Parallelogram, TerrainPlane, geodetic_from_ned
 from companion.config import SearchConfig
 from companion.coverage import Pattern, plan_pattern
 from companion.errors import CompanionError
-from companion.localise import VictimEstimate, baseline_estimate, fit_dipole, full_field_distance
+from companion.localise import VictimEstimate, fit_dipole, full_field_distance, locate
 from companion.trajectory import PathTrajectory, SetpointGenerator, State, plan_trajectory
 from companion.vehicle import GUIDED, LAND, ArvaReading, VehicleLink
 
@@ -130,9 +130,12 @@ class Approach:
 
 @dataclass(frozen=True)
 class Site:
-    """Where the mission flies, known once the vehicle reports its home."""
+    """Where the mission flies, known once the vehicle reports its home.
 
-    home: Geodetic
+    ``origin`` is the geodetic point of the local NED frame every position is given in.
+    """
+
+    origin: Geodetic
     area: Parallelogram
     terrain: TerrainPlane
 
@@ -229,6 +232,16 @@ class Mission:
         self.phase = phase
         self.phase_since_s = now_s
         self.attempts = 0
+        if self.done:
+            self._announce_end()
+
+    def _announce_end(self) -> None:
+        """Tell the ground (and the log: a report can be rebuilt from it) how it ended."""
+        outcome = (self.outcome or Outcome.ERROR).value
+        self.link.statustext(
+            f"MISSION {outcome} {len(self.victims)}/{self.config.expected_victims}",
+            mavlink.MAV_SEVERITY_NOTICE,
+        )
 
     def fail(self, outcome: Outcome, now_s: float, why: str) -> None:
         """End the mission from outside (link lost, an exception in the runner)."""
@@ -238,7 +251,7 @@ class Mission:
 
     def _terrain_down(self, n: float, e: float) -> float:
         site = self._need_site()
-        return site.terrain.down_m(n, e, site.home.alt_m)
+        return site.terrain.down_m(n, e, site.origin.alt_m)
 
     def _floor_down(self, n: float, e: float) -> float:
         """The lowest the vehicle may go (eq. 9–10): terrain plane + offset_to_plane."""
@@ -342,9 +355,10 @@ class Mission:
 
     def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
-        if tm.position_ok and tm.home is not None:
-            area, terrain = self.config.area.resolve(tm.home)
-            self.site = Site(tm.home, area, terrain)
+        origin = tm.origin
+        if tm.position_ok and origin is not None:
+            area, terrain = self.config.area.resolve(origin)
+            self.site = Site(origin, area, terrain)
             self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known")
             self.link.set_mode(GUIDED)
         elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
@@ -441,7 +455,7 @@ class Mission:
         """Plan the pattern from where the vehicle is; start the transit to its first point."""
         site = self._need_site()
         n, e, d = self._position()
-        pattern = plan_pattern(site.area, site.terrain, site.home.alt_m, (n, e), self.config)
+        pattern = plan_pattern(site.area, site.terrain, site.origin.alt_m, (n, e), self.config)
         trajectory = plan_trajectory(pattern, self.config.limits)
         log.info(
             "pattern: %d lines, %.0f m, %.0f s (planned in %.1f ms)",
@@ -654,14 +668,10 @@ class Mission:
 
     def _locate(self, now_s: float) -> None:
         a = self._need_approach()
-        readings = self.record.readings.get(a.channel, [])
-        fit = fit_dipole(readings)
-        # The fit is relative to the vehicle's own position estimate: add the GNSS's error.
         tm = self.link.telemetry
-        gnss = 2.0 * tm.gps_h_acc_m**2 + tm.gps_v_acc_m**2
-        estimate = replace(fit, uncertainty_m=math.sqrt(fit.uncertainty_m**2 + gnss))
-        baseline = baseline_estimate([r for r in readings if r.has_signal])
-        g = geodetic_from_ned(self._need_site().home, *estimate.pos_ned_m)
+        readings = self.record.readings.get(a.channel, [])
+        estimate, baseline = locate(readings, tm.gps_h_acc_m, tm.gps_v_acc_m)
+        g = geodetic_from_ned(self._need_site().origin, *estimate.pos_ned_m)
         victim = FoundVictim(len(self.victims) + 1, a.channel, estimate, baseline, now_s, g)
         self.victims.append(victim)
         self.found_channels.add(a.channel)

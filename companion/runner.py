@@ -229,7 +229,7 @@ def finish(
     quiet: bool = False,
 ) -> RunResult:
     report, plot_data = build_report(mission, seed=seed, truth_path=truth_path)
-    write_outputs(out_dir, report, mission.site.home if mission.site else None, plot_data)
+    write_outputs(out_dir, report, mission.site.origin if mission.site else None, plot_data)
     if not quiet:
         print(table(report))
         if mission.error:

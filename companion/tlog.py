@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import BinaryIO
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import CompanionError
 
@@ -58,7 +59,7 @@ class LoggedMessage:
     """One message of a tlog with its timestamp (Unix seconds)."""
 
     timestamp_s: float
-    msg: object
+    msg: mavlink.MAVLink_message
 
 
 def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
@@ -125,7 +126,7 @@ def replay(
         delay = due - clock()
         if delay > 0:
             sleep(delay)
-        raw = item.msg.get_msgbuf()  # type: ignore[attr-defined]
+        raw = item.msg.get_msgbuf()
         send(bytes(raw))
         sent += 1
     return sent

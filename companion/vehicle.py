@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import Geodetic
+from avalanche import Geodetic, geodetic_from_ned
 from companion.errors import CompanionError
 from companion.tlog import TlogWriter
 
@@ -145,6 +145,19 @@ class Telemetry:
     position_history: deque[tuple[float, Vec3]] = field(default_factory=lambda: deque(maxlen=256))
 
     @property
+    def origin(self) -> Geodetic | None:
+        """The geodetic point of the local NED frame's origin (the EKF origin).
+
+        LOCAL_POSITION_NED is relative to it; HOME_POSITION gives home both in lat/lon and in
+        that local frame, so the origin is home moved back by its local offset (home moves when
+        the vehicle arms; the origin does not).
+        """
+        if self.home is None or self.home_ned_m is None:
+            return None
+        n, e, d = self.home_ned_m
+        return geodetic_from_ned(self.home, -n, -e, -d)
+
+    @property
     def position_ok(self) -> bool:
         return self.gps_fix >= 3 and self.pos_ned_m is not None and self.home is not None
 
@@ -191,6 +204,113 @@ class Telemetry:
         return (p1[0] + v[0] * dt, p1[1] + v[1] * dt, p1[2] + v[2] * dt)
 
 
+class TelemetryDecoder:
+    """What the vehicle's messages say: its telemetry, and ARVA readings placed in NED.
+
+    The live link and the offline rebuild of a report from a tlog both feed it the vehicle's
+    messages in arrival order, so they agree to the bit on every reading.
+    """
+
+    def __init__(self, target_system: int = 1) -> None:
+        self.target_system = target_system
+        self.telemetry = Telemetry()
+        self.readings: deque[ArvaReading] = deque()
+        self._raw_readings: deque[tuple[float, mavlink.MAVLink_message]] = deque()
+        self.received = 0
+        self.bad = 0
+
+    def feed(self, msg: mavlink.MAVLink_message) -> bool:
+        """Take one message; False if it is not from the vehicle (and was ignored)."""
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        mtype = msg.get_type()
+        self.received += 1
+        tm = self.telemetry
+        tb = getattr(msg, "time_boot_ms", None)
+        if tb is not None:
+            tm.time_s = max(tm.time_s, tb / 1000.0)
+        comp = msg.get_srcComponent()
+        if mtype == "HEARTBEAT":
+            if comp == AUTOPILOT_COMPID:
+                tm.heartbeat_seen = True
+                tm.custom_mode = msg.custom_mode
+                tm.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                tm.system_status = msg.system_status
+        elif mtype == "ATTITUDE":
+            q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
+            tm.attitude = q
+            tm.yaw_rad = msg.yaw
+            tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
+            self._resolve_readings()
+        elif mtype == "LOCAL_POSITION_NED":
+            tm.pos_ned_m = (msg.x, msg.y, msg.z)
+            tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
+            tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
+        elif mtype == "GPS_RAW_INT":
+            tm.gps_fix = msg.fix_type
+            # h_acc/v_acc (mm) are MAVLink 2 extensions: 0 when the autopilot leaves them out.
+            if getattr(msg, "h_acc", 0):
+                tm.gps_h_acc_m = msg.h_acc / 1000.0
+            if getattr(msg, "v_acc", 0):
+                tm.gps_v_acc_m = msg.v_acc / 1000.0
+        elif mtype == "EKF_STATUS_REPORT":
+            tm.ekf_flags = msg.flags
+        elif mtype == "EXTENDED_SYS_STATE":
+            tm.landed_state = msg.landed_state
+        elif mtype == "HOME_POSITION":
+            tm.home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+            tm.home_ned_m = (msg.x, msg.y, msg.z)
+        elif mtype == "SYS_STATUS":
+            tm.battery_remaining_pct = msg.battery_remaining
+        elif mtype == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            tm.statustexts.append((tm.time_s, msg.severity, text.rstrip("\x00")))
+            log.info("vehicle: %s", text)
+        elif mtype == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            tm.params[name.rstrip("\x00")] = msg.param_value
+        elif mtype == "COMMAND_ACK":
+            tm.acks[msg.command] = msg.result
+        elif mtype == "DEBUG_FLOAT_ARRAY" and comp == ARVA_COMPID:
+            name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
+            if name.rstrip("\x00") != "ARVA":
+                return True
+            if not all(math.isfinite(v) for v in msg.data[:6]):
+                # A corrupt reading (NaN flux) would derail the approach: drop it.
+                self.bad += 1
+                log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
+                return True
+            self._raw_readings.append((msg.time_usec / 1e6, msg))
+            self._resolve_readings()
+        return True
+
+    def _resolve_readings(self) -> None:
+        """Turn queued readings into NED once the attitude at their time is known."""
+        tm = self.telemetry
+        while self._raw_readings:
+            t, msg = self._raw_readings[0]
+            q = tm.attitude_at(t)
+            if q is None and tm.time_s - t < READING_WAIT_S:
+                return
+            self._raw_readings.popleft()
+            q = q or tm.attitude
+            pos = tm.position_at(t) or tm.pos_ned_m or (0.0, 0.0, 0.0)
+            d = msg.data
+            flux_body = (float(d[1]), float(d[2]), float(d[3]))
+            self.readings.append(
+                ArvaReading(
+                    time_s=t,
+                    distance_m=float(d[0]),
+                    flux_body=flux_body,
+                    flux_ned=rotate(q, flux_body),
+                    n_in_range=int(d[4]),
+                    channel=int(d[5]),
+                    pos_ned_m=pos,
+                    attitude=q,
+                )
+            )
+
+
 @dataclass
 class PendingCommand:
     command: int
@@ -228,15 +348,29 @@ class VehicleLink:
         self.endpoint = endpoint
         self.tlog = tlog
         self.target_system = target_system
-        self.telemetry = Telemetry()
-        self.readings: deque[ArvaReading] = deque()
-        self._raw_readings: deque[tuple[float, mavlink.MAVLink_message]] = deque()
+        self.decoder = TelemetryDecoder(target_system)
         self.pending: dict[int, PendingCommand] = {}
         self.on_timesync: Callable[[int], None] | None = None
-        self.received = 0
-        self.bad = 0
+        self.bad_datagrams = 0
         self._out: list[bytes] = []
         self._out_len = 0
+
+    @property
+    def telemetry(self) -> Telemetry:
+        return self.decoder.telemetry
+
+    @property
+    def readings(self) -> deque[ArvaReading]:
+        return self.decoder.readings
+
+    @property
+    def received(self) -> int:
+        return self.decoder.received
+
+    @property
+    def bad(self) -> int:
+        """Messages dropped: unparseable bytes, and readings with impossible values."""
+        return self.bad_datagrams + self.decoder.bad
 
     # --- io ------------------------------------------------------------------------------------
 
@@ -282,102 +416,19 @@ class VehicleLink:
     # --- incoming ------------------------------------------------------------------------------
 
     def _handle(self, msg: mavlink.MAVLink_message) -> None:
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            self.bad += 1
+        if msg.get_type() == "BAD_DATA":
+            self.bad_datagrams += 1
             return
-        if msg.get_srcSystem() != self.target_system:
+        if not self.decoder.feed(msg):
             return
-        self.received += 1
-        tm = self.telemetry
-        tb = getattr(msg, "time_boot_ms", None)
-        if tb is not None:
-            tm.time_s = max(tm.time_s, tb / 1000.0)
         self._log(bytes(msg.get_msgbuf()))
-        comp = msg.get_srcComponent()
-        if mtype == "HEARTBEAT":
-            if comp == AUTOPILOT_COMPID:
-                tm.heartbeat_seen = True
-                tm.custom_mode = msg.custom_mode
-                tm.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                tm.system_status = msg.system_status
-        elif mtype == "ATTITUDE":
-            q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
-            tm.attitude = q
-            tm.yaw_rad = msg.yaw
-            tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
-            self._resolve_readings()
-        elif mtype == "LOCAL_POSITION_NED":
-            tm.pos_ned_m = (msg.x, msg.y, msg.z)
-            tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
-            tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
-        elif mtype == "GPS_RAW_INT":
-            tm.gps_fix = msg.fix_type
-            # h_acc/v_acc (mm) are MAVLink 2 extensions: 0 when the autopilot leaves them out.
-            if getattr(msg, "h_acc", 0):
-                tm.gps_h_acc_m = msg.h_acc / 1000.0
-            if getattr(msg, "v_acc", 0):
-                tm.gps_v_acc_m = msg.v_acc / 1000.0
-        elif mtype == "EKF_STATUS_REPORT":
-            tm.ekf_flags = msg.flags
-        elif mtype == "EXTENDED_SYS_STATE":
-            tm.landed_state = msg.landed_state
-        elif mtype == "HOME_POSITION":
-            tm.home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-            tm.home_ned_m = (msg.x, msg.y, msg.z)
-        elif mtype == "SYS_STATUS":
-            tm.battery_remaining_pct = msg.battery_remaining
-        elif mtype == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            tm.statustexts.append((tm.time_s, msg.severity, text.rstrip("\x00")))
-            log.info("vehicle: %s", text)
-        elif mtype == "PARAM_VALUE":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            tm.params[name.rstrip("\x00")] = msg.param_value
-        elif mtype == "COMMAND_ACK":
+        mtype = msg.get_type()
+        if mtype == "COMMAND_ACK":
             pending = self.pending.get(msg.command)
-            if pending is not None and pending.component == comp:
+            if pending is not None and pending.component == msg.get_srcComponent():
                 pending.result = msg.result
-            tm.acks[msg.command] = msg.result
-        elif mtype == "DEBUG_FLOAT_ARRAY" and comp == ARVA_COMPID:
-            name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
-            if name.rstrip("\x00") != "ARVA":
-                return
-            if not all(math.isfinite(v) for v in msg.data[:6]):
-                # A corrupt reading (NaN flux) would derail the approach: drop it.
-                self.bad += 1
-                log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
-                return
-            self._raw_readings.append((msg.time_usec / 1e6, msg))
-            self._resolve_readings()
         elif mtype == "TIMESYNC" and msg.tc1 == 0 and self.on_timesync is not None:
             self.on_timesync(msg.ts1)
-
-    def _resolve_readings(self) -> None:
-        """Turn queued readings into NED once the attitude at their time is known."""
-        tm = self.telemetry
-        while self._raw_readings:
-            t, msg = self._raw_readings[0]
-            q = tm.attitude_at(t)
-            if q is None and tm.time_s - t < READING_WAIT_S:
-                return
-            self._raw_readings.popleft()
-            q = q or tm.attitude
-            pos = tm.position_at(t) or tm.pos_ned_m or (0.0, 0.0, 0.0)
-            d = msg.data
-            flux_body = (float(d[1]), float(d[2]), float(d[3]))
-            self.readings.append(
-                ArvaReading(
-                    time_s=t,
-                    distance_m=float(d[0]),
-                    flux_body=flux_body,
-                    flux_ned=rotate(q, flux_body),
-                    n_in_range=int(d[4]),
-                    channel=int(d[5]),
-                    pos_ned_m=pos,
-                    attitude=q,
-                )
-            )
 
     # --- outgoing ------------------------------------------------------------------------------
 

@@ -143,7 +143,7 @@ def test_guided_is_asked_for_only_with_a_3d_fix_and_a_home(
     if healthy:
         assert phases(mission)[:4] == ["connect", "wait-healthy", "set-guided", "arm"]
         assert modes[0] == GUIDED
-        assert mission.site is not None and mission.site.home == HOME
+        assert mission.site is not None and mission.site.origin == HOME
     else:
         assert mission.phase is Phase.WAIT_HEALTHY
         assert modes == [] and vehicle.commands(ARM) == []

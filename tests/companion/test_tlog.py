@@ -57,10 +57,10 @@ def test_a_written_log_reads_back_on_the_flights_clock(tmp_path: pathlib.Path) -
     path = tmp_path / "flight.tlog"
     stream = write(path, TIMES)
     logged = list(read_tlog(path))
-    assert [m.msg.get_msgbuf() for m in logged] == [raw for _, raw, _ in stream]  # type: ignore[attr-defined]
+    assert [m.msg.get_msgbuf() for m in logged] == [raw for _, raw, _ in stream]
     for item, t in zip(logged, TIMES, strict=True):
         assert item.timestamp_s == pytest.approx(START_S + t, abs=1e-6)
-    assert [m.msg.get_type() for m in logged][:3] == [  # type: ignore[attr-defined]
+    assert [m.msg.get_type() for m in logged][:3] == [
         "ATTITUDE",
         "LOCAL_POSITION_NED",
         "STATUSTEXT",

@@ -429,12 +429,10 @@ def test_every_message_in_and_out_lands_in_the_tlog_on_the_vehicle_clock(
         vehicle.close()
         tlog.close()
     logged = list(read_tlog(path))
-    incoming = [m for m in logged if m.msg.get_srcSystem() == 1]  # type: ignore[attr-defined]
-    outgoing = [m for m in logged if m.msg.get_srcSystem() == 255]  # type: ignore[attr-defined]
+    incoming = [m for m in logged if m.msg.get_srcSystem() == 1]
+    outgoing = [m for m in logged if m.msg.get_srcSystem() == 255]
     assert len(incoming) == vehicle.sent_count
-    assert [m.msg.get_type() for m in outgoing] == [  # type: ignore[attr-defined]
-        r.msg.get_type() for r in vehicle.received
-    ]
+    assert [m.msg.get_type() for m in outgoing] == [r.msg.get_type() for r in vehicle.received]
     # Stamps: the run's start plus the vehicle's time when the message went in or out.
     start_s = start_us / 1e6
     for m in incoming:
@@ -443,7 +441,7 @@ def test_every_message_in_and_out_lands_in_the_tlog_on_the_vehicle_clock(
             assert m.timestamp_s - start_s == pytest.approx(tb / 1000.0, abs=1e-5)
     for m, r in zip(outgoing, vehicle.received, strict=True):
         assert m.timestamp_s - start_s == pytest.approx(r.t_s, abs=1e-5)
-    assert {m.msg.get_type() for m in outgoing} >= {  # type: ignore[attr-defined]
+    assert {m.msg.get_type() for m in outgoing} >= {
         "HEARTBEAT",
         "SET_POSITION_TARGET_LOCAL_NED",
         "COMMAND_LONG",

@@ -114,9 +114,9 @@ def _setpoints(tlog: pathlib.Path) -> np.ndarray:
     rows = []
     for item in read_tlog(tlog):
         m = item.msg
-        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcComponent() == 191:  # type: ignore[attr-defined]
+        if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.get_srcComponent() == 191:
             rows.append(
-                [m.time_boot_ms / 1e3, m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz]  # type: ignore[attr-defined]
+                [m.time_boot_ms / 1e3, m.x, m.y, m.z, m.vx, m.vy, m.vz, m.afx, m.afy, m.afz]
             )
     return np.array(rows)
 
@@ -149,11 +149,11 @@ def test_the_tlog_holds_the_parameters_and_replays_in_flight_time(fast_run: path
     boot = []
     for item in read_tlog(fast_run / "flight.tlog"):
         m = item.msg
-        if m.get_type() == "PARAM_VALUE":  # type: ignore[attr-defined]
-            names.add(m.param_id)  # type: ignore[attr-defined]
-        if m.get_type() == "ATTITUDE":  # type: ignore[attr-defined]
+        if m.get_type() == "PARAM_VALUE":
+            names.add(m.param_id)
+        if m.get_type() == "ATTITUDE":
             stamps.append(item.timestamp_s)
-            boot.append(m.time_boot_ms / 1e3)  # type: ignore[attr-defined]
+            boot.append(m.time_boot_ms / 1e3)
     assert {"WPNAV_SPEED", "GUID_TIMEOUT", "SYSID_THISMAV"} <= names
     # Stamps are start time + vehicle time: a lockstep run logs the pace the vehicle flew.
     assert stamps[-1] - stamps[0] == pytest.approx(boot[-1] - boot[0], abs=0.05)
@@ -280,3 +280,43 @@ def test_a_mission_against_no_vehicle_fails_cleanly(tmp_path: pathlib.Path) -> N
     report = json.loads((tmp_path / "none" / "report.json").read_text())
     assert report["outcome"] == "ERROR"
     _ = mavlink  # the dialect the companion speaks is the one the test station speaks
+
+
+def test_the_report_is_rebuilt_from_the_tlog_alone(
+    fast_run: pathlib.Path, tmp_path: pathlib.Path
+) -> None:
+    """``companion report FLIGHT.tlog``: the same victims, from the log's readings and marks."""
+    out = tmp_path / "rebuilt"
+    res = _companion(
+        "report",
+        str(fast_run / "flight.tlog"),
+        "--search",
+        str(SEARCH),
+        "--truth",
+        str(fast_run / "sitl" / "truth.json"),
+        "--out-dir",
+        str(out),
+    )
+    assert res.returncode == 0, res.stderr
+    live = json.loads((fast_run / "report.json").read_text())
+    rebuilt = json.loads((out / "report.json").read_text())
+    assert rebuilt["outcome"] == live["outcome"]
+    assert rebuilt["found"] == live["found"]
+    assert rebuilt["mission_time_s"] == pytest.approx(live["mission_time_s"], abs=0.2)
+    assert rebuilt["path_length_m"] == pytest.approx(live["path_length_m"], rel=0.01)
+    assert rebuilt["coverage_fraction"] == pytest.approx(live["coverage_fraction"], abs=0.02)
+    for a, b in zip(live["victims"], rebuilt["victims"], strict=True):
+        assert a["estimate_ned_m"] == b["estimate_ned_m"]
+        assert a["error_m"] == b["error_m"]
+        assert a["time_found_s"] == pytest.approx(b["time_found_s"], abs=0.1)
+    for name in ("victims.geojson", "victims.kml", "mission.png"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_report_refuses_a_log_that_is_not_a_flight(tmp_path: pathlib.Path) -> None:
+    bogus = tmp_path / "notes.tlog"
+    bogus.write_text("not a telemetry log\n")
+    for args in ((str(bogus),), (str(tmp_path / "missing.tlog"),)):
+        res = _companion("report", *args)
+        assert res.returncode == 2, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr

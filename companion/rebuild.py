@@ -1,0 +1,167 @@
+"""``companion report FLIGHT.tlog``: the report and plots of a flight, rebuilt from its log.
+
+A tlog holds everything the companion saw and said: the vehicle's telemetry and ARVA readings
+(fed, in their order, through the same :class:`~companion.vehicle.TelemetryDecoder` as in
+flight), and the companion's own messages — the MAV_CMD_USER_1 that marked each transmitter
+(when it was located) and the STATUSTEXT that announced how the mission ended. Each victim is
+located again with the same estimator from the readings up to its mark, so the rebuilt
+estimates are the flight's own. The search configuration gives the area for the plot and the
+coverage; a truth file, when there is one, the evaluation.
+"""
+
+import logging
+import math
+import pathlib
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from avalanche import Geodetic, geodetic_from_ned
+from companion.config import SearchConfig
+from companion.coverage import coverage_fraction, plan_pattern
+from companion.errors import CompanionError
+from companion.localise import locate
+from companion.report import (
+    MissionReport,
+    PlotData,
+    VictimReport,
+    load_truth,
+    with_truth,
+)
+from companion.tlog import read_tlog
+from companion.vehicle import COMPANION_COMPID, COMPANION_SYSID, ArvaReading, TelemetryDecoder
+
+log = logging.getLogger(__name__)
+
+END = re.compile(r"MISSION (\w+) (\d+)/(\d+)")
+OUTCOMES = {"ALL_FOUND", "AREA_COVERED", "ABORTED_FAILSAFE", "ABORTED_LINK", "ERROR"}
+
+
+class RebuildError(CompanionError):
+    """The log holds no flight of this companion (no home, no telemetry)."""
+
+
+@dataclass
+class _Flight:
+    """What the log says happened, gathered in one pass."""
+
+    decoder: TelemetryDecoder = field(default_factory=TelemetryDecoder)
+    readings: dict[int, list[ArvaReading]] = field(default_factory=dict)
+    marks: list[tuple[float, int]] = field(default_factory=list)
+    gnss: dict[int, tuple[float, float]] = field(default_factory=dict)
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)
+    armed_s: float | None = None
+    disarmed_s: float | None = None
+    first_setpoint: tuple[float, float] | None = None
+    outcome: str | None = None
+
+
+def _read(path: pathlib.Path) -> _Flight:
+    f = _Flight()
+    tm = f.decoder.telemetry
+    for item in read_tlog(path):
+        msg = item.msg
+        if msg.get_srcSystem() == COMPANION_SYSID and msg.get_srcComponent() == COMPANION_COMPID:
+            _ours(f, msg)
+            continue
+        if not f.decoder.feed(msg):
+            continue
+        for r in f.decoder.readings:
+            if r.has_signal:
+                f.readings.setdefault(r.channel, []).append(r)
+        f.decoder.readings.clear()
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            if tm.armed and f.armed_s is None:
+                f.armed_s = tm.time_s
+            elif not tm.armed and f.armed_s is not None and f.disarmed_s is None:
+                f.disarmed_s = tm.time_s
+        elif mtype == "LOCAL_POSITION_NED" and f.armed_s is not None and f.disarmed_s is None:
+            f.track.append((tm.time_s, msg.x, msg.y, msg.z))
+    return f
+
+
+def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
+    """A message the companion sent: a mark, the end announcement, the first setpoint."""
+    tm = f.decoder.telemetry
+    mtype = msg.get_type()
+    if mtype == "COMMAND_LONG" and msg.command == mavlink.MAV_CMD_USER_1:
+        channel = int(msg.param1)
+        # Retries of the same mark: the first is when the victim was located.
+        if all(c != channel for _, c in f.marks) and msg.param2 != 1:
+            f.marks.append((tm.time_s, channel))
+            f.gnss[channel] = (tm.gps_h_acc_m, tm.gps_v_acc_m)
+    elif mtype == "STATUSTEXT":
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        m = END.match(text)
+        if m and m.group(1) in OUTCOMES:
+            f.outcome = m.group(1)
+    elif mtype == "SET_POSITION_TARGET_LOCAL_NED" and f.first_setpoint is None:
+        pos = tm.pos_ned_m
+        if pos is not None:
+            f.first_setpoint = (pos[0], pos[1])
+
+
+def rebuild(
+    path: pathlib.Path, config: SearchConfig, truth_path: pathlib.Path | None = None
+) -> tuple[MissionReport, PlotData, Geodetic]:
+    """The flight's report, plot data and home, from its tlog."""
+    f = _read(path)
+    tm = f.decoder.telemetry
+    home = tm.origin
+    if home is None:
+        raise RebuildError(f"{path}: no HOME_POSITION in the log: not a flight of this companion")
+    area, terrain = config.area.resolve(home)
+    start = f.armed_s or 0.0
+    victims = []
+    for i, (t_mark, channel) in enumerate(f.marks, start=1):
+        heard = [r for r in f.readings.get(channel, []) if r.time_s <= t_mark]
+        if not heard:
+            continue
+        h_acc, v_acc = f.gnss[channel]
+        estimate, baseline = locate(heard, h_acc, v_acc)
+        victims.append(
+            VictimReport(
+                id=i,
+                channel=channel,
+                estimate_ned_m=estimate.pos_ned_m,
+                geodetic=geodetic_from_ned(home, *estimate.pos_ned_m),
+                uncertainty_m=estimate.uncertainty_m,
+                time_found_s=t_mark - start,
+                baseline_ned_m=baseline.pos_ned_m,
+            )
+        )
+    if truth_path is not None:
+        victims = list(with_truth(victims, load_truth(truth_path)))
+    pts = np.array([p[1:] for p in f.track]) if f.track else np.zeros((0, 3))
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
+    coverage = coverage_fraction(area, pts[:, :2], config.sensor.range_m) if len(pts) > 1 else 0.0
+    end = f.disarmed_s if f.disarmed_s is not None else (f.track[-1][0] if f.track else start)
+    outcome = f.outcome or ("ALL_FOUND" if len(victims) >= config.expected_victims > 0 else "ERROR")
+    report = MissionReport(
+        seed=None,
+        outcome=outcome,
+        expected_victims=config.expected_victims,
+        mission_time_s=max(0.0, end - start),
+        path_length_m=length,
+        coverage_fraction=coverage,
+        victims=tuple(victims),
+    )
+    planned: list[tuple[float, float]] = []
+    if f.first_setpoint is not None:
+        pattern = plan_pattern(area, terrain, home.alt_m, f.first_setpoint, config)
+        planned = [(float(w[0]), float(w[1])) for w in pattern.waypoints_ned_m]
+    flux = []
+    for readings in f.readings.values():
+        last: tuple[float, float] | None = None
+        for r in readings:
+            here = (r.pos_ned_m[0], r.pos_ned_m[1])
+            if r.distance_m <= config.sensor.track_range_m and (
+                last is None or math.dist(last, here) >= 4.0
+            ):
+                flux.append((here[0], here[1], r.flux_ned[0], r.flux_ned[1]))
+                last = here
+    plot = PlotData(area, planned, [(p[1], p[2]) for p in f.track], flux)
+    return report, plot, home

@@ -2,7 +2,7 @@
 
 import json
 
-from benchmarks import bench_mission, bench_planning, bench_vehicle
+from benchmarks import bench_campaign, bench_mission, bench_planning, bench_vehicle
 
 
 def main() -> None:
@@ -10,6 +10,7 @@ def main() -> None:
         "vehicle": bench_vehicle.run(),
         "planning": bench_planning.run(),
         "mission": bench_mission.run(),
+        "campaign": bench_campaign.run(),
     }
     print(json.dumps(results, indent=2))
 

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any, NoReturn
 
-from avalanche import AvalancheError
+from avalanche import AvalancheError, signing
 
 EXIT_USAGE = 2
 
@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--truth", type=pathlib.Path, help="ground truth to evaluate against (simulations)"
     )
     fly.add_argument(
+        "--sign-key", type=pathlib.Path, metavar="FILE", help="sign MAVLink (passphrase file)"
+    )
+    fly.add_argument(
         "--wait",
         type=_positive,
         default=60.0,
@@ -87,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--speedup", type=_positive, help="paced K× real time, streamed to a GCS on UDP 14550"
     )
     sim.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
+    sim.add_argument(
+        "--sign-key", type=pathlib.Path, metavar="FILE", help="sign MAVLink (passphrase file)"
+    )
 
     rpt = sub.add_parser("report", help="rebuild a flight's report and plots from its tlog")
     rpt.add_argument("tlog", type=pathlib.Path)
@@ -163,6 +169,8 @@ def _sim(args: argparse.Namespace) -> int:
     if args.world is not None and not args.world.is_file():
         print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
         return EXIT_USAGE
+    if args.sign_key is not None:
+        signing.load_key(args.sign_key)  # refuse a bad key file before starting anything
     # The flight's modules (trajectory, plots) take a second to import: only once the input
     # is known good, so that errors are quick.
     from companion.lockstep import SimRequest, simulate
@@ -176,6 +184,7 @@ def _sim(args: argparse.Namespace) -> int:
             world_path=args.world,
             fast=args.speedup is None,
             speedup=args.speedup or 1.0,
+            sign_key_path=args.sign_key,
         )
     )
     print(f"outputs in {out}")
@@ -187,9 +196,10 @@ def _fly(args: argparse.Namespace) -> int:
     from companion.vehicle import LinkError, VehicleLink
 
     config = load_search_config(args.search)
+    key = signing.load_key(args.sign_key) if args.sign_key is not None else None
     # A bad endpoint fails here, before a run folder and an empty log are left behind.
     try:
-        link = VehicleLink(args.connect)
+        link = VehicleLink(args.connect, signing_key=key)
     except LinkError as exc:
         print(f"companion: error: --connect: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -14,6 +14,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from avalanche import signing
 from companion.config import SearchConfig
 from companion.runner import Progress, RunResult, finish, run_mission
 from companion.tlog import TlogWriter
@@ -36,6 +37,8 @@ class SimRequest:
     gcs: str | None = GCS_ENDPOINT
     progress: bool = True
     quiet: bool = False
+    sign_key_path: pathlib.Path | None = None
+    """MAVLink 2 signing between the two programs (the file holds the passphrase)."""
 
 
 def simulate(req: SimRequest) -> RunResult:
@@ -46,12 +49,15 @@ def simulate(req: SimRequest) -> RunResult:
     sitl_dir.mkdir(exist_ok=True)
     # The tlog's clock: the run's start time plus the vehicle's time (never read by models).
     tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
-    link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog)
+    key = signing.load_key(req.sign_key_path) if req.sign_key_path is not None else None
+    link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog, signing_key=key)
     port = link.conn.port.getsockname()[1]
     cmd = [sys.executable, "-m", "sitl", "--seed", str(req.seed), "--log-dir", str(sitl_dir)]
     cmd += ["--out", f"udpout:127.0.0.1:{port}"]
     if req.world_path is not None:
         cmd += ["--world", str(req.world_path)]
+    if req.sign_key_path is not None:
+        cmd += ["--sign-key", str(req.sign_key_path.resolve())]
     if req.fast:
         cmd += ["--lockstep"]
         rate = req.config.control_rate_hz

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import Geodetic, geodetic_from_ned
+from avalanche import Geodetic, geodetic_from_ned, signing
 from companion.errors import CompanionError
 from companion.tlog import TlogWriter
 
@@ -332,6 +332,7 @@ class VehicleLink:
         sysid: int = COMPANION_SYSID,
         compid: int = COMPANION_COMPID,
         target_system: int = 1,
+        signing_key: bytes | None = None,
     ) -> None:
         os.environ["MAVLINK20"] = "1"
         try:
@@ -345,6 +346,15 @@ class VehicleLink:
         except Exception as exc:
             raise LinkError(f"cannot open {endpoint}: {exc}") from None
         self.conn.mav.robust_parsing = True
+        if signing_key is not None:
+            # Sign what we send; accept only signed messages (a vehicle with signing on signs
+            # everything it sends).
+            self.conn.setup_signing(
+                signing_key,
+                sign_outgoing=True,
+                initial_timestamp=signing.initial_timestamp(),
+                link_id=0,
+            )
         self.endpoint = endpoint
         self.tlog = tlog
         self.target_system = target_system

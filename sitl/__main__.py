@@ -1,6 +1,7 @@
 """``python -m sitl``: the bundled ArduCopter-like SITL with its ARVA peripheral.
 
     python -m sitl [--world W.yaml] [--out ENDPOINT]... [--speedup K] [--seed N] [--sysid N]
+                   [--sign-key FILE]
 
 It sends to a ground station on UDP 14550 and to a companion on UDP 14540 unless ``--out`` is
 given, and listens for their replies on the same sockets.
@@ -19,7 +20,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from avalanche import AvalancheError
+from avalanche import AvalancheError, signing
 from sitl.mavlink_io import parse_endpoint
 from sitl.sim import SimOptions, Simulation
 from sitl.world import build_world, load_world_config, write_truth
@@ -66,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--log-dir", type=pathlib.Path, help="where truth.json goes (default runs/sitl-<time>)"
     )
+    p.add_argument(
+        "--sign-key",
+        type=pathlib.Path,
+        metavar="FILE",
+        help="sign every message and accept only signed ones; FILE holds the passphrase",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log the autopilot's messages")
     return p
 
@@ -88,6 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = load_world_config(args.world)
         outs = tuple(parse_endpoint(o) for o in (args.out or DEFAULT_OUTS))
+        key = signing.load_key(args.sign_key) if args.sign_key is not None else None
         world = build_world(
             config, np.random.default_rng(np.random.SeedSequence(args.seed).spawn(1)[0])
         )
@@ -104,6 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 lockstep=args.lockstep,
                 lockstep_hz=args.lockstep_rate,
                 sysid=args.sysid,
+                signing_key=key,
             ),
         )
     except AvalancheError as exc:
@@ -124,7 +133,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"sitl: vehicle {args.sysid} with {len(world.transmitters)} transmitters, "
         f"links {', '.join(map(str, outs))}, speedup {args.speedup:g}"
-        f"{', lockstep' if args.lockstep else ''}; truth in {log_dir / 'truth.json'}",
+        f"{', lockstep' if args.lockstep else ''}{', signed' if key else ''}; "
+        f"truth in {log_dir / 'truth.json'}",
         flush=True,
     )
     wall0 = time.monotonic()

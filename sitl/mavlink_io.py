@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from avalanche import signing
 from sitl.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -240,6 +241,10 @@ def _fresh_parser() -> mavlink.MAVLink:
     return p
 
 
+def _unsigned_allowed(mav: mavlink.MAVLink, msg_id: int) -> bool:
+    return msg_id == signing.RADIO_STATUS
+
+
 def _reset(parser: mavlink.MAVLink) -> None:
     """Forget any partial message: a datagram never continues in the next one."""
     parser.buf = bytearray()
@@ -261,6 +266,10 @@ class Link:
 
     endpoint: Endpoint
     system_id: int
+    signing_key: bytes | None = None
+    """With a key, every message sent is signed and every one received must be (as ArduPilot
+    with signing on: only RADIO_STATUS may come unsigned)."""
+    link_id: int = 0
     encoders: dict[int, mavlink.MAVLink] = field(default_factory=dict)
     parsers: dict[Peer, mavlink.MAVLink] = field(default_factory=dict)
     intervals: dict[int, int] = field(default_factory=dict)
@@ -274,8 +283,23 @@ class Link:
         enc = self.encoders.get(component)
         if enc is None:
             enc = mavlink.MAVLink(None, self.system_id, component)
+            if self.signing_key is not None:
+                enc.signing.secret_key = self.signing_key
+                enc.signing.sign_outgoing = True
+                enc.signing.link_id = self.link_id
+                enc.signing.timestamp = signing.initial_timestamp()
             self.encoders[component] = enc
         return enc
+
+    def _parser(self, key: Peer) -> mavlink.MAVLink:
+        parser = self.parsers.get(key)
+        if parser is None:
+            parser = self.parsers[key] = _fresh_parser()
+            if self.signing_key is not None:
+                parser.signing.secret_key = self.signing_key
+                parser.signing.timestamp = signing.initial_timestamp()
+                parser.signing.allow_unsigned_callback = _unsigned_allowed
+        return parser
 
     def send(self, msg: mavlink.MAVLink_message, component: int = 1) -> None:
         """Queue a message; ``flush`` sends the queue, several messages per datagram.
@@ -301,10 +325,7 @@ class Link:
     def receive(self) -> Iterable[mavlink.MAVLink_message]:
         """Every message that arrived since the last call, in arrival order."""
         for peer, data in self.endpoint.receive():
-            key = peer if self.endpoint.stream else 0
-            parser = self.parsers.get(key)
-            if parser is None:
-                parser = self.parsers[key] = _fresh_parser()
+            parser = self._parser(peer if self.endpoint.stream else 0)
             try:
                 msgs = parser.parse_buffer(data) or []
             except Exception:

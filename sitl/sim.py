@@ -92,6 +92,8 @@ class SimOptions:
     lockstep_hz: float = FRAME_RATE_HZ
     """How often the lockstep peer is waited for (the companion's control rate)."""
     sysid: int = 1
+    signing_key: bytes | None = None
+    """MAVLink 2 signing on every link (``--sign-key``), or none."""
 
 
 @dataclass
@@ -142,8 +144,10 @@ class Simulation:
         self.links: list[Link] = []
         self._bad_on_closed_links = 0
         try:
-            for spec in options.outs:
-                self.links.append(Link(open_endpoint(spec), options.sysid))
+            for i, spec in enumerate(options.outs):
+                self.links.append(
+                    Link(open_endpoint(spec), options.sysid, options.signing_key, link_id=i)
+                )
         except Exception:
             self.close()
             raise

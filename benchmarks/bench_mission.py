@@ -58,8 +58,6 @@ def run(seeds: tuple[int, ...] = SEEDS) -> dict[str, Any]:
                     config=config,
                     out_dir=pathlib.Path(tmp) / f"seed{seed}",
                     seed=seed,
-                    progress=False,
-                    quiet=True,
                 )
             )
             wall = time.perf_counter() - t0

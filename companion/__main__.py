@@ -17,9 +17,13 @@ import sys
 import time
 from collections.abc import Sequence
 from datetime import UTC, datetime
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from avalanche import AvalancheError, signing
+
+if TYPE_CHECKING:
+    from companion.mission import Mission
+    from companion.runner import RunResult
 
 EXIT_USAGE = 2
 
@@ -38,6 +42,43 @@ def _positive(text: str) -> float:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be positive")
     return value
+
+
+class TerminalProgress:
+    """A one-line progress bar on a terminal; one line per phase elsewhere."""
+
+    def __init__(self) -> None:
+        self.tty = sys.stderr.isatty()
+        self.last_phase: object = None
+        self.last_draw = 0.0
+
+    def update(self, mission: "Mission", now_s: float) -> None:
+        wall = time.monotonic()
+        phase_changed = mission.phase is not self.last_phase
+        if not self.tty:
+            if phase_changed:
+                self.last_phase = mission.phase
+                print(f"[{now_s:7.1f} s] {mission.phase.value}", file=sys.stderr, flush=True)
+            return
+        if not phase_changed and wall - self.last_draw < 0.1:
+            return
+        self.last_phase = mission.phase
+        self.last_draw = wall
+        frac = mission.coverage_progress
+        width = 30
+        filled = round(frac * width)
+        bar = "█" * filled + "░" * (width - filled)
+        found = len(mission.victims)
+        sys.stderr.write(
+            f"\r{mission.phase.value:<12} {bar} {100 * frac:3.0f}% covered | victims {found}/"
+            f"{mission.config.expected_victims} | t {now_s:6.1f} s "
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
 
 
 def _run_dir(out_dir: pathlib.Path | None) -> pathlib.Path:
@@ -185,10 +226,20 @@ def _sim(args: argparse.Namespace) -> int:
             fast=args.speedup is None,
             speedup=args.speedup or 1.0,
             sign_key_path=args.sign_key,
-        )
+        ),
+        progress=TerminalProgress(),
     )
+    _print_result(result)
     print(f"outputs in {out}")
     return result.exit_code
+
+
+def _print_result(result: "RunResult") -> None:
+    from companion.report import table
+
+    print(table(result.report))
+    if result.mission.error:
+        print(f"mission: {result.mission.error}", file=sys.stderr)
 
 
 def _fly(args: argparse.Namespace) -> int:
@@ -203,7 +254,7 @@ def _fly(args: argparse.Namespace) -> int:
     except LinkError as exc:
         print(f"companion: error: --connect: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from companion.runner import Progress, finish, run_mission
+    from companion.runner import finish, run_mission
     from companion.tlog import TlogWriter
 
     out = _run_dir(args.out_dir)
@@ -215,11 +266,14 @@ def _fly(args: argparse.Namespace) -> int:
         raise
     link.tlog = tlog
     try:
-        mission = run_mission(config, link, progress=Progress(), connect_timeout_s=args.wait)
+        mission = run_mission(
+            config, link, progress=TerminalProgress(), connect_timeout_s=args.wait
+        )
     finally:
         link.close()
         tlog.close()
     result = finish(mission, out, seed=None, truth_path=args.truth)
+    _print_result(result)
     print(f"outputs in {out}")
     return result.exit_code
 

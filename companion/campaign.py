@@ -55,8 +55,6 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                 out_dir=spec.out_dir,
                 seed=spec.seed,
                 world_path=spec.world_path,
-                progress=False,
-                quiet=True,
             )
         )
         report = result.report.to_json()

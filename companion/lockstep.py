@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from avalanche import signing
 from companion.config import SearchConfig
-from companion.runner import Progress, RunResult, finish, run_mission
+from companion.runner import ProgressSink, RunResult, finish, run_mission
 from companion.tlog import TlogWriter
 from companion.vehicle import VehicleLink
 
@@ -35,13 +35,11 @@ class SimRequest:
     fast: bool = True
     speedup: float = 1.0
     gcs: str | None = GCS_ENDPOINT
-    progress: bool = True
-    quiet: bool = False
     sign_key_path: pathlib.Path | None = None
     """MAVLink 2 signing between the two programs (the file holds the passphrase)."""
 
 
-def simulate(req: SimRequest) -> RunResult:
+def simulate(req: SimRequest, progress: ProgressSink | None = None) -> RunResult:
     """Start the SITL, fly the mission against it, stop it, write the outputs."""
     out = req.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -84,7 +82,7 @@ def simulate(req: SimRequest) -> RunResult:
             req.config,
             link,
             lockstep=req.fast,
-            progress=Progress(enabled=req.progress),
+            progress=progress,
             abort_check=sitl_died,
         )
     finally:
@@ -99,6 +97,4 @@ def simulate(req: SimRequest) -> RunResult:
                 proc.wait()
         log_file.close()
     truth = sitl_dir / "truth.json"
-    return finish(
-        mission, out, seed=req.seed, truth_path=truth if truth.exists() else None, quiet=req.quiet
-    )
+    return finish(mission, out, seed=req.seed, truth_path=truth if truth.exists() else None)

@@ -9,21 +9,20 @@ simulator advance, so the run depends on nothing but its seed.
 import logging
 import math
 import pathlib
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from companion.config import SearchConfig
-from companion.mission import Mission, Outcome, Phase
+from companion.mission import Mission, Outcome
 from companion.report import (
     MissionReport,
     PlotData,
     VictimReport,
     load_truth,
-    table,
     with_truth,
     write_outputs,
 )
@@ -44,44 +43,20 @@ class RunResult:
     mission: Mission
 
 
-class Progress:
-    """A one-line progress bar on a terminal; one line per phase elsewhere."""
+class ProgressSink(Protocol):
+    """Something that shows the mission's progress (the CLI's bar); the runner only calls it."""
 
-    def __init__(self, enabled: bool = True) -> None:
-        self.enabled = enabled
-        self.tty = sys.stderr.isatty()
-        self.last_phase: Phase | None = None
-        self.last_draw = 0.0
+    def update(self, mission: Mission, now_s: float) -> None: ...
 
+    def close(self) -> None: ...
+
+
+class _Silent:
     def update(self, mission: Mission, now_s: float) -> None:
-        if not self.enabled:
-            return
-        wall = time.monotonic()
-        phase_changed = mission.phase is not self.last_phase
-        if not self.tty:
-            if phase_changed:
-                self.last_phase = mission.phase
-                print(f"[{now_s:7.1f} s] {mission.phase.value}", file=sys.stderr, flush=True)
-            return
-        if not phase_changed and wall - self.last_draw < 0.1:
-            return
-        self.last_phase = mission.phase
-        self.last_draw = wall
-        frac = mission.coverage_progress
-        width = 30
-        filled = round(frac * width)
-        bar = "█" * filled + "░" * (width - filled)
-        found = len(mission.victims)
-        sys.stderr.write(
-            f"\r{mission.phase.value:<12} {bar} {100 * frac:3.0f}% covered | victims {found}/"
-            f"{mission.config.expected_victims} | t {now_s:6.1f} s "
-        )
-        sys.stderr.flush()
+        return
 
     def close(self) -> None:
-        if self.enabled and self.tty:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        return
 
 
 def run_mission(
@@ -89,7 +64,7 @@ def run_mission(
     link: VehicleLink,
     *,
     lockstep: bool = False,
-    progress: Progress | None = None,
+    progress: ProgressSink | None = None,
     abort_check: Callable[[], str | None] = lambda: None,
     link_timeout_s: float = LINK_TIMEOUT_S,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
@@ -98,7 +73,7 @@ def run_mission(
     mission = Mission(config, link)
     period = config.setpoint_period_s
     next_tick: float | None = None
-    bar = progress or Progress(enabled=False)
+    bar = progress or _Silent()
 
     def tick_until(t: float) -> None:
         nonlocal next_tick
@@ -226,13 +201,9 @@ def finish(
     *,
     seed: int | None,
     truth_path: pathlib.Path | None,
-    quiet: bool = False,
 ) -> RunResult:
+    """The evaluation and the outputs, after landing; the exit code a CLI should return."""
     report, plot_data = build_report(mission, seed=seed, truth_path=truth_path)
     write_outputs(out_dir, report, mission.site.origin if mission.site else None, plot_data)
-    if not quiet:
-        print(table(report))
-        if mission.error:
-            print(f"mission: {mission.error}", file=sys.stderr)
     ok = report.outcome in (Outcome.ALL_FOUND.value, Outcome.AREA_COVERED.value)
     return RunResult(report, 0 if ok else 1, mission)

@@ -511,7 +511,7 @@ def test_a_fault_inside_the_mission_never_escapes_the_runner(tmp_path: pathlib.P
     assert mission.error is not None and mission.error.startswith("mission fault:")
     assert "area.corners_latlon_deg[0]" in mission.error and "20 km" in mission.error
     assert [r.msg.param2 for r in vehicle.commands(SET_MODE)] == [LAND]
-    result = finish(mission, tmp_path, seed=None, truth_path=None, quiet=True)
+    result = finish(mission, tmp_path, seed=None, truth_path=None)
     assert result.exit_code == 1
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["outcome"] == "ERROR" and report["victims"] == []

@@ -84,7 +84,7 @@ def truth_file(flight: Flight, tmp_path_factory: pytest.TempPathFactory) -> path
 
 
 def written(flight: Flight, out: pathlib.Path, truth: pathlib.Path | None) -> dict[str, Any]:
-    finish(flight.mission, out, seed=7, truth_path=truth, quiet=True)
+    finish(flight.mission, out, seed=7, truth_path=truth)
     data: dict[str, Any] = json.loads((out / "report.json").read_text())
     return data
 
@@ -203,7 +203,7 @@ def outputs(
     flight: Flight, truth_file: pathlib.Path, tmp_path_factory: pytest.TempPathFactory
 ) -> pathlib.Path:
     out = tmp_path_factory.mktemp("run")
-    finish(flight.mission, out, seed=1, truth_path=truth_file, quiet=True)
+    finish(flight.mission, out, seed=1, truth_path=truth_file)
     return out
 
 
@@ -252,13 +252,10 @@ def test_the_plot_is_a_png(outputs: pathlib.Path) -> None:
 
 
 def test_the_table_lists_every_victim(
-    flight: Flight,
-    truth_file: pathlib.Path,
-    capsys: pytest.CaptureFixture[str],
-    tmp_path: pathlib.Path,
+    flight: Flight, truth_file: pathlib.Path, tmp_path: pathlib.Path
 ) -> None:
-    finish(flight.mission, tmp_path, seed=1, truth_path=truth_file)
-    text = capsys.readouterr().out
+    result = finish(flight.mission, tmp_path, seed=1, truth_path=truth_file)
+    text = table(result.report)
     lines = text.strip().splitlines()
     assert lines[0].startswith("Outcome ALL_FOUND: 2 of 2 victims found")
     assert "err L1" in lines[1]

@@ -4,9 +4,9 @@ dropped, and a whole mission flies signed."""
 import hashlib
 import json
 import pathlib
+import socket
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -49,43 +49,58 @@ def test_a_station_with_the_key_hears_signed_messages_and_is_answered(
         gs.close()
 
 
-@pytest.mark.parametrize("passphrase", [None, "the wrong passphrase"])
-def test_unsigned_or_missigned_commands_are_dropped(
-    tmp_path: pathlib.Path, key_file: pathlib.Path, passphrase: str | None
-) -> None:
-    gs = ground_station()
-    if passphrase is None:
-        # Unsigned: it cannot check the SITL's signatures either, so it hears everything.
-        pass
-    else:
-        _signed(gs, passphrase)
-        gs.conn.mav.signing.allow_unsigned_callback = None
+def _dropped(out: str) -> int:
+    """The SITL's exit line: '... N bad datagrams dropped'."""
+    return int(out.rsplit("), ", 1)[1].split(maxsplit=1)[0])
+
+
+def test_unsigned_commands_are_dropped(tmp_path: pathlib.Path, key_file: pathlib.Path) -> None:
+    gs = ground_station()  # no key: it hears the SITL (unchecked) but cannot sign
     try:
         with sitl(
             tmp_path, [f"udpout:127.0.0.1:{gs.port}"], extra=("--sign-key", str(key_file))
         ) as proc:
-            if passphrase is None:
-                gs.vehicle_heartbeat()
-            else:
-                # Its messages fail the check here, but their datagrams say where it is.
-                deadline = time.monotonic() + 30
-                while not gs.conn.clients and time.monotonic() < deadline:
-                    gs.pump(0.2)
+            gs.vehicle_heartbeat()
             for _ in range(3):
                 gs.conn.mav.command_long_send(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0)
-            if passphrase is None:
-                gs.sim_wait(3.0)
-                assert "COMMAND_ACK" not in gs.latest, "an unsigned command was answered"
-            else:
-                # A wrong key: the SITL's signatures fail here too; nothing is accepted.
-                for _ in range(10):
-                    gs.pump(0.2)
-                assert "HEARTBEAT" not in gs.latest
+            gs.sim_wait(3.0)
+            assert "COMMAND_ACK" not in gs.latest, "an unsigned command was answered"
             out = proc.stop()
     finally:
         gs.close()
-    dropped = int(out.rsplit("), ", 1)[1].split()[0])
-    assert dropped >= 3, out
+    assert _dropped(out) >= 3, out
+
+
+def test_commands_signed_with_another_key_are_dropped(
+    tmp_path: pathlib.Path, key_file: pathlib.Path
+) -> None:
+    """A raw socket plays the station: it counts the SITL's datagrams to know that time has
+    passed there (their signatures cannot be checked with the wrong key)."""
+    wrong = mavlink.MAVLink(None, 255, 190)
+    wrong.signing.secret_key = hashlib.sha256(b"the wrong passphrase").digest()
+    wrong.signing.sign_outgoing = True
+    wrong.signing.timestamp = signing.initial_timestamp()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(30.0)
+        port = sock.getsockname()[1]
+        with sitl(
+            tmp_path, [f"udpout:127.0.0.1:{port}"], extra=("--sign-key", str(key_file))
+        ) as proc:
+            _, sitl_addr = sock.recvfrom(65535)
+            for _ in range(3):
+                sock.sendto(
+                    mavlink.MAVLink_command_long_message(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0).pack(
+                        wrong
+                    ),
+                    sitl_addr,
+                )
+            # Frames keep coming: 100 of them (about 2 s of simulation at 50 frames a second
+            # with a batch each) mean the SITL has read our datagrams long since.
+            for _ in range(100):
+                sock.recvfrom(65535)
+            out = proc.stop()
+    assert _dropped(out) >= 3, out
 
 
 @pytest.mark.parametrize("content", [None, "", "\n"])

@@ -53,6 +53,11 @@ COARSE_FIT_READINGS = 4
 COARSE_FIT_WINDOW = 30
 """The most recent readings a fit during the approach uses (the nearest, and bounded cost)."""
 MAX_APPROACHES = 3
+BY_FIT_MAX_UNCERTAINTY_M = 3.0
+"""A dipole fit this good (1-σ) may lead the approach where the flux cannot."""
+BY_FIT_SILENCE_S = 30.0
+"""How long, beyond the signal hold, the approach may fly by the fit without a reading."""
+FINE_RANGE_M = 5.0
 
 
 class Phase(Enum):
@@ -122,6 +127,8 @@ class Approach:
     best_m: float = math.inf
     guess: VictimEstimate | None = None
     """Where the readings so far put the transmitter (a dipole fit)."""
+    by_fit: bool = False
+    """Flying toward ``guess`` because following the flux makes no progress."""
     readings_without_progress: int = 0
     fine_points: list[tuple[float, float]] = field(default_factory=list)
     fine_height_d: float = 0.0
@@ -590,36 +597,69 @@ class Mission:
                 self._approach_reading(other.last)
                 a = self.approach
         n, e, d = self._position()
-        floor = self._floor_down(n, e)
-        # Stalled: down at the terrain offset, close, and no longer getting closer (a deep
-        # burial). Far away, low altitude is only where the last fine search ended.
-        stalled = (
-            d >= floor - 0.3
-            and a.best_m <= STALL_MAX_DISTANCE_M
-            and a.readings_without_progress >= STALL_READINGS
-        )
-        if a.last_distance_m <= self.config.sensor.found_range_m or stalled:
-            why = (
-                "found range"
-                if a.last_distance_m <= self.config.sensor.found_range_m
-                else "closest at the terrain offset"
+        at_floor = d >= self._floor_down(n, e) - 0.3
+        # At the terrain offset and no longer getting closer: close by, a deep burial (the
+        # fine search takes over); farther, the flux runs steeply into the snow, as beside an
+        # upright transmitter, and following it only crawls.
+        stuck = at_floor and a.readings_without_progress >= STALL_READINGS
+        found = a.last_distance_m <= self.config.sensor.found_range_m
+        if found or (stuck and a.best_m <= STALL_MAX_DISTANCE_M):
+            self._start_fine_search(
+                now_s, "found range" if found else "closest at the terrain offset"
             )
-            self._start_fine_search(now_s, why)
-            return
-        if now_s - a.last_reading_s > cfg.signal_hold_s:
-            self._abandon(now_s, f"signal lost for {cfg.signal_hold_s:g} s")
             return
         if now_s - a.started_s > MAX_APPROACH_S:
             self._abandon(now_s, "approach took too long")
             return
-        direction = a.direction or (0.0, 0.0, 0.0)
-        speed = min(
-            max(cfg.speed_gain_per_s * a.last_distance_m, cfg.min_speed_m_s), cfg.max_speed_m_s
-        )
-        vn, ve, vd = (c * speed for c in direction)
+        silent_s = now_s - a.last_reading_s
+        if a.last_distance_m < FINE_RANGE_M:
+            a.by_fit = False  # the three-antenna fine phase: the flux leads again
+        elif stuck or silent_s > cfg.signal_hold_s:
+            a.by_fit = True
+        guess = self._usable_guess(a)
+        if a.by_fit and guess is not None and silent_s <= cfg.signal_hold_s + BY_FIT_SILENCE_S:
+            # Navigate by the fit: where the readings so far put the transmitter. Beside an
+            # upright transmitter the flux is near vertical, and the coarse phase's two
+            # horizontal antennas hear so little that it reads "no signal" at 15 m; within
+            # 5 m the fine phase hears it again.
+            vn, ve, vd = self._toward(guess, n, e, d)
+        elif silent_s <= cfg.signal_hold_s:
+            # Following the flux (eq. 8); a short silence bridged with the last reliable reading.
+            speed = min(
+                max(cfg.speed_gain_per_s * a.last_distance_m, cfg.min_speed_m_s),
+                cfg.max_speed_m_s,
+            )
+            vn, ve, vd = (c * speed for c in a.direction or (0.0, 0.0, 0.0))
+        else:
+            self._abandon(now_s, f"signal lost for {cfg.signal_hold_s:g} s")
+            return
         # Eq. (9–10): never closer to the terrain plane than the offset.
         vd = min(vd, self._max_descent(n, e, d, vn, ve))
         self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
+
+    @staticmethod
+    def _usable_guess(a: Approach) -> VictimEstimate | None:
+        """The approach's dipole fit, if it locates the transmitter well enough to fly to."""
+        g = a.guess
+        good = (
+            g is not None
+            and g.method == "dipole-fit"
+            and g.uncertainty_m <= BY_FIT_MAX_UNCERTAINTY_M
+        )
+        return g if good else None
+
+    def _toward(self, guess: VictimEstimate, n: float, e: float, d: float) -> Vec3:
+        """Velocity toward a fitted transmitter position, down to the terrain offset."""
+        cfg = self.config.approach
+        gn, ge, gd = guess.pos_ned_m
+        dn, de = gn - n, ge - e
+        dh = math.hypot(dn, de)
+        speed = min(
+            max(cfg.speed_gain_per_s * math.hypot(dh, gd - d), cfg.min_speed_m_s), cfg.max_speed_m_s
+        )
+        vn, ve = (dn / dh * speed, de / dh * speed) if dh > 0.05 else (0.0, 0.0)
+        vd = min(cfg.max_speed_m_s, self._max_descent(n, e, d, vn, ve))
+        return vn, ve, vd
 
     def _abandon(self, now_s: float, why: str) -> None:
         self.approach = None

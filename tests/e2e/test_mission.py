@@ -15,6 +15,7 @@ import sys
 import numpy as np
 import pytest
 
+from avalanche import Geodetic
 from companion.config import load_search_config
 from companion.tlog import read_tlog
 from tests.e2e.mavclient import REPO, ground_station, mavlink, sitl
@@ -189,6 +190,7 @@ def hook(event, args):
     if event == "open" and isinstance(args[0], (str, pathlib.Path)):
         opened.append(str(args[0]))
 sys.addaudithook(hook)
+from avalanche import Geodetic
 from companion.config import load_search_config
 from companion.runner import run_mission
 from companion.tlog import TlogWriter
@@ -320,3 +322,41 @@ def test_report_refuses_a_log_that_is_not_a_flight(tmp_path: pathlib.Path) -> No
         res = _companion("report", *args)
         assert res.returncode == 2, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+
+
+def test_on_a_slope_every_victim_is_found_and_the_floor_is_kept(tmp_path: pathlib.Path) -> None:
+    """An 18° avalanche: the pattern follows the terrain plane, approaches never fly closer to
+    it than offset_to_plane (eq. 9-10), and an upright transmitter beside a line — whose flux
+    runs near vertically into the snow — is reached by flying to the dipole fit."""
+    search, world = DATA / "slope_search.yaml", DATA / "slope_world.yaml"
+    out = tmp_path / "slope"
+    res = _companion(
+        "sim",
+        "--fast",
+        "--seed",
+        "1",
+        "--search",
+        str(search),
+        "--world",
+        str(world),
+        "--out-dir",
+        str(out),
+    )
+    assert res.returncode == 0, res.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["outcome"] == "ALL_FOUND" and report["found"] == 4
+    assert all(v["error_m"]["l1"] < 1.0 for v in report["victims"])
+    config = load_search_config(search)
+    truth = json.loads((out / "sitl" / "truth.json").read_text())
+    home_alt = truth["home"]["alt_m"]
+    _, terrain = config.area.resolve(Geodetic(0.0, 0.0, home_alt))
+    offset = config.approach.offset_to_plane_m
+    lowest = math.inf
+    airborne = False
+    for item in read_tlog(out / "flight.tlog"):
+        m = item.msg
+        if m.get_type() == "EXTENDED_SYS_STATE":
+            airborne = m.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+        if m.get_type() == "LOCAL_POSITION_NED" and airborne:
+            lowest = min(lowest, terrain.down_m(m.x, m.y, home_alt) - m.z)
+    assert lowest >= offset - 0.3, f"flew {lowest:.2f} m above the terrain plane"

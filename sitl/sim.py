@@ -25,9 +25,10 @@ from avalanche.geodesy import Geodetic
 from sitl.arva import ArvaReceiver
 from sitl.autopilot import guided
 from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
-from sitl.autopilot.params import ParamError, ParamType
 from sitl.errors import SitlError
 from sitl.mavlink_io import EndpointSpec, Link, open_endpoint
+from sitl.mission_protocol import MissionProtocol
+from sitl.param_protocol import ParamProtocol
 from sitl.peripheral import COMPONENT_ID as ARVA_COMPONENT
 from sitl.peripheral import ArvaPeripheral
 from sitl.telemetry import Telemetry
@@ -96,19 +97,6 @@ class SimOptions:
     """MAVLink 2 signing on every link (``--sign-key``), or none."""
 
 
-@dataclass
-class MissionUpload:
-    """An upload in progress (mission, fence or rally list)."""
-
-    mission_type: int
-    count: int
-    items: list[mavlink.MAVLink_mission_item_int_message]
-    link: Link
-    sysid: int
-    compid: int
-    last_request_s: float
-
-
 class Simulation:
     """One vehicle in one world, on MAVLink."""
 
@@ -171,33 +159,33 @@ class Simulation:
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.telemetry.home_position,
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.telemetry.autopilot_version,
         }
+        self.param_protocol = ParamProtocol(self.params, self.autopilot.say, self._broadcast)
+        self.mission_protocol = MissionProtocol(
+            world.home, self.autopilot, lambda: self.vehicle.time_s
+        )
+        pp, mp = self.param_protocol, self.mission_protocol
+        # Messages addressed to a system and component are handled only when they are ours.
         self.handlers: dict[str, Callable[[Link, mavlink.MAVLink_message], None]] = {
             "HEARTBEAT": self._on_heartbeat,
+            "TIMESYNC": self._on_timesync,
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
             "SET_MODE": self._on_set_mode,
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local,
-            "SET_POSITION_TARGET_GLOBAL_INT": self._on_set_position_target_global,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_ITEM_INT": self._on_mission_item,
-            "MISSION_ITEM": self._on_mission_item,
-            "MISSION_REQUEST_INT": self._on_mission_request,
-            "MISSION_REQUEST": self._on_mission_request,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "REQUEST_DATA_STREAM": self._on_request_data_stream,
-            "TIMESYNC": self._on_timesync,
-            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "SET_POSITION_TARGET_LOCAL_NED": self._addressed(self._on_set_position_target_local),
+            "SET_POSITION_TARGET_GLOBAL_INT": self._addressed(self._on_set_position_target_global),
+            "PARAM_REQUEST_LIST": self._addressed(pp.on_request_list),
+            "PARAM_REQUEST_READ": self._addressed(pp.on_request_read),
+            "PARAM_SET": self._addressed(pp.on_set),
+            "MISSION_REQUEST_LIST": self._addressed(mp.on_request_list),
+            "MISSION_COUNT": self._addressed(mp.on_count),
+            "MISSION_ITEM_INT": self._addressed(mp.on_item),
+            "MISSION_ITEM": self._addressed(mp.on_item),
+            "MISSION_REQUEST_INT": self._addressed(mp.on_request),
+            "MISSION_REQUEST": self._addressed(mp.on_request),
+            "MISSION_CLEAR_ALL": self._addressed(mp.on_clear_all),
+            "REQUEST_DATA_STREAM": self._addressed(self._on_request_data_stream),
+            "FILE_TRANSFER_PROTOCOL": self._addressed(self._on_ftp),
         }
-        self.missions: dict[int, list[mavlink.MAVLink_mission_item_int_message]] = {
-            0: [],
-            1: [],
-            2: [],
-        }
-        self.upload: MissionUpload | None = None
         self.lockstep_reply_ns: int | None = None
         self.unhandled = 0
         self._should_stop: Callable[[], bool] = lambda: False
@@ -312,8 +300,7 @@ class Simulation:
                     log.exception("handling %s failed", msg.get_type())
                     link.stats.bad += 1
         self._flush_statustext()
-        if self.upload is not None and self.vehicle.time_s - self.upload.last_request_s > 2.0:
-            self._request_next_item()
+        self.mission_protocol.poll()
 
     def _sense(self) -> None:
         v = self.vehicle
@@ -387,8 +374,6 @@ class Simulation:
         return ACCEPTED
 
     def _on_request_data_stream(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
         groups = STREAM_GROUPS.keys() if msg.req_stream_id == 0 else [msg.req_stream_id]
         hz = float(msg.req_message_rate) if msg.start_stop else 0.0
         for g in groups:
@@ -397,6 +382,15 @@ class Simulation:
                 link.next_due[msg_id] = self.vehicle.clock.tick
 
     # --- addressing ----------------------------------------------------------------------------
+
+    def _addressed(
+        self, handler: Callable[[Link, mavlink.MAVLink_message], None]
+    ) -> Callable[[Link, mavlink.MAVLink_message], None]:
+        def handle(link: Link, msg: mavlink.MAVLink_message) -> None:
+            if self._for_me(msg.target_system, msg.target_component):
+                handler(link, msg)
+
+        return handle
 
     def _for_me(
         self, target_system: int, target_component: int, component: int = AUTOPILOT_COMPONENT
@@ -416,8 +410,6 @@ class Simulation:
 
     def _on_ftp(self, link: Link, msg: mavlink.MAVLink_message) -> None:
         """MAVFTP: NAK everything, so that ground stations fall back to the parameter protocol."""
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
         payload = bytes(msg.payload)
         seq = int.from_bytes(payload[0:2], "little")
         session, opcode = payload[2], payload[3]
@@ -587,10 +579,7 @@ class Simulation:
     # --- handlers: setpoints -----------------------------------------------------------------
 
     def _on_set_position_target_local(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if (
-            not self._for_me(msg.target_system, msg.target_component)
-            or self.autopilot.mode is not Mode.GUIDED
-        ):
+        if self.autopilot.mode is not Mode.GUIDED:
             return
         est = self.vehicle.estimate
         try:
@@ -611,10 +600,7 @@ class Simulation:
         self.autopilot.set_guided_target(target, self.vehicle.time_s)
 
     def _on_set_position_target_global(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if (
-            not self._for_me(msg.target_system, msg.target_component)
-            or self.autopilot.mode is not Mode.GUIDED
-        ):
+        if self.autopilot.mode is not Mode.GUIDED:
             return
         est = self.vehicle.estimate
         try:
@@ -667,186 +653,6 @@ class Simulation:
             self._rejected_at[text] = now
             self.autopilot.say(Severity.WARNING, text)
 
-    # --- handlers: parameters ----------------------------------------------------------------
-
-    def _param_value(self, name: str) -> mavlink.MAVLink_message:
-        spec = self.params.spec(name)
-        return mavlink.MAVLink_param_value_message(
-            name.encode(),
-            float(self.params[name]),
-            int(spec.ptype),
-            len(self.params),
-            self.params.index(name),
-        )
-
-    def _on_param_request_list(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        for name in self.params:
-            link.send(self._param_value(name))
-
-    def _on_param_request_read(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        name = _param_name(msg.param_id)
-        if msg.param_index >= 0:
-            name = self.params.name_at(msg.param_index) or ""
-        if name in self.params:
-            link.send(self._param_value(name))
-        else:
-            self.autopilot.say(Severity.WARNING, f"Param {name or msg.param_index} not found")
-
-    def _on_param_set(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        name = _param_name(msg.param_id)
-        try:
-            self.params.set(name, float(msg.param_value))
-        except ParamError as exc:
-            self.autopilot.say(Severity.WARNING, f"Param set failed: {exc}")
-            if name not in self.params:
-                return
-        # ArduPilot answers a set on every link, with the value now in force.
-        self._broadcast(self._param_value(name))
-
-    # --- handlers: mission protocol (mission, fence, rally lists) ---------------------------
-
-    def _on_mission_request_list(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        mtype = getattr(msg, "mission_type", 0)
-        items = self.missions.get(mtype)
-        if items is None:
-            link.send(_mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
-            return
-        link.send(
-            mavlink.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), len(items), mtype
-            )
-        )
-
-    def _on_mission_request(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        mtype = getattr(msg, "mission_type", 0)
-        items = self.missions.get(mtype, [])
-        if not 0 <= msg.seq < len(items):
-            link.send(_mission_ack(msg, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype))
-            return
-        item = items[msg.seq]
-        item.target_system, item.target_component = msg.get_srcSystem(), msg.get_srcComponent()
-        link.send(item)
-
-    def _on_mission_count(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        mtype = getattr(msg, "mission_type", 0)
-        if mtype not in self.missions:
-            link.send(_mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
-            return
-        if not 0 <= msg.count <= 700:
-            link.send(_mission_ack(msg, mavlink.MAV_MISSION_NO_SPACE, mtype))
-            return
-        if msg.count == 0:
-            self._store_mission(mtype, [])
-            link.send(_mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED, mtype))
-            return
-        self.upload = MissionUpload(
-            mtype,
-            msg.count,
-            [],
-            link,
-            msg.get_srcSystem(),
-            msg.get_srcComponent(),
-            self.vehicle.time_s,
-        )
-        self._request_next_item()
-
-    def _request_next_item(self) -> None:
-        up = self.upload
-        if up is None:
-            return
-        up.last_request_s = self.vehicle.time_s
-        up.link.send(
-            mavlink.MAVLink_mission_request_int_message(
-                up.sysid, up.compid, len(up.items), up.mission_type
-            )
-        )
-
-    def _on_mission_item(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        up = self.upload
-        if up is None or not self._for_me(msg.target_system, msg.target_component):
-            return
-        if getattr(msg, "mission_type", 0) != up.mission_type or msg.seq != len(up.items):
-            return
-        if msg.get_type() == "MISSION_ITEM":
-            x, y = round(msg.x * 1e7), round(msg.y * 1e7)
-        else:
-            x, y = msg.x, msg.y
-        item = mavlink.MAVLink_mission_item_int_message(
-            0,
-            0,
-            msg.seq,
-            msg.frame,
-            msg.command,
-            msg.current,
-            msg.autocontinue,
-            msg.param1,
-            msg.param2,
-            msg.param3,
-            msg.param4,
-            x,
-            y,
-            msg.z,
-            up.mission_type,
-        )
-        up.items.append(item)
-        if len(up.items) < up.count:
-            self._request_next_item()
-            return
-        self.upload = None
-        result = self._store_mission(up.mission_type, up.items)
-        link.send(mavlink.MAVLink_mission_ack_message(up.sysid, up.compid, result, up.mission_type))
-
-    def _store_mission(
-        self, mtype: int, items: list[mavlink.MAVLink_mission_item_int_message]
-    ) -> int:
-        if mtype == mavlink.MAV_MISSION_TYPE_FENCE:
-            polygon = []
-            for it in items:
-                if it.command != mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
-                    continue
-                n, e, _ = ned_from_geodetic(
-                    self.world.home, Geodetic(it.x * 1e-7, it.y * 1e-7, 0.0)
-                )
-                polygon.append((n, e))
-            if items and len(polygon) < 3:
-                self.autopilot.say(Severity.WARNING, "Fence: only inclusion polygons are supported")
-                return int(mavlink.MAV_MISSION_UNSUPPORTED)
-            self.autopilot.fence_polygon_ne_m = tuple(polygon)
-            self.autopilot.say(Severity.INFO, f"Fence: polygon of {len(polygon)} vertices")
-        self.missions[mtype] = items
-        return int(mavlink.MAV_MISSION_ACCEPTED)
-
-    def _on_mission_clear_all(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if not self._for_me(msg.target_system, msg.target_component):
-            return
-        mtype = getattr(msg, "mission_type", 0)
-        if mtype in self.missions:
-            self._store_mission(mtype, [])
-        link.send(_mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED, mtype))
-
-
-def _mission_ack(msg: mavlink.MAVLink_message, result: int, mtype: int) -> mavlink.MAVLink_message:
-    return mavlink.MAVLink_mission_ack_message(
-        msg.get_srcSystem(), msg.get_srcComponent(), result, mtype
-    )
-
-
-def _param_name(raw: object) -> str:
-    text = raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)
-    return text.split("\x00", 1)[0]
-
 
 def _int_param(value: float) -> int:
     if not math.isfinite(value) or abs(value) > 2**31:
@@ -864,4 +670,4 @@ def _rotation(q: tuple[float, float, float, float]) -> Sequence[Sequence[float]]
     )
 
 
-__all__ = ["ParamType", "SimOptions", "Simulation"]
+__all__ = ["SimOptions", "Simulation"]

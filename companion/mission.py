@@ -363,13 +363,23 @@ class Mission:
     def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
         origin = tm.origin
-        if tm.position_ok and origin is not None:
+        if tm.position_ok and origin is not None and tm.receiver_seen:
             area, terrain = self.config.area.resolve(origin)
             self.site = Site(origin, area, terrain)
-            self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known")
+            self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known, receiver present")
             self.link.set_mode(GUIDED)
         elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
-            self._error(now_s, "vehicle not healthy: no GPS fix or home position")
+            # A search without a working transceiver would only pretend to search.
+            missing = [
+                what
+                for what, ok in (
+                    ("GPS fix", tm.gps_fix >= 3),
+                    ("home position", origin is not None),
+                    ("ARVA receiver (component 158) heard", tm.receiver_seen),
+                )
+                if not ok
+            ]
+            self._error(now_s, f"not taking off: no {', no '.join(missing)}")
         elif now_s - self.phase_since_s > 2.0 * (self.attempts + 1):
             self.attempts += 1
             self.link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)

@@ -122,6 +122,8 @@ class Telemetry:
     time_s: float = 0.0
     """The vehicle's clock: latest time_boot_ms seen, seconds."""
     heartbeat_seen: bool = False
+    receiver_seen: bool = False
+    """The ARVA receiver (component 158) has sent a heartbeat or a reading."""
     custom_mode: int = -1
     armed: bool = False
     system_status: int = 0
@@ -231,6 +233,8 @@ class TelemetryDecoder:
             tm.time_s = max(tm.time_s, tb / 1000.0)
         comp = msg.get_srcComponent()
         if mtype == "HEARTBEAT":
+            if comp == ARVA_COMPID:
+                tm.receiver_seen = True
             if comp == AUTOPILOT_COMPID:
                 tm.heartbeat_seen = True
                 tm.custom_mode = msg.custom_mode
@@ -280,6 +284,7 @@ class TelemetryDecoder:
                 self.bad += 1
                 log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
                 return True
+            tm.receiver_seen = True
             self._raw_readings.append((msg.time_usec / 1e6, msg))
             self._resolve_readings()
         return True

@@ -85,6 +85,8 @@ class ScriptedVehicle:
     sysid: int = 1
     home: Geodetic | None = HOME
     gps_fix: int = 3
+    receiver: bool = True
+    """Whether the ARVA receiver (component 158) is on the network and sends heartbeats."""
     mode: int = STABILIZE
     armed: bool = False
     pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
@@ -172,8 +174,16 @@ class ScriptedVehicle:
         )
 
     def slow_telemetry(self) -> None:
-        """What ArduCopter streams at about 1 Hz: heartbeat, GPS, home, landed state."""
+        """What ArduCopter streams at about 1 Hz: heartbeat, GPS, home, landed state; and the
+        ARVA receiver's heartbeat (unless ``receiver`` is False)."""
         self.heartbeat()
+        if self.receiver:
+            self.send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
+                ),
+                component=mavlink.MAV_COMP_ID_PERIPHERAL,
+            )
         self.send(
             mavlink.MAVLink_gps_raw_int_message(
                 self.time_ms * 1000, self.gps_fix, 474210000, 109850000, 2600000, 80, 120, 0, 0, 12

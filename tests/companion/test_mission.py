@@ -159,7 +159,19 @@ def test_a_vehicle_that_never_gets_healthy_is_an_error_without_arming(
     t = fly(mission, vehicle, lambda m: m.done, max_s=90.0)
     assert t == pytest.approx(60.0, abs=0.5)
     assert mission.outcome is Outcome.ERROR and mission.phase is Phase.ABORTED
-    assert mission.error is not None and "no GPS fix or home position" in mission.error
+    assert mission.error is not None and "no GPS fix" in mission.error
+    assert vehicle.commands(ARM) == [] and vehicle.setpoints() == []
+
+
+def test_no_search_without_a_transceiver_on_board(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """Healthy vehicle, but no ARVA receiver on the network: it must not take off to search."""
+    vehicle.receiver = False
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, lambda m: m.done, max_s=90.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error is not None and "ARVA receiver" in mission.error
     assert vehicle.commands(ARM) == [] and vehicle.setpoints() == []
 
 

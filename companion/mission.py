@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 Vec3 = tuple[float, float, float]
 
 HEALTHY_TIMEOUT_S = 60.0
+RECEIVER_TIMEOUT_S = 5.0
+"""The receiver heartbeats at 1 Hz and reads on every pulse: this long silent, it is gone."""
 ARM_TIMEOUT_S = 30.0
 TAKEOFF_TOLERANCE_M = 0.5
 TAKEOFF_TIMEOUT_S = 60.0
@@ -336,6 +338,14 @@ class Mission:
                 Outcome.ABORTED_FAILSAFE, now_s, f"vehicle left GUIDED (mode {tm.custom_mode})"
             )
             return
+        searching = self.phase in (Phase.SEARCH, Phase.APPROACH, Phase.FINE_SEARCH, Phase.REJOIN)
+        if searching and now_s - tm.receiver_last_s > RECEIVER_TIMEOUT_S:
+            # Searching deaf is no search: go home and say so.
+            self.error = f"ARVA receiver silent for {RECEIVER_TIMEOUT_S:g} s"
+            self.outcome = Outcome.ERROR
+            self.link.statustext(self.error, mavlink.MAV_SEVERITY_CRITICAL)
+            self.approach = None
+            self._goto(Phase.RETURN, now_s, self.error)
         handler = getattr(self, f"_tick_{self.phase.name.lower()}")
         handler(now_s, new_readings)
 

@@ -124,6 +124,8 @@ class Telemetry:
     heartbeat_seen: bool = False
     receiver_seen: bool = False
     """The ARVA receiver (component 158) has sent a heartbeat or a reading."""
+    receiver_last_s: float = 0.0
+    """When it was last heard from (vehicle time)."""
     custom_mode: int = -1
     armed: bool = False
     system_status: int = 0
@@ -235,6 +237,7 @@ class TelemetryDecoder:
         if mtype == "HEARTBEAT":
             if comp == ARVA_COMPID:
                 tm.receiver_seen = True
+                tm.receiver_last_s = tm.time_s
             if comp == AUTOPILOT_COMPID:
                 tm.heartbeat_seen = True
                 tm.custom_mode = msg.custom_mode
@@ -285,6 +288,7 @@ class TelemetryDecoder:
                 log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
                 return True
             tm.receiver_seen = True
+            tm.receiver_last_s = tm.time_s
             self._raw_readings.append((msg.time_usec / 1e6, msg))
             self._resolve_readings()
         return True

@@ -527,3 +527,16 @@ def test_a_fault_inside_the_mission_never_escapes_the_runner(tmp_path: pathlib.P
     assert result.exit_code == 1
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["outcome"] == "ERROR" and report["victims"] == []
+
+
+def test_a_receiver_that_falls_silent_sends_the_vehicle_home(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """Mid-search the transceiver stops answering: searching deaf is no search."""
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, lambda m: m.phase is Phase.SEARCH, max_s=120.0)
+    vehicle.receiver = False
+    fly(mission, vehicle, lambda m: m.done, max_s=300.0)
+    assert phases(mission)[-4:] == ["search", "return", "land", "done"]
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error is not None and "ARVA receiver silent" in mission.error

@@ -1,10 +1,12 @@
 """The search mission as an explicit state machine, one step per control tick.
 
-    CONNECT → WAIT_HEALTHY → SET_GUIDED → ARM → TAKEOFF → TRANSIT → SEARCH
-    SEARCH ──(signal ≤ 35 m)──▶ APPROACH ──(≤ 2.5 m, or at the terrain offset)──▶ FINE_SEARCH
-    FINE_SEARCH → MARK → REJOIN ──▶ SEARCH  (or APPROACH when the next signal is near)
-    all expected found → RETURN;  pattern done → (home is its last waypoint) → LAND → DONE
-    the vehicle leaving GUIDED (a failsafe, a pilot) → ABORTED
+    CONNECT → WAIT_HEALTHY (GPS fix, home, the ARVA receiver heard) → SET_GUIDED → ARM
+      → TAKEOFF → TRANSIT → SEARCH
+    TRANSIT / SEARCH / REJOIN ──(a signal ≤ 35 m, or a tracked one being passed by)──▶ APPROACH
+    APPROACH: flux following (eq. 8-10); flown by the dipole fit where the flux cannot lead
+      ──(≤ 2.5 m, or closest at the terrain offset)──▶ FINE_SEARCH → MARK → REJOIN → SEARCH
+    all expected found → RETURN → LAND → DONE;  pattern flown (it ends at home) → LAND → DONE
+    the receiver silent in flight → RETURN (ERROR);  the vehicle leaving GUIDED → ABORTED
 
 Every motion is a Ruckig motion from the last commanded state (``SetpointGenerator``), so no
 transition jumps. The mission knows only the search configuration and what arrives over

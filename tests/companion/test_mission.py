@@ -9,7 +9,7 @@ see: the phases, the commands and setpoints sent, where the victims are reported
 import json
 import math
 import pathlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -46,20 +46,6 @@ ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
 MARK = mavlink.MAV_CMD_USER_1
-
-
-@pytest.fixture
-def link() -> Iterator[VehicleLink]:
-    link = VehicleLink("udpin:127.0.0.1:0")
-    yield link
-    link.close()
-
-
-@pytest.fixture
-def vehicle(link: VehicleLink) -> Iterator[ScriptedVehicle]:
-    vehicle = ScriptedVehicle.on(link)
-    yield vehicle
-    vehicle.close()
 
 
 def after(items: list[Received], t_s: float) -> list[Received]:

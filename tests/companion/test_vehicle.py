@@ -29,20 +29,6 @@ from sitl.peripheral import ArvaPeripheral
 from tests.companion.scripted import GUIDED, ScriptedVehicle, rotation
 
 
-@pytest.fixture
-def link() -> Iterator[VehicleLink]:
-    link = VehicleLink("udpin:127.0.0.1:0")
-    yield link
-    link.close()
-
-
-@pytest.fixture
-def vehicle(link: VehicleLink) -> Iterator[ScriptedVehicle]:
-    vehicle = ScriptedVehicle.on(link)
-    yield vehicle
-    vehicle.close()
-
-
 def matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Body → NED as the product of the three elementary rotations (yaw, pitch, roll)."""
     cz, sz = math.cos(yaw), math.sin(yaw)

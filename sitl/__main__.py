@@ -38,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="python -m sitl",
-        description="The bundled ArduCopter-like SITL, with its ARVA receiver as a MAVLink peripheral.",
+        description="The bundled ArduCopter-like SITL, its ARVA receiver a MAVLink peripheral.",
     )
     p.add_argument("--world", type=pathlib.Path, help="world file (default configs/world.yaml)")
     p.add_argument(

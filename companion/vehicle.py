@@ -14,6 +14,7 @@ import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -49,6 +50,7 @@ class LinkError(CompanionError):
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
+_S = TypeVar("_S")
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> Quat:
@@ -170,42 +172,46 @@ class Telemetry:
         h = self.attitude_history
         if not h or h[-1][0] < t:
             return None
-        prev = h[0]
-        if t <= prev[0]:
-            return prev[1]
-        for sample in h:
-            if sample[0] >= t:
-                t0, q0 = prev
-                t1, q1 = sample
-                return q1 if t1 <= t0 else _slerp(q0, q1, (t - t0) / (t1 - t0))
-            prev = sample
-        return h[-1][1]
+        (t0, q0), (t1, q1) = _bracket(h, t)
+        return q1 if t1 <= t0 else _slerp(q0, q1, (t - t0) / (t1 - t0))
 
     def position_at(self, t: float) -> Vec3 | None:
+        """The position at time ``t``: interpolated, or a short extrapolation past the last."""
         h = self.position_history
         if not h:
             return None
-        prev = h[0]
-        if t <= prev[0]:
-            return prev[1]
-        for sample in h:
-            if sample[0] >= t:
-                t0, p0 = prev
-                t1, p1 = sample
-                if t1 <= t0:
-                    return p1
-                f = (t - t0) / (t1 - t0)
-                return (
-                    p0[0] + f * (p1[0] - p0[0]),
-                    p0[1] + f * (p1[1] - p0[1]),
-                    p0[2] + f * (p1[2] - p0[2]),
-                )
-            prev = sample
-        # Slightly ahead of the last sample: extrapolate with the velocity.
-        t1, p1 = h[-1]
-        dt = min(t - t1, 0.2)
-        v = self.vel_ned_m_s
-        return (p1[0] + v[0] * dt, p1[1] + v[1] * dt, p1[2] + v[2] * dt)
+        if h[-1][0] < t:
+            # Slightly ahead of the last sample: extrapolate with the velocity.
+            t1, p1 = h[-1]
+            dt = min(t - t1, 0.2)
+            v = self.vel_ned_m_s
+            return (p1[0] + v[0] * dt, p1[1] + v[1] * dt, p1[2] + v[2] * dt)
+        (t0, p0), (t1, p1) = _bracket(h, t)
+        if t1 <= t0:
+            return p1
+        f = (t - t0) / (t1 - t0)
+        return (
+            p0[0] + f * (p1[0] - p0[0]),
+            p0[1] + f * (p1[1] - p0[1]),
+            p0[2] + f * (p1[2] - p0[2]),
+        )
+
+
+def _bracket(
+    history: deque[tuple[float, _S]], t: float
+) -> tuple[tuple[float, _S], tuple[float, _S]]:
+    """The samples either side of ``t`` (both the first when ``t`` is before it).
+
+    ``history`` is in time order and its last sample is not before ``t``.
+    """
+    prev = history[0]
+    if t <= prev[0]:
+        return prev, prev
+    for sample in history:
+        if sample[0] >= t:
+            return prev, sample
+        prev = sample
+    return prev, prev
 
 
 class TelemetryDecoder:

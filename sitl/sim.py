@@ -171,8 +171,8 @@ class Simulation:
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
             "SET_MODE": self._on_set_mode,
-            "SET_POSITION_TARGET_LOCAL_NED": self._addressed(self._on_set_position_target_local),
-            "SET_POSITION_TARGET_GLOBAL_INT": self._addressed(self._on_set_position_target_global),
+            "SET_POSITION_TARGET_LOCAL_NED": self._addressed(self._on_set_position_target),
+            "SET_POSITION_TARGET_GLOBAL_INT": self._addressed(self._on_set_position_target),
             "PARAM_REQUEST_LIST": self._addressed(pp.on_request_list),
             "PARAM_REQUEST_READ": self._addressed(pp.on_request_read),
             "PARAM_SET": self._addressed(pp.on_set),
@@ -559,7 +559,7 @@ class Simulation:
             target = guided.decode_global(
                 type_mask=3576,
                 frame=int_frame,
-                pos_ned_m=pos,
+                pos=pos,
                 vel=(0.0, 0.0, 0.0),
                 acc=(0.0, 0.0, 0.0),
                 yaw=0.0,
@@ -578,39 +578,24 @@ class Simulation:
 
     # --- handlers: setpoints -----------------------------------------------------------------
 
-    def _on_set_position_target_local(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+    def _on_set_position_target(self, link: Link, msg: mavlink.MAVLink_message) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED or _GLOBAL_INT; ignored outside GUIDED, as ArduCopter."""
         if self.autopilot.mode is not Mode.GUIDED:
             return
         est = self.vehicle.estimate
         try:
-            target = guided.decode_local(
+            if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                decode, pos = guided.decode_local, (msg.x, msg.y, msg.z)
+            else:
+                decode, pos = guided.decode_global, (0.0, 0.0, 0.0)
+                if (msg.type_mask & guided.POS_IGNORE) != guided.POS_IGNORE:
+                    pos = self._global_to_ned(
+                        msg.lat_int, msg.lon_int, msg.alt, msg.coordinate_frame
+                    )
+            target = decode(
                 type_mask=msg.type_mask,
                 frame=msg.coordinate_frame,
-                pos=(msg.x, msg.y, msg.z),
-                vel=(msg.vx, msg.vy, msg.vz),
-                acc=(msg.afx, msg.afy, msg.afz),
-                yaw=msg.yaw,
-                yaw_rate=msg.yaw_rate,
-                current_pos_ned_m=est.pos_ned_m,
-                current_yaw_rad=est.yaw_rad,
-            )
-        except guided.SetpointError as exc:
-            self._reject_setpoint(str(exc))
-            return
-        self.autopilot.set_guided_target(target, self.vehicle.time_s)
-
-    def _on_set_position_target_global(self, link: Link, msg: mavlink.MAVLink_message) -> None:
-        if self.autopilot.mode is not Mode.GUIDED:
-            return
-        est = self.vehicle.estimate
-        try:
-            pos = (0.0, 0.0, 0.0)
-            if (msg.type_mask & guided.POS_IGNORE) != guided.POS_IGNORE:
-                pos = self._global_to_ned(msg.lat_int, msg.lon_int, msg.alt, msg.coordinate_frame)
-            target = guided.decode_global(
-                type_mask=msg.type_mask,
-                frame=msg.coordinate_frame,
-                pos_ned_m=pos,
+                pos=pos,
                 vel=(msg.vx, msg.vy, msg.vz),
                 acc=(msg.afx, msg.afy, msg.afz),
                 yaw=msg.yaw,

@@ -150,7 +150,7 @@ def decode_global(
     *,
     type_mask: int,
     frame: int,
-    pos_ned_m: tuple[float, float, float],
+    pos: tuple[float, float, float],
     vel: tuple[float, float, float],
     acc: tuple[float, float, float],
     yaw: float,
@@ -158,7 +158,7 @@ def decode_global(
     current_pos_ned_m: tuple[float, float, float],
     current_yaw_rad: float,
 ) -> GuidedTarget:
-    """Decode SET_POSITION_TARGET_GLOBAL_INT whose position is already local NED.
+    """Decode SET_POSITION_TARGET_GLOBAL_INT whose position ``pos`` is already local NED.
 
     The caller converts latitude/longitude/altitude to local NED for the message's altitude
     frame; velocities and accelerations are always NED.
@@ -175,7 +175,7 @@ def decode_global(
     return _decode(
         type_mask=type_mask,
         frame=Frame.LOCAL_NED,
-        pos=pos_ned_m,
+        pos=pos,
         vel=vel,
         acc=acc,
         yaw=yaw,

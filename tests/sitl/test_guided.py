@@ -262,7 +262,7 @@ def glob(mask: int, frame: int, **kw: Any):
     args: dict[str, Any] = {
         "type_mask": mask,
         "frame": frame,
-        "pos_ned_m": POS,
+        "pos": POS,
         "vel": VEL,
         "acc": ACC,
         "yaw": 0.5,
@@ -302,6 +302,6 @@ def test_global_message_refuses_bad_values() -> None:
     with pytest.raises(SetpointError):
         glob(VEL_ONLY, 6, vel=(NAN, 0.0, 0.0))
     with pytest.raises(SetpointError):
-        glob(POS_ONLY | 0, 6, pos_ned_m=(INF, 0.0, 0.0))
+        glob(POS_ONLY | 0, 6, pos=(INF, 0.0, 0.0))
     with pytest.raises(SetpointError, match="force"):
         glob(ACC_ONLY | FORCE_SET, 6)

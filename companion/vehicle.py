@@ -32,13 +32,11 @@ AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 ARVA_COMPID = mavlink.MAV_COMP_ID_PERIPHERAL
 GUIDED = 4
 LAND = 9
-RTL = 6
 
 # pos + vel + acc + yaw (yaw rate ignored): the full state Ruckig produces.
 SETPOINT_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 COMMAND_RETRY_S = 1.0
 COMMAND_ATTEMPTS = 5
-HISTORY_S = 5.0
 READING_WAIT_S = 0.2
 DATAGRAM_BYTES = 1400
 """How long a reading may wait for the attitude sample that brackets its time."""

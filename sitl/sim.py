@@ -24,6 +24,7 @@ from avalanche import ned_from_geodetic
 from avalanche.geodesy import Geodetic
 from sitl.arva import ArvaReceiver
 from sitl.autopilot import guided
+from sitl.autopilot.core import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC
 from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
 from sitl.errors import SitlError
 from sitl.mavlink_io import EndpointSpec, Link, open_endpoint
@@ -509,9 +510,9 @@ class Simulation:
             return ap.set_mode(_int_param(p[1]), now)
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
-                return ap.arm(now, force=p[1] == 2989.0)
+                return ap.arm(now, force=p[1] == FORCE_ARM_MAGIC)
             if p[0] == 0.0:
-                return ap.disarm(now, force=p[1] == 21196.0)
+                return ap.disarm(now, force=p[1] == FORCE_DISARM_MAGIC)
             return ap.refuse(f"Arm: param1 {p[0]} is neither 0 nor 1")
         if command == mavlink.MAV_CMD_NAV_TAKEOFF:
             return ap.takeoff(p[6], now)

@@ -32,12 +32,13 @@ from sitl.autopilot.modes import (
 )
 from sitl.autopilot.params import ParamStore
 from sitl.battery import BatteryState
-from sitl.physics import RigidBodyState
 
 log = logging.getLogger(__name__)
 
 FORCE_ARM_MAGIC = 2989.0
+"""MAV_CMD_COMPONENT_ARM_DISARM param2 that arms without the pre-arm checks (ArduPilot's)."""
 FORCE_DISARM_MAGIC = 21196.0
+"""param2 that disarms even in flight."""
 LANDED_CONFIRM_S = 0.5
 TAKEOFF_DONE_M = 0.5
 
@@ -63,7 +64,8 @@ class RtlPhase(Enum):
 
 
 class Autopilot:
-    """One vehicle's flight controller; ``update`` at the outer rate, ``motors`` at 400 Hz."""
+    """One vehicle's flight controller: ``update`` at the outer rate; ``inner`` (attitude →
+    rate → mixer, with ``att_target`` and ``rate_state``) every physics tick, at 400 Hz."""
 
     def __init__(
         self,
@@ -99,7 +101,6 @@ class Autopilot:
         self.speed_override_m_s: float | None = None
         self.yaw_target_rad = 0.0
         self.yaw_rate_target_rad_s = 0.0
-        self.yaw_hold = True
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_phase_time_s = 0.0
         self.rtl_d = 0.0
@@ -115,7 +116,6 @@ class Autopilot:
         self.last_gcs_heartbeat_s: float | None = None
         self.gcs_failsafe = False
         self.battery_failsafe = 0  # 0 none, 1 low, 2 critical
-        self.low_voltage_since_s: float | None = None
         self.fence_breached: str | None = None
 
         self._gains_dirty = True
@@ -213,7 +213,6 @@ class Autopilot:
         est = self.last_est
         if est is not None:
             self.yaw_target_rad = est.yaw_rad
-        self.yaw_hold = True
         if mode in {Mode.GUIDED, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}:
             self._hold_here()
         elif mode is Mode.RTL:
@@ -312,7 +311,6 @@ class Autopilot:
         self._apply_guided(target)
         if target.yaw_rad is not None:
             self.yaw_target_rad = target.yaw_rad
-            self.yaw_hold = False
         self.yaw_rate_target_rad_s = target.yaw_rate_rad_s or 0.0
         return True
 
@@ -349,7 +347,6 @@ class Autopilot:
             self.yaw_target_rad = current + sign * math.radians(angle_deg)
         else:
             self.yaw_target_rad = math.radians(angle_deg)
-        self.yaw_hold = False
         return ACCEPTED
 
     def change_speed(self, speed_m_s: float) -> Outcome:
@@ -615,13 +612,6 @@ class Autopilot:
         if self.mode is Mode.LAND or (self.mode is Mode.RTL and mode is Mode.RTL):
             return
         self._enter(mode, now_s)
-
-    # --- the inner loop ----------------------------------------------------------------------
-
-    def motors(self, s: RigidBodyState) -> tuple[float, float, float, float]:
-        """Motor thrust fractions for this physics tick (attitude → rate → mixer)."""
-        cmd, self.rate_state = self.inner(s, self.att_target, self.rate_state, self.armed)
-        return cmd
 
     # --- what telemetry reports ------------------------------------------------------------
 

@@ -7,15 +7,20 @@
     python -m companion report FLIGHT.tlog [--out-dir D] [--search S.yaml] [--truth T.json]
     python -m companion campaign --runs N [--workers W | --scheduler tcp://HOST:8786] [--seed S]
 
-Errors in flags and files are one line naming the field and the reason, exit code 2.
+Errors in flags and files are one line naming the field and the reason, exit code 2. A
+flight's exit code is its outcome's (``companion.outcome.EXIT_CODES``): 0 only for ALL_FOUND
+and AREA_COVERED. SIGINT or SIGTERM during a flight sends the vehicle home (RTL), waits for it
+to disarm and writes the report with outcome INTERRUPTED; a second one stops the waiting.
 """
 
 import argparse
+import contextlib
 import logging
 import pathlib
+import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, NoReturn
 
@@ -81,6 +86,36 @@ class TerminalProgress:
             sys.stderr.flush()
 
 
+class StopRequests:
+    """Counts SIGINT and SIGTERM while a flight runs, instead of dying in mid-air."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def __call__(self) -> int:
+        return self.count
+
+    def _handle(self, signum: int, frame: object) -> None:
+        self.count += 1
+        name = signal.Signals(signum).name
+        if self.count == 1:
+            print(
+                f"\ncompanion: {name}: the vehicle returns home (RTL); waiting for it to "
+                "disarm (again to stop waiting)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator["StopRequests"]:
+        previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
 def _run_dir(out_dir: pathlib.Path | None) -> pathlib.Path:
     if out_dir is not None:
         return out_dir
@@ -129,6 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     pace.add_argument(
         "--speedup", type=_positive, help="paced K× real time, streamed to a GCS on UDP 14550"
+    )
+    sim.add_argument(
+        "--gcs",
+        default="udpout:127.0.0.1:14550",
+        metavar="ENDPOINT",
+        help="with --speedup: where the SITL streams to a ground station (default UDP 14550)",
     )
     sim.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
     sim.add_argument(
@@ -212,34 +253,44 @@ def _sim(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     if args.sign_key is not None:
         signing.load_key(args.sign_key)  # refuse a bad key file before starting anything
+    kind, _, rest = args.gcs.partition(":")
+    if kind not in ("udpout", "udpin", "tcp", "tcpin") or ":" not in rest:
+        print(f"companion: error: --gcs: {args.gcs!r} is not udpout:HOST:PORT", file=sys.stderr)
+        return EXIT_USAGE
     # The flight's modules (trajectory, plots) take a second to import: only once the input
     # is known good, so that errors are quick.
     from companion.lockstep import SimRequest, simulate
 
     out = _run_dir(args.out_dir)
-    result = simulate(
-        SimRequest(
-            config=config,
-            out_dir=out,
-            seed=args.seed,
-            world_path=args.world,
-            fast=args.speedup is None,
-            speedup=args.speedup or 1.0,
-            sign_key_path=args.sign_key,
-        ),
-        progress=TerminalProgress(),
-    )
-    _print_result(result)
-    print(f"outputs in {out}")
-    return result.exit_code
+    with StopRequests().installed() as stops:
+        result = simulate(
+            SimRequest(
+                config=config,
+                out_dir=out,
+                seed=args.seed,
+                world_path=args.world,
+                fast=args.speedup is None,
+                speedup=args.speedup or 1.0,
+                gcs=args.gcs,
+                sign_key_path=args.sign_key,
+            ),
+            progress=TerminalProgress(),
+            stop_check=stops,
+        )
+    return _print_result(result, out)
 
 
-def _print_result(result: "RunResult") -> None:
+def _print_result(result: "RunResult", out: pathlib.Path) -> int:
     from companion.report import table
 
     print(table(result.report))
     if result.mission.error:
         print(f"mission: {result.mission.error}", file=sys.stderr)
+    if result.write_error:
+        print(f"companion: error: {result.write_error}", file=sys.stderr)
+    else:
+        print(f"outputs in {out}")
+    return result.exit_code
 
 
 def _fly(args: argparse.Namespace) -> int:
@@ -266,16 +317,19 @@ def _fly(args: argparse.Namespace) -> int:
         raise
     link.tlog = tlog
     try:
-        mission = run_mission(
-            config, link, progress=TerminalProgress(), connect_timeout_s=args.wait
-        )
+        with StopRequests().installed() as stops:
+            mission = run_mission(
+                config,
+                link,
+                progress=TerminalProgress(),
+                connect_timeout_s=args.wait,
+                stop_check=stops,
+            )
     finally:
         link.close()
         tlog.close()
     result = finish(mission, out, seed=None, truth_path=args.truth)
-    _print_result(result)
-    print(f"outputs in {out}")
-    return result.exit_code
+    return _print_result(result, out)
 
 
 def _report(args: argparse.Namespace) -> int:

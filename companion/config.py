@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from avalanche import AreaSpec, ConfigError, parse_area, yamlfile
+from companion.detection import MAX_PULSE_PERIOD_S, DetectionModel
 
 __all__ = [
     "ApproachSpec",
@@ -40,6 +41,11 @@ __all__ = [
 MAX_CONTROL_RATE_HZ = 100.0
 # A guard against typos such as `expected: 4000`.
 MAX_EXPECTED_VICTIMS = 1000
+# Avalanche victims are found down to about 5 m (deeper ones are rarely survivable, and beyond
+# what any transceiver search plans for); a guard against centimetres typed as metres.
+MAX_DEPTH_M = 10.0
+TRACKING_SLACK_M = 1.0
+"""How far from the planned line the vehicle may fly and still cover what the plan covers."""
 
 
 def _require(ok: bool, field: str, reason: str) -> None:
@@ -61,26 +67,30 @@ class SensorSpec:
 
     ``range_m``: a transmitter is heard within this distance (seed eq. 2).
     ``overlap_m``: overlap of neighbouring search strips; line spacing = 2·range − overlap
-    (seed eq. 1). ``track_range_m``: from this distance the flux direction is tracked while the
-    pattern continues. ``approach_range_m``: from this distance the pattern is left and the flux
-    is followed. ``found_range_m``: at this distance the victim counts as found.
+    (seed eq. 1). ``None`` (the default): the spacing that guarantees detection of the
+    deepest burial in any orientation (:mod:`companion.detection`). ``track_range_m``: from
+    this distance the flux direction is tracked while the pattern continues.
+    ``approach_range_m``: from this distance the pattern is left and the flux is followed.
+    ``found_range_m``: at this distance the victim counts as found.
     """
 
     range_m: float = 50.0
-    overlap_m: float = 20.0
+    overlap_m: float | None = None
     track_range_m: float = 50.0
     approach_range_m: float = 35.0
     found_range_m: float = 2.5
 
     def __post_init__(self) -> None:
         _positive(self.range_m, "sensor.range_m")
-        _require(self.overlap_m >= 0.0, "sensor.overlap_m", f"must be >= 0, got {self.overlap_m:g}")
-        _require(
-            self.overlap_m < 2.0 * self.range_m,
-            "sensor.overlap_m",
-            f"{self.overlap_m:g} must be less than 2·range_m ({2.0 * self.range_m:g}): "
-            "the line spacing 2·range − overlap would not be positive",
-        )
+        if self.overlap_m is not None:
+            overlap = self.overlap_m
+            _require(overlap >= 0.0, "sensor.overlap_m", f"must be >= 0, got {overlap:g}")
+            _require(
+                overlap < 2.0 * self.range_m,
+                "sensor.overlap_m",
+                f"{overlap:g} must be less than 2·range_m ({2.0 * self.range_m:g}): "
+                "the line spacing 2·range − overlap would not be positive",
+            )
         _positive(self.track_range_m, "sensor.track_range_m")
         _require(
             self.track_range_m <= self.range_m,
@@ -101,11 +111,6 @@ class SensorSpec:
             f"{self.found_range_m:g} must be less than approach_range_m "
             f"({self.approach_range_m:g})",
         )
-
-    @property
-    def line_spacing_m(self) -> float:
-        """Distance between neighbouring pattern lines, metres (seed eq. 1)."""
-        return 2.0 * self.range_m - self.overlap_m
 
 
 @dataclass(frozen=True)
@@ -160,7 +165,9 @@ class ApproachSpec:
     ``offset_to_plane_m``: never closer to the terrain plane than this, metres (eq. 10).
     Approach speed = clip(``speed_gain_per_s`` · distance, ``min_speed_m_s``,
     ``max_speed_m_s``) (eq. 8: distance/5 with the distance in metres). ``signal_hold_s``: a
-    lost signal is bridged with the last reliable reading this long, seconds.
+    lost signal is bridged with the last reliable reading this long, seconds: at least two
+    pulse periods of the slowest transmitter the standard allows, so that one missed pulse
+    does not end an approach.
     ``fine_search_half_width_m`` / ``fine_search_speed_m_s``: the final bracketing search for
     the strongest reading at constant height: half its width in metres, its speed in m/s.
     """
@@ -169,13 +176,20 @@ class ApproachSpec:
     speed_gain_per_s: float = 0.2
     min_speed_m_s: float = 0.5
     max_speed_m_s: float = 2.0
-    signal_hold_s: float = 3.0
+    signal_hold_s: float = 4.0
     fine_search_half_width_m: float = 3.0
     fine_search_speed_m_s: float = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             _positive(getattr(self, f.name), f"approach.{f.name}")
+        hold = 2.0 * MAX_PULSE_PERIOD_S
+        _require(
+            self.signal_hold_s > hold,
+            "approach.signal_hold_s",
+            f"{self.signal_hold_s:g} must exceed {hold:g} s (two pulses of the slowest "
+            f"transmitter, {MAX_PULSE_PERIOD_S:g} s): one missed pulse would end an approach",
+        )
         _require(
             self.min_speed_m_s <= self.max_speed_m_s,
             "approach.min_speed_m_s",
@@ -202,6 +216,7 @@ class SearchConfig:
     limits: Limits = Limits()
     approach: ApproachSpec = ApproachSpec()
     expected_victims: int = 4
+    max_depth_m: float = 2.5
     control_rate_hz: float = 25.0
     takeoff_alt_m: float = 10.0
 
@@ -219,6 +234,11 @@ class SearchConfig:
             f"must be in (0, {MAX_CONTROL_RATE_HZ:g}] Hz, got {self.control_rate_hz:g}",
         )
         _positive(self.takeoff_alt_m, "takeoff.altitude_m")
+        _require(
+            0.0 <= self.max_depth_m <= MAX_DEPTH_M,
+            "victims.max_depth_m",
+            f"must be in [0, {MAX_DEPTH_M:g}] m, got {self.max_depth_m:g}",
+        )
         sensor, pattern = self.sensor, self.pattern
         _require(
             pattern.altitude_m < sensor.range_m,
@@ -226,17 +246,26 @@ class SearchConfig:
             f"{pattern.altitude_m:g} must be below sensor.range_m ({sensor.range_m:g}): "
             "nothing on the ground would be in range",
         )
-        # The receiver hears a slant range: at height h a line covers a ground swath of
-        # 2·sqrt(range² − h²); wider spacing leaves unsearched stripes between the lines.
-        swath = 2.0 * math.sqrt(sensor.range_m**2 - pattern.altitude_m**2)
-        _require(
-            sensor.line_spacing_m <= swath,
-            "sensor.overlap_m",
-            f"{sensor.overlap_m:g} is too small: line spacing 2·range − overlap = "
-            f"{sensor.line_spacing_m:g} m exceeds the ground swath {swath:.2f} m at "
-            f"pattern.altitude_m {pattern.altitude_m:g} (overlap must be >= "
-            f"{2.0 * sensor.range_m - swath:.2f})",
-        )
+        if sensor.overlap_m is not None:
+            # The receiver hears a slant range: at height h a line covers a ground swath of
+            # 2·sqrt(range² − h²); wider spacing leaves unsearched stripes between the lines.
+            swath = 2.0 * math.sqrt(sensor.range_m**2 - pattern.altitude_m**2)
+            _require(
+                self.line_spacing_m <= swath,
+                "sensor.overlap_m",
+                f"{sensor.overlap_m:g} is too small: line spacing 2·range − overlap = "
+                f"{self.line_spacing_m:g} m exceeds the ground swath {swath:.2f} m at "
+                f"pattern.altitude_m {pattern.altitude_m:g} (overlap must be >= "
+                f"{2.0 * sensor.range_m - swath:.2f})",
+            )
+        else:
+            _require(
+                self.coverage_radius_m >= 2.0 * TRACKING_SLACK_M,
+                "pattern.altitude_m",
+                f"{pattern.altitude_m:g}: a burial of victims.max_depth_m {self.max_depth_m:g} "
+                "is not sure to be heard from this height at any line spacing; fly lower or "
+                "set sensor.overlap_m",
+            )
         _require(
             self.approach.offset_to_plane_m < pattern.altitude_m,
             "approach.offset_to_plane_m",
@@ -250,6 +279,38 @@ class SearchConfig:
                 f"approach.{name}",
                 f"{value:g} exceeds limits.speed_m_s ({self.limits.speed_m_s:g})",
             )
+
+    @property
+    def detection(self) -> DetectionModel:
+        """The receiver's guaranteed detection for this search (:mod:`companion.detection`)."""
+        return DetectionModel(
+            range_m=self.sensor.range_m,
+            approach_range_m=self.sensor.approach_range_m,
+            max_depth_m=self.max_depth_m,
+            speed_m_s=self.limits.speed_m_s,
+        )
+
+    @property
+    def coverage_radius_m(self) -> float:
+        """How far either side of a line at the pattern's height a burial is sure to be heard.
+
+        For any height within :data:`TRACKING_SLACK_M` of the pattern's: the vehicle flies it
+        within that.
+        """
+        h = self.pattern.altitude_m
+        return self.detection.radius_m(h - TRACKING_SLACK_M, h + TRACKING_SLACK_M)
+
+    @property
+    def line_spacing_m(self) -> float:
+        """Distance between neighbouring pattern lines, metres.
+
+        2·range − overlap (seed eq. 1) when ``sensor.overlap_m`` is set; otherwise twice the
+        detection radius less a tracking slack either side, so that the pattern, flown within
+        :data:`TRACKING_SLACK_M`, leaves no point of the area where a burial could be missed.
+        """
+        if self.sensor.overlap_m is not None:
+            return 2.0 * self.sensor.range_m - self.sensor.overlap_m
+        return 2.0 * (self.coverage_radius_m - TRACKING_SLACK_M)
 
     @property
     def setpoint_period_s(self) -> float:
@@ -296,8 +357,8 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
     """Validate an already-loaded YAML document (see ``configs/search.yaml``) into a config.
 
     Sections: ``area`` (required), ``sensor``, ``pattern``, ``limits``, ``approach``,
-    ``victims: {expected}``, ``control: {rate_hz}``, ``takeoff: {altitude_m}``; an absent
-    section or key takes the documented default.
+    ``victims: {expected, max_depth_m}``, ``control: {rate_hz}``, ``takeoff: {altitude_m}``;
+    an absent section or key takes the documented default.
 
     Raises:
         ConfigError: naming the dotted field (``sensor.overlap_m``) and the reason; ``source``
@@ -327,7 +388,12 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
         "limits": _parse_section(top.get("limits"), "limits", Limits),
         "approach": _parse_section(top.get("approach"), "approach", ApproachSpec),
     }
-    expected = _single(top.get("victims"), "victims", "expected")
+    victims = yamlfile.mapping(
+        top.get("victims"), "victims", ("expected", "max_depth_m"), null_is_empty=True
+    )
+    if "max_depth_m" in victims:
+        kwargs["max_depth_m"] = yamlfile.number(victims["max_depth_m"], "victims.max_depth_m")
+    expected = victims.get("expected")
     if expected is not None:
         if isinstance(expected, bool) or not isinstance(expected, int):
             raise ConfigError("victims.expected", f"expected a whole number, got {expected!r}")

@@ -56,6 +56,7 @@ __all__ = [
     "PatternPath",
     "coverage_fraction",
     "plan_pattern",
+    "start_corner",
 ]
 
 Ne = tuple[float, float]
@@ -66,6 +67,11 @@ FloatArray = NDArray[np.float64]
 COVERAGE_GRID_M = 2.0
 # Points of a path or track are densified to this spacing before distances are taken, metres.
 _DENSIFY_M = 0.5
+# Corners this much (metres, or share of the distance) farther than the nearest tie with it.
+START_TIE_M = 5.0
+START_TIE_SHARE = 0.05
+# The model's spacing may be narrowed to this share of itself to cover sheared corners.
+_MIN_MODEL_SPACING_SHARE = 0.5
 # Vertices of the geofence polygon per rounded corner.
 _FENCE_ARC_VERTICES = 4
 _EPS_M = 1e-6
@@ -493,6 +499,19 @@ def _fence(area: Parallelogram, margin_m: float) -> FloatArray:
     return _convex_hull(np.vstack(discs))
 
 
+def start_corner(area: Parallelogram, start_ne_m: tuple[float, float]) -> int:
+    """The corner the pattern starts from: the nearest, with a rule for near ties.
+
+    Corners within :data:`START_TIE_M` (or :data:`START_TIE_SHARE` of the distance) of the
+    nearest count as equally near, and of those the first in the area's order is taken: with
+    home midway between two corners, a centimetre of GNSS error must not flip the pattern.
+    """
+    dists = [math.dist(start_ne_m, c) for c in area.corners_ne_m]
+    nearest = min(dists)
+    tie = max(START_TIE_M, START_TIE_SHARE * nearest)
+    return next(i for i, d in enumerate(dists) if d <= nearest + tie)
+
+
 @dataclass(frozen=True)
 class _Frame:
     """The area seen from the start corner: ``p0 + u·line_vec + v·side_vec``, u, v in [0, 1];
@@ -508,7 +527,7 @@ class _Frame:
     @classmethod
     def of(cls, area: Parallelogram, start_ne_m: tuple[float, float]) -> _Frame:
         corners = [np.asarray(c, dtype=float) for c in area.corners_ne_m]
-        i0 = area.nearest_corner(*start_ne_m)
+        i0 = start_corner(area, start_ne_m)
         # Neighbours of corner i along AB (and DC) and along AD (and BC).
         along_ab = i0 + 1 if i0 % 2 == 0 else i0 - 1
         along_ad = (i0 + 3) % 4 if i0 % 2 == 0 else (i0 + 1) % 4
@@ -594,7 +613,10 @@ def plan_pattern(
             point and the overlap that would cover it.
     """
     sensor, pattern_cfg = config.sensor, config.pattern
-    spacing, range_m = sensor.line_spacing_m, sensor.range_m
+    spacing = config.line_spacing_m
+    # The radius every point must lie within: the guaranteed detection radius for the
+    # pattern the model spaces, the horizontal range for one the team spaced by hand.
+    range_m = sensor.range_m if sensor.overlap_m is not None else config.coverage_radius_m
     frame = _Frame.of(area, start_ne_m)
     tangent_cap = min(pattern_cfg.turn_radius_m, 0.5 * range_m)
     down = (
@@ -613,21 +635,27 @@ def plan_pattern(
         return lines, path, gap, point
 
     lines, path, gap, point = attempt(spacing)
+    if sensor.overlap_m is None:
+        # The spacing is the model's to choose: narrow it until the corners are covered too.
+        while gap > range_m and spacing > _MIN_MODEL_SPACING_SHARE * config.line_spacing_m:
+            spacing -= 1.0
+            lines, path, gap, point = attempt(spacing)
     if gap > range_m:
         far = f"{gap:.1f} m" if math.isfinite(gap) else f"more than {range_m + spacing:g} m"
         alpha_deg = math.degrees(math.asin(min(frame.sin_alpha, 1.0)))
+        overlap = 2.0 * sensor.range_m - spacing
         need = next(
             (
-                overlap
-                for overlap in np.arange(math.floor(sensor.overlap_m) + 1.0, 2.0 * range_m, 1.0)
-                if attempt(2.0 * range_m - overlap)[2] <= range_m
+                more
+                for more in np.arange(math.floor(overlap) + 1.0, 2.0 * sensor.range_m, 1.0)
+                if attempt(2.0 * sensor.range_m - more)[2] <= range_m
             ),
             None,
         )
         remedy = f"raise sensor.overlap_m to {need:g}" if need is not None else "split the area"
         raise ConfigError(
             "sensor.overlap_m",
-            f"{sensor.overlap_m:g} leaves the point ({point[0]:.1f}, {point[1]:.1f}) m of the "
+            f"{overlap:g} leaves the point ({point[0]:.1f}, {point[1]:.1f}) m of the "
             f"area {far} from the pattern, beyond range_m {range_m:g}: the area is too sheared "
             f"(corner angle {alpha_deg:.0f}°) for the line spacing {spacing:g} m; {remedy}",
         )

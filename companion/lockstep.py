@@ -6,12 +6,16 @@ byte. With a speed-up they run paced against the wall clock, the SITL also sendi
 station on UDP 14550, for watching in QGroundControl or MAVProxy.
 """
 
+import ctypes
+import ctypes.util
 import logging
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from avalanche import signing
@@ -24,6 +28,7 @@ log = logging.getLogger(__name__)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 GCS_ENDPOINT = "udpout:127.0.0.1:14550"
+PR_SET_PDEATHSIG = 1
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,23 @@ class SimRequest:
     """MAVLink 2 signing between the two programs (the file holds the passphrase)."""
 
 
-def simulate(req: SimRequest, progress: ProgressSink | None = None) -> RunResult:
+def _die_with_parent() -> None:
+    """In the SITL child, before exec: SIGTERM it when the companion dies, even by SIGKILL."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the finally below still stops it
+        pass
+    # The companion handles Ctrl-C for both (it lands the vehicle first): the terminal's
+    # SIGINT must not kill the simulator under the flying mission.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def simulate(
+    req: SimRequest,
+    progress: ProgressSink | None = None,
+    stop_check: Callable[[], int] = lambda: 0,
+) -> RunResult:
     """Start the SITL, fly the mission against it, stop it, write the outputs."""
     out = req.out_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -67,7 +88,14 @@ def simulate(req: SimRequest, progress: ProgressSink | None = None) -> RunResult
             cmd += ["--out", req.gcs]
     log_file = open(sitl_dir / "sitl.log", "w")  # noqa: SIM115 - closed below
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=log_file, stderr=subprocess.STDOUT, env=env)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=REPO,
+        stdout=log_file,
+        stderr=subprocess.STDOUT,
+        env=env,
+        preexec_fn=_die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
+    )
 
     def sitl_died() -> str | None:
         code = proc.poll()
@@ -84,6 +112,7 @@ def simulate(req: SimRequest, progress: ProgressSink | None = None) -> RunResult
             lockstep=req.fast,
             progress=progress,
             abort_check=sitl_died,
+            stop_check=stop_check,
         )
     finally:
         link.close()

@@ -5,8 +5,14 @@
     TRANSIT / SEARCH / REJOIN ──(a signal ≤ 35 m, or a tracked one being passed by)──▶ APPROACH
     APPROACH: flux following (eq. 8-10); flown by the dipole fit where the flux cannot lead
       ──(≤ 2.5 m, or closest at the terrain offset)──▶ FINE_SEARCH → MARK → REJOIN → SEARCH
-    all expected found → RETURN → LAND → DONE;  pattern flown (it ends at home) → LAND → DONE
-    the receiver silent in flight → RETURN (ERROR);  the vehicle leaving GUIDED → ABORTED
+    all expected found → RETURN → LAND → DONE
+    pattern flown (it ends at home) → coverage of the reported track → HOLES (a pass through
+      each hole, battery allowing) → RETURN → LAND → DONE: AREA_COVERED if no hole is left,
+      else INCOMPLETE
+    in flight, a departure the Supervisor names (disarmed, landed, mode changed, off the
+      setpoints, too low, the receiver silent or on a foreign clock) → its safe action
+      (RTL, or LAND on the ground) → ABORTED, waiting for the vehicle to disarm → DONE;
+      interrupt() (SIGINT, SIGTERM) the same with outcome INTERRUPTED
 
 Every motion is a Ruckig motion from the last commanded state (``SetpointGenerator``), so no
 transition jumps. The mission knows only the search configuration and what arrives over
@@ -19,23 +25,28 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import Geodetic, Parallelogram, TerrainPlane, geodetic_from_ned
+from avalanche import AvalancheError, Geodetic, Parallelogram, TerrainPlane, geodetic_from_ned
+from companion.background import Background
 from companion.config import SearchConfig
 from companion.coverage import Pattern, plan_pattern
 from companion.errors import CompanionError
+from companion.flown import LISTEN_S, Coverage, flown_coverage
 from companion.localise import VictimEstimate, fit_dipole, full_field_distance, locate
+from companion.outcome import Fault, Outcome
+from companion.supervise import Departure, Supervisor
 from companion.trajectory import PathTrajectory, SetpointGenerator, State, plan_trajectory
-from companion.vehicle import GUIDED, LAND, ArvaReading, VehicleLink
+from companion.vehicle import GUIDED, LAND, RTL, ArvaReading, VehicleLink
+
+__all__ = ["Fault", "Mission", "Outcome", "Phase"]
 
 log = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
 
 HEALTHY_TIMEOUT_S = 60.0
-RECEIVER_TIMEOUT_S = 5.0
-"""The receiver heartbeats at 1 Hz and reads on every pulse: this long silent, it is gone."""
 ARM_TIMEOUT_S = 30.0
 TAKEOFF_TOLERANCE_M = 0.5
 TAKEOFF_TIMEOUT_S = 60.0
@@ -47,6 +58,10 @@ MAX_APPROACH_S = 180.0
 MAX_FINE_SEARCH_S = 90.0
 WAYPOINT_REACHED_M = 0.25
 FLOOR_GAIN_PER_S = 1.0
+PROGRESS_PERIOD_S = 5.0
+"""How often the coverage shown on the progress bar is measured, vehicle seconds."""
+NEAR_FLOOR_M = 2.0
+"""Within this above the floor, the downward feed-forward of the setpoints tapers to zero."""
 MARK_TIMEOUT_S = 5.0
 PASSING_MARGIN_M = 2.0
 PASSING_SHARE = 0.05
@@ -57,6 +72,14 @@ COARSE_FIT_READINGS = 4
 COARSE_FIT_WINDOW = 30
 """The most recent readings a fit during the approach uses (the nearest, and bounded cost)."""
 MAX_APPROACHES = 3
+RETRY_AFTER_S = 20.0
+"""An abandoned approach is tried again, at the earliest this long after."""
+ABORT_WAIT_S = 600.0
+"""After a fault, how long the mission waits for the vehicle to disarm (an RTL from afar)."""
+HOLES_MIN_BATTERY_PCT = 30
+"""Holes are flown only with at least this much battery left (or none reported)."""
+HOLE_PASS_EXTENSION_M = 10.0
+"""A pass through a hole starts and ends this far beyond it."""
 BY_FIT_MAX_UNCERTAINTY_M = 3.0
 """A dipole fit this good (1-σ) may lead the approach where the flux cannot."""
 BY_FIT_SILENCE_S = 30.0
@@ -76,20 +99,26 @@ class Phase(Enum):
     FINE_SEARCH = "fine-search"
     MARK = "mark"
     REJOIN = "rejoin"
+    ASSESS = "assess"
+    HOLES = "holes"
     RETURN = "return"
     LAND = "land"
     DONE = "done"
     ABORTED = "aborted"
 
 
-class Outcome(Enum):
-    """How a mission ended (report.json's ``outcome``)."""
-
-    ALL_FOUND = "ALL_FOUND"
-    AREA_COVERED = "AREA_COVERED"
-    ABORTED_FAILSAFE = "ABORTED_FAILSAFE"
-    ABORTED_LINK = "ABORTED_LINK"
-    ERROR = "ERROR"
+_GROUND_PHASES = (Phase.CONNECT, Phase.WAIT_HEALTHY, Phase.SET_GUIDED, Phase.ARM)
+_FLYING_PHASES = (
+    Phase.TRANSIT,
+    Phase.SEARCH,
+    Phase.APPROACH,
+    Phase.FINE_SEARCH,
+    Phase.MARK,
+    Phase.REJOIN,
+    Phase.ASSESS,
+    Phase.HOLES,
+    Phase.RETURN,
+)
 
 
 @dataclass
@@ -115,6 +144,8 @@ class Contact:
     """Full-field distance of the latest reading."""
     closest_m: float
     approaches: int = 0
+    retry_after_s: float = -math.inf
+    """Not approached again before this vehicle time (after an abandoned approach)."""
 
 
 @dataclass
@@ -137,6 +168,8 @@ class Approach:
     fine_points: list[tuple[float, float]] = field(default_factory=list)
     fine_height_d: float = 0.0
     fine_started_s: float = 0.0
+    fine_centring: bool = False
+    """The fine search waits for the fit that centres it."""
 
 
 @dataclass(frozen=True)
@@ -166,7 +199,9 @@ class MissionRecord:
 
     transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
     track: list[tuple[float, float, float, float]] = field(default_factory=list)
-    """(t, n, e, d) of the vehicle, one per tick."""
+    """(t, n, e, d) of the vehicle as it reported itself, one per tick in flight."""
+    listening: list[bool] = field(default_factory=list)
+    """Per track sample: the receiver had delivered a reading in the last LISTEN_S."""
     flux: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
     """(n, e, flux_n, flux_e, distance, channel) where a signal was tracked."""
     readings: dict[int, list[ArvaReading]] = field(default_factory=dict)
@@ -175,18 +210,26 @@ class MissionRecord:
 class Mission:
     """The companion's mission logic, driven by ``tick(now_s)`` at the control rate."""
 
-    def __init__(self, config: SearchConfig, link: VehicleLink) -> None:
+    def __init__(
+        self, config: SearchConfig, link: VehicleLink, *, deterministic: bool = True
+    ) -> None:
+        """``deterministic``: results of background work are taken up at fixed ticks (lockstep
+        runs, tests); otherwise as soon as they are ready, never waiting (paced, real)."""
         self.config = config
         self.link = link
+        self.background = Background(deterministic)
+        self.now_s = 0.0
         self.period_s = config.setpoint_period_s
         self.phase = Phase.CONNECT
         self.phase_since_s = 0.0
         self.outcome: Outcome | None = None
+        self.fault: Fault | None = None
         self.error: str | None = None
         self.victims: list[FoundVictim] = []
         self.found_channels: set[int] = set()
         self.record = MissionRecord()
         self.site: Site | None = None
+        self._ground_plan: tuple[Pattern, PathTrajectory] | None = None
         self.plan: Plan | None = None
         self.yaw_rad = 0.0
         self.leave_tau_s = 0.0
@@ -196,6 +239,14 @@ class Mission:
         self.last_heartbeat_s = -math.inf
         self.attempts = 0
         self.contacts: dict[int, Contact] = {}
+        self.supervisor = Supervisor()
+        self.last_sent: State | None = None
+        self._sent_s = -math.inf
+        self.coverage: Coverage | None = None
+        self._coverage_so_far = 0.0
+        self._progress_s = -math.inf
+        self.hole_passes: list[tuple[float, float]] | None = None
+        """The points still to fly through the holes (None: the holes are not being flown)."""
 
     # --- helpers -----------------------------------------------------------------------
 
@@ -224,18 +275,16 @@ class Mission:
     def done(self) -> bool:
         """Nothing more to do: landed and disarmed, or the link is gone."""
         return self.phase is Phase.DONE or (
-            self.phase is Phase.ABORTED and self.outcome in (Outcome.ABORTED_LINK, Outcome.ERROR)
+            self.phase is Phase.ABORTED and self.outcome is Outcome.ABORTED_LINK
         )
 
     @property
     def coverage_progress(self) -> float:
-        """Share of the search pattern flown so far (for the progress display)."""
-        if self.plan is None:
-            return 0.0
-        if self.outcome is Outcome.AREA_COVERED:
-            return 1.0
-        tau = self.plan.gen.path_time_s if self.phase is Phase.SEARCH else self.leave_tau_s
-        return min(1.0, tau / self.plan.trajectory.duration_s)
+        """The report's coverage of the track flown so far (for the progress display),
+        measured every :data:`PROGRESS_PERIOD_S` in the background."""
+        if self.coverage is not None:
+            return self.coverage.fraction
+        return self._coverage_so_far
 
     def _goto(self, phase: Phase, now_s: float, why: str = "") -> None:
         log.info("%7.2f s  %s → %s  %s", now_s, self.phase.value, phase.value, why)
@@ -254,11 +303,55 @@ class Mission:
             mavlink.MAV_SEVERITY_NOTICE,
         )
 
-    def fail(self, outcome: Outcome, now_s: float, why: str) -> None:
-        """End the mission from outside (link lost, an exception in the runner)."""
+    def fail(
+        self, outcome: Outcome, now_s: float, why: str, fault: Fault, action: int | None = None
+    ) -> None:
+        """End the mission: name the fault, command the safe action, wait for the vehicle.
+
+        ``action``: the mode to command (RTL, LAND), if the vehicle is armed and there is a
+        link to command it over; None leaves the vehicle to what it is doing.
+        """
+        if self.phase in (Phase.ABORTED, Phase.DONE):
+            return
         self.error = why
         self.outcome = outcome
+        self.fault = fault
+        log.warning("%s: %s", fault.value, why)
+        self.link.statustext(f"{fault.value}: {why}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
+        if action is not None and self.link.telemetry.armed:
+            self.link.set_mode(action)
+        self.mission_end_s = now_s  # until the vehicle is seen to disarm
         self._goto(Phase.ABORTED, now_s, why)
+
+    def end_now(self, outcome: Outcome, now_s: float, why: str, fault: Fault) -> None:
+        """End the mission at once: the link or the vehicle is gone, nothing to wait for."""
+        if self.phase is Phase.DONE:
+            return
+        if self.outcome is None or self.phase is not Phase.ABORTED:
+            self.error, self.outcome, self.fault = why, outcome, fault
+        self.mission_end_s = self.mission_end_s or now_s
+        self._goto(Phase.DONE, now_s, why)
+
+    def interrupt(self, now_s: float, why: str = "stopped by the user") -> None:
+        """The user stopped the mission: the vehicle returns (RTL) and the mission waits."""
+        if self.phase in (Phase.ABORTED, Phase.DONE):
+            return
+        tm = self.link.telemetry
+        airborne = tm.armed and self.phase not in (Phase.CONNECT, Phase.WAIT_HEALTHY)
+        if tm.armed and self.phase is Phase.LAND:
+            action: int | None = None  # already landing: let it
+        elif airborne and self.phase not in (Phase.SET_GUIDED, Phase.ARM):
+            action = RTL
+        elif tm.armed:
+            action = None
+            self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        else:
+            action = None
+        self.fail(Outcome.INTERRUPTED, now_s, why, Fault.USER_STOP, action)
+
+    def _depart(self, now_s: float, d: Departure) -> None:
+        self.approach = None
+        self.fail(Outcome.ABORTED_FAILSAFE, now_s, d.why, d.fault, d.action)
 
     def _terrain_down(self, n: float, e: float) -> float:
         site = self._need_site()
@@ -306,50 +399,89 @@ class Mission:
             c.closest_m = min(c.closest_m, d)
 
     def _send(self, s: State) -> None:
-        self.link.setpoint(s.pos_ned_m, s.vel_ned_m_s, s.acc_ned_m_s2, self.yaw_rad)
+        """Stream one setpoint; near the terrain offset, none that carries it into the snow.
+
+        Within :data:`NEAR_FLOOR_M` above the floor, the downward velocity and acceleration
+        sent taper to zero at the floor (the position target still descends): should the
+        stream stall, the autopilot flies on along a feed-forward that ends at the floor, not
+        into the snow. The taper is continuous, so the stream still never jumps.
+        """
+        self.last_sent = s
+        self._sent_s = self.now_s
+        vel, acc = s.vel_ned_m_s, s.acc_ned_m_s2
+        n, e, d = s.pos_ned_m
+        if self.site is not None and (vel[2] > 0.0 or acc[2] > 0.0):
+            taper = min(max((self._floor_down(n, e) - d) / NEAR_FLOOR_M, 0.0), 1.0)
+            vel = (vel[0], vel[1], vel[2] * taper if vel[2] > 0.0 else vel[2])
+            acc = (acc[0], acc[1], acc[2] * taper if acc[2] > 0.0 else acc[2])
+        self.link.setpoint(s.pos_ned_m, vel, acc, self.yaw_rad)
 
     # --- the tick -------------------------------------------------------------------------
 
     def tick(self, now_s: float) -> None:
         """One control period at vehicle time ``now_s``."""
+        self.now_s = now_s
         link = self.link
         tm = link.telemetry
         if now_s - self.last_heartbeat_s >= 1.0:
             link.heartbeat()
             self.last_heartbeat_s = now_s
         link.retry_commands()
-        new_readings = list(link.readings)
+        new_readings = [r for r in link.readings if self.supervisor.admit(r, now_s)]
         link.readings.clear()
         for r in new_readings:
             if r.has_signal:
                 self._heard(r)
-        if tm.pos_ned_m is not None and self.phase not in (Phase.CONNECT, Phase.WAIT_HEALTHY):
+        if tm.pos_ned_m is not None and tm.armed and self.phase not in _GROUND_PHASES:
             self.record.track.append((now_s, *tm.pos_ned_m))
+            last = self.supervisor.last_reading_s
+            self.record.listening.append(last is not None and now_s - last <= LISTEN_S)
+        self._progress(now_s)
+        if self.phase in _FLYING_PHASES or self.phase is Phase.TAKEOFF:
+            departure = self._supervise(now_s)
+            if departure is not None:
+                self._depart(now_s, departure)
+                return
+        self._handle(now_s, new_readings)
+        if self.phase in _FLYING_PHASES and self._sent_s != now_s:
+            # A phase that ended without a setpoint hands the tick to the next one: in flight,
+            # no control period goes without its setpoint.
+            self._handle(now_s, [])
 
-        flying = self.phase in (
-            Phase.TRANSIT,
-            Phase.SEARCH,
-            Phase.APPROACH,
-            Phase.FINE_SEARCH,
-            Phase.MARK,
-            Phase.REJOIN,
-            Phase.RETURN,
+    def _handle(self, now_s: float, readings: list[ArvaReading]) -> None:
+        getattr(self, f"_tick_{self.phase.name.lower()}")(now_s, readings)
+
+    def _progress(self, now_s: float) -> None:
+        """Keep the displayed coverage the report's: measured in the background now and then."""
+        ready, cov = self.background.take("progress", now_s)
+        if ready:
+            self._coverage_so_far = cov.fraction
+        if self.phase in _FLYING_PHASES and now_s - self._progress_s >= PROGRESS_PERIOD_S:
+            self._progress_s = now_s
+            self._submit_coverage("progress", now_s)
+
+    def _submit_coverage(self, job: str, now_s: float) -> None:
+        site, model = self._need_site(), self.config.detection
+        track = np.asarray(self.record.track, dtype=float).reshape(-1, 4)
+        listening = np.asarray(self.record.listening, dtype=bool)
+        self.background.submit(
+            job,
+            now_s,
+            lambda: flown_coverage(
+                site.area, site.terrain, site.origin.alt_m, track, listening, model
+            ),
         )
-        if flying and tm.custom_mode != GUIDED:
-            self.fail(
-                Outcome.ABORTED_FAILSAFE, now_s, f"vehicle left GUIDED (mode {tm.custom_mode})"
-            )
-            return
-        searching = self.phase in (Phase.SEARCH, Phase.APPROACH, Phase.FINE_SEARCH, Phase.REJOIN)
-        if searching and now_s - tm.receiver_last_s > RECEIVER_TIMEOUT_S:
-            # Searching deaf is no search: go home and say so.
-            self.error = f"ARVA receiver silent for {RECEIVER_TIMEOUT_S:g} s"
-            self.outcome = Outcome.ERROR
-            self.link.statustext(self.error, mavlink.MAV_SEVERITY_CRITICAL)
-            self.approach = None
-            self._goto(Phase.RETURN, now_s, self.error)
-        handler = getattr(self, f"_tick_{self.phase.name.lower()}")
-        handler(now_s, new_readings)
+
+    def _supervise(self, now_s: float) -> Departure | None:
+        tm = self.link.telemetry
+        if self.phase is Phase.TAKEOFF:
+            # On its way up: armed and in GUIDED; the ground and the setpoints come later.
+            if tm.armed and tm.custom_mode == GUIDED:
+                return None
+            return self.supervisor.check(now_s, tm, GUIDED, None, None)
+        pos = tm.pos_ned_m
+        ground = self._terrain_down(pos[0], pos[1]) if pos is not None else None
+        return self.supervisor.check(now_s, tm, GUIDED, self.last_sent, ground)
 
     # --- start-up --------------------------------------------------------------------------
 
@@ -378,6 +510,23 @@ class Mission:
         if tm.position_ok and origin is not None and tm.receiver_seen:
             area, terrain = self.config.area.resolve(origin)
             self.site = Site(origin, area, terrain)
+            # The whole plan, made and checked on the ground: nothing to compute in the air.
+            n, e, _ = self._position()
+            try:
+                pattern = plan_pattern(area, terrain, origin.alt_m, (n, e), self.config)
+            except AvalancheError as exc:
+                self._error(now_s, f"not taking off: {exc}")
+                return
+            trajectory = plan_trajectory(pattern, self.config.limits)
+            log.info(
+                "pattern: %d lines %.0f m apart, %.0f m, %.0f s (timed in %.1f ms)",
+                pattern.n_lines,
+                pattern.line_spacing_m,
+                pattern.length_m,
+                trajectory.duration_s,
+                trajectory.planning_time_s * 1e3,
+            )
+            self._ground_plan = (pattern, trajectory)
             self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known, receiver present")
             self.link.set_mode(GUIDED)
         elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
@@ -405,7 +554,7 @@ class Mission:
             self.link.set_mode(LAND)
             self._goto(Phase.LAND, now_s, why)
         else:
-            self._goto(Phase.ABORTED, now_s, why)
+            self._goto(Phase.DONE, now_s, why)
 
     def _command_step(
         self,
@@ -457,6 +606,7 @@ class Mission:
             "arming",
         ):
             self._goto(Phase.TAKEOFF, now_s, "armed")
+            self.supervisor.start_listening(now_s)
             self.mission_start_s = now_s
             self.yaw_rad = tm.yaw_rad
             self.link.command(
@@ -481,24 +631,17 @@ class Mission:
             self._error(now_s, f"take-off did not reach {self.config.takeoff_alt_m} m")
 
     def _plan(self, now_s: float) -> None:
-        """Plan the pattern from where the vehicle is; start the transit to its first point."""
-        site = self._need_site()
+        """Fly the plan made on the ground: a transit from here to its first point."""
+        if self._ground_plan is None:
+            raise CompanionError("takeoff: no plan made on the ground")
+        pattern, trajectory = self._ground_plan
         n, e, d = self._position()
-        pattern = plan_pattern(site.area, site.terrain, site.origin.alt_m, (n, e), self.config)
-        trajectory = plan_trajectory(pattern, self.config.limits)
-        log.info(
-            "pattern: %d lines, %.0f m, %.0f s (planned in %.1f ms)",
-            pattern.n_lines,
-            pattern.length_m,
-            trajectory.duration_s,
-            trajectory.planning_time_s * 1e3,
-        )
         start = State((n, e, d), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
         gen = SetpointGenerator(
             self.config.limits, self.period_s, start, frame_yaw_rad=trajectory.frame_yaw_rad
         )
         self.plan = Plan(pattern, trajectory, gen)
-        self._goto(Phase.TRANSIT, now_s, "at take-off altitude; pattern planned")
+        self._goto(Phase.TRANSIT, now_s, "at take-off altitude")
         self._tick_transit(now_s, [])
 
     # --- flying -------------------------------------------------------------------------------
@@ -520,7 +663,9 @@ class Mission:
         live = [
             c
             for c in self.contacts.values()
-            if now_s - c.last.time_s <= hold and c.approaches < MAX_APPROACHES
+            if now_s - c.last.time_s <= hold
+            and c.approaches < MAX_APPROACHES
+            and now_s >= c.retry_after_s
         ]
         return min(live, key=lambda c: c.last_m) if live else None
 
@@ -537,7 +682,7 @@ class Mission:
         sensor = self.config.sensor
         d = c.last_m
         passing = (
-            self.phase is Phase.SEARCH
+            self.phase in (Phase.SEARCH, Phase.HOLES)
             and c.closest_m <= sensor.track_range_m
             and d > c.closest_m + max(PASSING_MARGIN_M, PASSING_SHARE * c.closest_m)
         )
@@ -545,12 +690,17 @@ class Mission:
             return False
         if self.phase is Phase.SEARCH:
             self.leave_tau_s = self._need_plan().gen.path_time_s
-        c.approaches += 1
-        self.approach = Approach(channel=c.channel, started_s=now_s)
+        self._start_approach(c, now_s)
         why = "passing by" if passing else "in approach range"
         self._goto(Phase.APPROACH, now_s, f"channel {c.channel} at {d:.1f} m, {why}")
         self._approach_reading(c.last)
         return True
+
+    def _start_approach(self, c: Contact, now_s: float) -> None:
+        c.approaches += 1
+        # Re-arm the passing-by trigger: the closest reading is learnt again from here on.
+        c.closest_m = c.last_m
+        self.approach = Approach(channel=c.channel, started_s=now_s)
 
     def _tick_search(self, now_s: float, readings: list[ArvaReading]) -> None:
         if self._watch_for_signal(now_s):
@@ -560,9 +710,7 @@ class Mission:
         self._send(plan.gen.follow(plan.trajectory))
         if plan.gen.path_time_s >= plan.trajectory.duration_s and plan.gen.finished:
             self.leave_tau_s = plan.trajectory.duration_s
-            self.outcome = Outcome.AREA_COVERED
-            self._goto(Phase.LAND, now_s, "pattern flown, home reached")
-            self.link.set_mode(LAND)
+            self._pattern_flown(now_s)
 
     # --- approach: flux following (eq. 8–10) ----------------------------------------------------
 
@@ -570,21 +718,29 @@ class Mission:
         """Take one reading of the locked channel: its distance and the flux axis's sign.
 
         The sign points toward where a dipole fit of the readings so far puts the transmitter
-        (from a handful of readings it is within a few metres even at 40 m); before there are
-        enough, it keeps the previous direction, or the vehicle's motion at first (the distance
-        has been falling along it). Distances are full-field equivalents (eq. 7 from eq. 6).
+        (from a handful of readings it is within a few metres even at 40 m; the fit runs in the
+        background and its newest result is used); before there is one, it keeps the previous
+        direction, or the vehicle's motion at first (the distance has been falling along it).
+        Distances are full-field equivalents (eq. 7 from eq. 6).
         """
         a = self._need_approach()
         u = r.flux_ned
         d = full_field_distance(r)
         heard = self.record.readings.get(r.channel, [])
         if len(heard) >= COARSE_FIT_READINGS and d > self.config.sensor.found_range_m:
-            a.guess = fit_dipole(
-                heard[-COARSE_FIT_WINDOW:],
-                max_distance_m=self.config.sensor.range_m,
-                min_readings=COARSE_FIT_READINGS,
-                warm_start=a.guess,
+            window, warm = list(heard[-COARSE_FIT_WINDOW:]), a.guess
+            range_m = self.config.sensor.range_m
+            self.background.submit(
+                f"guess-{a.channel}",
+                self.now_s,
+                lambda: fit_dipole(
+                    window,
+                    max_distance_m=range_m,
+                    min_readings=COARSE_FIT_READINGS,
+                    warm_start=warm,
+                ),
             )
+        if a.guess is not None:
             to = [g - p for g, p in zip(a.guess.pos_ned_m, r.pos_ned_m, strict=True)]
         elif a.direction is not None:
             to = list(a.direction)
@@ -602,6 +758,9 @@ class Mission:
 
     def _tick_approach(self, now_s: float, readings: list[ArvaReading]) -> None:
         a = self._need_approach()
+        ready, guess = self.background.take(f"guess-{a.channel}", now_s)
+        if ready:
+            a.guess = guess
         cfg = self.config.approach
         own = [r for r in readings if r.has_signal and r.channel == a.channel]
         for r in own:
@@ -614,10 +773,9 @@ class Mission:
                 and other.last.time_s > a.last_reading_s
             ):
                 # The receiver locked on another, stronger transmitter: follow that one.
-                other.approaches += 1
-                self.approach = Approach(channel=other.channel, started_s=now_s)
+                self._start_approach(other, now_s)
                 self._approach_reading(other.last)
-                a = self.approach
+                a = self._need_approach()
         n, e, d = self._position()
         at_floor = d >= self._floor_down(n, e) - 0.3
         # At the terrain offset and no longer getting closer: close by, a deep burial (the
@@ -684,31 +842,55 @@ class Mission:
         return vn, ve, vd
 
     def _abandon(self, now_s: float, why: str) -> None:
+        a = self._need_approach()
+        c = self.contacts.get(a.channel)
+        if c is not None:
+            # Tried again later (when heard again, from elsewhere), not at once.
+            c.retry_after_s = now_s + RETRY_AFTER_S
         self.approach = None
         self._start_rejoin(now_s, why)
 
     # --- fine search: bracket the strongest reading at constant height ---------------------------
 
     def _start_fine_search(self, now_s: float, why: str) -> None:
+        """Bracket around where the readings put the transmitter (a fit, in the background),
+        or around here if that is more than 5 m away or there are too few readings."""
         a = self._need_approach()
         n, e, d = self._position()
-        centre = (n, e)
-        readings = self.record.readings.get(a.channel, [])
+        a.fine_height_d = d
+        a.fine_started_s = now_s
+        a.fine_points = []
+        readings = list(self.record.readings.get(a.channel, []))
         if len(readings) >= 6:
-            guess = fit_dipole(readings)
-            if math.dist(guess.pos_ned_m[:2], centre) < 5.0:
-                centre = (guess.pos_ned_m[0], guess.pos_ned_m[1])
+            self.background.submit("centre", now_s, lambda: fit_dipole(readings))
+            a.fine_centring = True
+        else:
+            self._bracket(a, (n, e))
+        self._goto(Phase.FINE_SEARCH, now_s, why)
+        self._tick_fine_search(now_s, [])
+
+    def _bracket(self, a: Approach, centre: tuple[float, float]) -> None:
         w = self.config.approach.fine_search_half_width_m
         cn, ce = centre
         a.fine_points = [(cn + w, ce), (cn - w, ce), (cn, ce), (cn, ce + w), (cn, ce - w), (cn, ce)]
-        a.fine_height_d = min(d, self._floor_down(cn, ce))
-        a.fine_started_s = now_s
-        self._goto(Phase.FINE_SEARCH, now_s, why)
-        self._tick_fine_search(now_s, [])
+        a.fine_height_d = min(a.fine_height_d, self._floor_down(cn, ce))
+
+    def _hold(self) -> None:
+        """Brake to a hover (while a result is awaited)."""
+        self._send(self._need_plan().gen.track_velocity((0.0, 0.0, 0.0)))
 
     def _tick_fine_search(self, now_s: float, readings: list[ArvaReading]) -> None:
         a = self._need_approach()
         n, e, d = self._position()
+        if a.fine_centring:
+            ready, guess = self.background.take("centre", now_s)
+            if not ready:
+                self._hold()
+                return
+            a.fine_centring = False
+            here = (n, e)
+            near = math.dist(guess.pos_ned_m[:2], here) < 5.0
+            self._bracket(a, (guess.pos_ned_m[0], guess.pos_ned_m[1]) if near else here)
         speed = self.config.approach.fine_search_speed_m_s
         while a.fine_points:
             tn, te = a.fine_points[0]
@@ -729,18 +911,26 @@ class Mission:
         self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
 
     def _locate(self, now_s: float) -> None:
+        """Found: mark the channel on the receiver now, estimate in the background."""
         a = self._need_approach()
         tm = self.link.telemetry
-        readings = self.record.readings.get(a.channel, [])
-        estimate, baseline = locate(readings, tm.gps_h_acc_m, tm.gps_v_acc_m)
-        g = geodetic_from_ned(self._need_site().origin, *estimate.pos_ned_m)
-        victim = FoundVictim(len(self.victims) + 1, a.channel, estimate, baseline, now_s, g)
-        self.victims.append(victim)
+        readings = list(self.record.readings.get(a.channel, []))
+        h_acc, v_acc = tm.gps_h_acc_m, tm.gps_v_acc_m
+        self.background.submit("locate", now_s, lambda: locate(readings, h_acc, v_acc))
         self.found_channels.add(a.channel)
         self.contacts.pop(a.channel, None)
         self.link.command(
             mavlink.MAV_CMD_USER_1, a.channel, component=mavlink.MAV_COMP_ID_PERIPHERAL
         )
+        self._goto(Phase.MARK, now_s, f"victim {len(self.victims) + 1} found, locating")
+        self._tick_mark(now_s, [])
+
+    def _located(self, now_s: float, estimate: VictimEstimate, baseline: VictimEstimate) -> None:
+        a = self._need_approach()
+        g = geodetic_from_ned(self._need_site().origin, *estimate.pos_ned_m)
+        found_s = self.phase_since_s
+        victim = FoundVictim(len(self.victims) + 1, a.channel, estimate, baseline, found_s, g)
+        self.victims.append(victim)
         self.link.statustext(
             f"VICTIM {victim.id} {g.lat_deg:.6f} {g.lon_deg:.6f} +-{estimate.uncertainty_m:.1f}m",
             mavlink.MAV_SEVERITY_ALERT,
@@ -753,11 +943,15 @@ class Mission:
             estimate.uncertainty_m,
             estimate.n_readings,
         )
-        self._goto(Phase.MARK, now_s, f"victim {victim.id} located")
-        self._tick_mark(now_s, [])
 
     def _tick_mark(self, now_s: float, readings: list[ArvaReading]) -> None:
-        self._send(self._need_plan().gen.track_velocity((0.0, 0.0, 0.0)))
+        self._hold()
+        a = self._need_approach()
+        if not self.victims or self.victims[-1].channel != a.channel:
+            ready, result = self.background.take("locate", now_s)
+            if not ready:
+                return
+            self._located(now_s, *result)
         result = self.link.command_result(mavlink.MAV_CMD_USER_1)
         if result is None and now_s - self.phase_since_s < MARK_TIMEOUT_S:
             return
@@ -777,7 +971,10 @@ class Mission:
     # --- rejoin and return -----------------------------------------------------------------------
 
     def _start_rejoin(self, now_s: float, why: str) -> None:
-        self._goto(Phase.REJOIN, now_s, why)
+        if self.hole_passes is not None:
+            self._goto(Phase.HOLES, now_s, why)
+        else:
+            self._goto(Phase.REJOIN, now_s, why)
 
     def _tick_rejoin(self, now_s: float, readings: list[ArvaReading]) -> None:
         if self._watch_for_signal(now_s):
@@ -788,6 +985,113 @@ class Mission:
         if plan.gen.finished:
             plan.gen.start_following(plan.trajectory, self.leave_tau_s)
             self._goto(Phase.SEARCH, now_s, "back on the pattern")
+
+    # --- the end of the pattern: coverage, holes ------------------------------------------
+
+    def flown_coverage(self) -> Coverage | None:
+        """Coverage of the area by the track the vehicle reported so far."""
+        if self.site is None or not self.record.track:
+            return None
+        site = self.site
+        return flown_coverage(
+            site.area,
+            site.terrain,
+            site.origin.alt_m,
+            np.asarray(self.record.track, dtype=float),
+            np.asarray(self.record.listening, dtype=bool),
+            self.config.detection,
+        )
+
+    def _pattern_flown(self, now_s: float) -> None:
+        """The pattern (or the holes) flown: measure the coverage of the reported track."""
+        self._submit_coverage("coverage", now_s)
+        self._goto(
+            Phase.ASSESS, now_s, "pattern flown" if self.hole_passes is None else "holes flown"
+        )
+        self._tick_assess(now_s, [])
+
+    def _tick_assess(self, now_s: float, readings: list[ArvaReading]) -> None:
+        """Hover until the coverage is measured; then fly what is left, or go home."""
+        self._hold()
+        ready, cov = self.background.take("coverage", now_s)
+        if not ready:
+            return
+        self.coverage = cov
+        holes = cov.holes if cov is not None else ()
+        battery = self.link.telemetry.battery_remaining_pct
+        if holes and self.hole_passes is None and (battery < 0 or battery >= HOLES_MIN_BATTERY_PCT):
+            self.hole_passes = self._plan_hole_passes(cov)
+            why = f"{len(holes)} holes left, {len(self.hole_passes) // 2} passes"
+            self._goto(Phase.HOLES, now_s, why)
+            return
+        self.hole_passes = None
+        if holes:
+            self.outcome = Outcome.INCOMPLETE
+            why = f"{len(holes)} holes left ({sum(h.area_m2 for h in holes):.0f} m²)"
+        else:
+            self.outcome = Outcome.AREA_COVERED
+            why = "the whole area covered"
+        self._goto(Phase.RETURN, now_s, why)
+
+    def _plan_hole_passes(self, cov: Coverage | None) -> list[tuple[float, float]]:
+        """Straight passes through every hole, along its long axis, nearest first.
+
+        A hole wider than a line spacing gets parallel passes a spacing apart. Returned as
+        consecutive (start, end) points, north/east metres.
+        """
+        if cov is None:
+            return []
+        spacing = self.config.line_spacing_m
+        passes: list[tuple[np.ndarray, np.ndarray]] = []
+        for hole in cov.holes:
+            pts = np.asarray(hole.polygon_ne_m, dtype=float)
+            centre = np.asarray(hole.centre_ne_m, dtype=float)
+            rel = pts - centre
+            _, vecs = np.linalg.eigh(rel.T @ rel + 1e-9 * np.eye(2))
+            major, minor = vecs[:, 1], vecs[:, 0]
+            along = rel @ major
+            across = rel @ minor
+            k = max(1, math.ceil((float(across.max() - across.min())) / spacing))
+            offsets = (np.arange(k) - 0.5 * (k - 1)) * spacing
+            lo = float(along.min()) - HOLE_PASS_EXTENSION_M
+            hi = float(along.max()) + HOLE_PASS_EXTENSION_M
+            for off in offsets:
+                base = centre + off * minor
+                passes.append((base + lo * major, base + hi * major))
+        here = np.asarray(self._position()[:2])
+        points: list[tuple[float, float]] = []
+        while passes:
+            i = min(
+                range(len(passes)),
+                key=lambda j: min(
+                    np.linalg.norm(passes[j][0] - here), np.linalg.norm(passes[j][1] - here)
+                ),
+            )
+            a, b = passes.pop(i)
+            if np.linalg.norm(b - here) < np.linalg.norm(a - here):
+                a, b = b, a
+            points += [(float(a[0]), float(a[1])), (float(b[0]), float(b[1]))]
+            here = b
+        return points
+
+    def _tick_holes(self, now_s: float, readings: list[ArvaReading]) -> None:
+        if self._watch_for_signal(now_s):
+            self._tick_approach(now_s, [])
+            return
+        gen = self._need_plan().gen
+        passes = self.hole_passes or []
+        if not passes:
+            self._pattern_flown(now_s)
+            return
+        n, e = passes[0]
+        target = State(
+            (n, e, self._terrain_down(n, e) - self.config.pattern.altitude_m),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+        )
+        self._send(gen.goto(target))
+        if gen.finished:
+            passes.pop(0)
 
     def _tick_return(self, now_s: float, readings: list[ArvaReading]) -> None:
         gen = self._need_plan().gen
@@ -802,7 +1106,12 @@ class Mission:
     def _tick_land(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
         if tm.custom_mode not in (GUIDED, LAND):
-            self.fail(Outcome.ABORTED_FAILSAFE, now_s, f"vehicle left LAND (mode {tm.custom_mode})")
+            self.fail(
+                Outcome.ABORTED_FAILSAFE,
+                now_s,
+                f"vehicle left LAND (mode {tm.custom_mode})",
+                Fault.MODE_CHANGED,
+            )
             return
         if (
             tm.custom_mode != LAND
@@ -817,7 +1126,10 @@ class Mission:
         return
 
     def _tick_aborted(self, now_s: float, readings: list[ArvaReading]) -> None:
-        """The vehicle flies its failsafe; wait until it is down, for a complete log."""
+        """The vehicle flies its safe action; wait (bounded) until it has disarmed."""
         tm = self.link.telemetry
         if not tm.armed:
-            self._goto(Phase.DONE, now_s, "vehicle landed after the abort")
+            self.mission_end_s = now_s
+            self._goto(Phase.DONE, now_s, "vehicle disarmed after the abort")
+        elif now_s - self.phase_since_s > ABORT_WAIT_S:
+            self._goto(Phase.DONE, now_s, f"vehicle still armed after {ABORT_WAIT_S:g} s")

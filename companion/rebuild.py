@@ -20,9 +20,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import Geodetic, geodetic_from_ned
 from companion.config import SearchConfig
-from companion.coverage import coverage_fraction, plan_pattern
+from companion.coverage import plan_pattern
 from companion.errors import CompanionError
+from companion.flown import LISTEN_S, flown_coverage
 from companion.localise import locate
+from companion.outcome import Fault, Outcome
 from companion.report import (
     MissionReport,
     PlotData,
@@ -36,7 +38,8 @@ from companion.vehicle import COMPANION_COMPID, COMPANION_SYSID, ArvaReading, Te
 log = logging.getLogger(__name__)
 
 END = re.compile(r"MISSION (\w+) (\d+)/(\d+)")
-OUTCOMES = {"ALL_FOUND", "AREA_COVERED", "ABORTED_FAILSAFE", "ABORTED_LINK", "ERROR"}
+OUTCOMES = {o.value for o in Outcome}
+FAULT = re.compile(r"(\w+): ")
 
 
 class RebuildError(CompanionError):
@@ -52,6 +55,9 @@ class _Flight:
     marks: list[tuple[float, int]] = field(default_factory=list)
     gnss: dict[int, tuple[float, float]] = field(default_factory=dict)
     track: list[tuple[float, float, float, float]] = field(default_factory=list)
+    listening: list[bool] = field(default_factory=list)
+    last_reading_s: float | None = None
+    fault: str | None = None
     armed_s: float | None = None
     disarmed_s: float | None = None
     first_setpoint: tuple[float, float] | None = None
@@ -69,6 +75,7 @@ def _read(path: pathlib.Path) -> _Flight:
         if not f.decoder.feed(msg):
             continue
         for r in f.decoder.readings:
+            f.last_reading_s = tm.time_s
             if r.has_signal:
                 f.readings.setdefault(r.channel, []).append(r)
         f.decoder.readings.clear()
@@ -80,6 +87,8 @@ def _read(path: pathlib.Path) -> _Flight:
                 f.disarmed_s = tm.time_s
         elif mtype == "LOCAL_POSITION_NED" and f.armed_s is not None and f.disarmed_s is None:
             f.track.append((tm.time_s, msg.x, msg.y, msg.z))
+            last = f.last_reading_s
+            f.listening.append(last is not None and tm.time_s - last <= LISTEN_S)
     return f
 
 
@@ -98,6 +107,9 @@ def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
         m = END.match(text)
         if m and m.group(1) in OUTCOMES:
             f.outcome = m.group(1)
+        named = FAULT.match(text)
+        if named and named.group(1) in {x.value for x in Fault}:
+            f.fault = f.fault or named.group(1)
     elif mtype == "SET_POSITION_TARGET_LOCAL_NED" and f.first_setpoint is None:
         pos = tm.pos_ned_m
         if pos is not None:
@@ -137,7 +149,14 @@ def rebuild(
         victims = list(with_truth(victims, load_truth(truth_path)))
     pts = np.array([p[1:] for p in f.track]) if f.track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
-    coverage = coverage_fraction(area, pts[:, :2], config.sensor.range_m) if len(pts) > 1 else 0.0
+    flown = flown_coverage(
+        area,
+        terrain,
+        home.alt_m,
+        np.asarray(f.track, dtype=float).reshape(-1, 4),
+        np.asarray(f.listening, dtype=bool),
+        config.detection,
+    )
     end = f.disarmed_s if f.disarmed_s is not None else (f.track[-1][0] if f.track else start)
     outcome = f.outcome or ("ALL_FOUND" if len(victims) >= config.expected_victims > 0 else "ERROR")
     report = MissionReport(
@@ -146,8 +165,10 @@ def rebuild(
         expected_victims=config.expected_victims,
         mission_time_s=max(0.0, end - start),
         path_length_m=length,
-        coverage_fraction=coverage,
+        coverage_fraction=flown.fraction,
         victims=tuple(victims),
+        fault=f.fault,
+        holes=flown.holes,
     )
     planned: list[tuple[float, float]] = []
     if f.first_setpoint is not None:

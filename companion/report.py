@@ -13,7 +13,7 @@ import os
 import pathlib
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 from xml.sax.saxutils import escape
 
@@ -26,6 +26,7 @@ from matplotlib.patches import Circle, Polygon
 
 from avalanche import Geodetic, Parallelogram, geodetic_from_ned
 from companion.errors import CompanionError
+from companion.flown import Hole
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,10 @@ class MissionReport:
     path_length_m: float
     coverage_fraction: float
     victims: tuple[VictimReport, ...]
+    fault: str | None = None
+    """What went wrong (a :class:`~companion.outcome.Fault` name), None when nothing did."""
+    holes: tuple[Hole, ...] = field(default=())
+    """Parts of the area where a burial could have been missed (from the flown track)."""
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -74,6 +79,8 @@ class MissionReport:
             "mission_time_s": round(self.mission_time_s, 2),
             "path_length_m": round(self.path_length_m, 1),
             "coverage_fraction": round(self.coverage_fraction, 4),
+            "fault": self.fault,
+            "holes": [h.to_json() for h in self.holes],
             "victims": [
                 {
                     "id": v.id,
@@ -163,8 +170,15 @@ def table(report: MissionReport) -> str:
         f"Outcome {report.outcome}: {len(report.victims)} of {report.expected_victims} "
         "victims found, "
         f"{report.mission_time_s:.0f} s, {report.path_length_m:.0f} m flown, "
-        f"coverage {100 * report.coverage_fraction:.0f} %",
+        f"coverage {100 * report.coverage_fraction:.0f} %"
+        + (
+            f", {len(report.holes)} holes ({sum(h.area_m2 for h in report.holes):.0f} m²)"
+            if report.holes
+            else ""
+        ),
     ]
+    if report.fault:
+        lines.append(f"Fault {report.fault}")
     if report.victims:
         head = (
             f"{'#':>2} {'ch':>3} {'north m':>8} {'east m':>8} {'down m':>7} {'lat':>11} "
@@ -194,7 +208,9 @@ def table(report: MissionReport) -> str:
     return "\n".join(lines)
 
 
-def geojson(report: MissionReport, area_corners: Sequence[Geodetic] | None) -> dict[str, Any]:
+def geojson(
+    report: MissionReport, area_corners: Sequence[Geodetic] | None, home: Geodetic | None = None
+) -> dict[str, Any]:
     features: list[dict[str, Any]] = []
     for v in report.victims:
         g = v.geodetic
@@ -220,6 +236,17 @@ def geojson(report: MissionReport, area_corners: Sequence[Geodetic] | None) -> d
                 "type": "Feature",
                 "geometry": {"type": "Polygon", "coordinates": [ring]},
                 "properties": {"name": "Search area"},
+            }
+        )
+    for i, hole in enumerate(report.holes if home is not None else (), start=1):
+        pts = [geodetic_from_ned(home, n, e, 0.0) for n, e in hole.polygon_ne_m]  # type: ignore[arg-type]
+        ring = [[round(g.lon_deg, 7), round(g.lat_deg, 7)] for g in pts]
+        ring.append(ring[0])
+        features.append(
+            {
+                "type": "Feature",
+                "geometry": {"type": "Polygon", "coordinates": [ring]},
+                "properties": {"name": f"Hole {i}", "area_m2": round(hole.area_m2, 1)},
             }
         )
     return {"type": "FeatureCollection", "features": features}
@@ -303,6 +330,18 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
             pivot="middle",
             label="flux axis where tracked",
         )
+    for i, hole in enumerate(report.holes):
+        ax.add_patch(
+            Polygon(
+                [(e, n) for n, e in hole.polygon_ne_m],
+                closed=True,
+                fc="#e74c3c",
+                ec="#922b21",
+                alpha=0.35,
+                lw=1.0,
+                label="uncovered (hole)" if i == 0 else None,
+            )
+        )
     for v in report.victims:
         n, e, _ = v.estimate_ned_m
         ax.add_patch(Circle((e, n), max(v.uncertainty_m, 0.5), fc="none", ec="#c0392b", lw=1.2))
@@ -340,7 +379,7 @@ def write_outputs(
     corners = None
     if home is not None and plot_data is not None:
         corners = [geodetic_from_ned(home, n, e, 0.0) for n, e in plot_data.area.corners_ne_m]
-    write_json(out_dir / "victims.geojson", geojson(report, corners))
+    write_json(out_dir / "victims.geojson", geojson(report, corners, home))
     write_text_atomic(out_dir / "victims.kml", kml(report, corners))
     if plot_data is not None:
         try:

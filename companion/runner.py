@@ -17,7 +17,8 @@ from typing import Protocol
 import numpy as np
 
 from companion.config import SearchConfig
-from companion.mission import Mission, Outcome
+from companion.mission import Mission
+from companion.outcome import Fault, Outcome
 from companion.report import (
     MissionReport,
     PlotData,
@@ -26,7 +27,7 @@ from companion.report import (
     with_truth,
     write_outputs,
 )
-from companion.vehicle import LAND, VehicleLink
+from companion.vehicle import RTL, VehicleLink
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,8 @@ class RunResult:
     report: MissionReport
     exit_code: int
     mission: Mission
+    write_error: str | None = None
+    """An output that could not be written (the report is still in ``report``)."""
 
 
 class ProgressSink(Protocol):
@@ -66,11 +69,18 @@ def run_mission(
     lockstep: bool = False,
     progress: ProgressSink | None = None,
     abort_check: Callable[[], str | None] = lambda: None,
+    stop_check: Callable[[], int] = lambda: 0,
     link_timeout_s: float = LINK_TIMEOUT_S,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> Mission:
-    """Fly the mission to its end (landed, aborted or link lost); returns the mission."""
-    mission = Mission(config, link)
+    """Fly the mission to its end (landed, aborted or link lost); returns the mission.
+
+    ``abort_check``: why the vehicle is gone (a simulator that exited), or None.
+    ``stop_check``: how many times the user asked to stop (SIGINT, SIGTERM): at the first,
+    the mission is interrupted (the vehicle returns and the mission waits for it to disarm);
+    at the second, the waiting ends too.
+    """
+    mission = Mission(config, link, deterministic=lockstep)
     period = config.setpoint_period_s
     next_tick: float | None = None
     bar = progress or _Silent()
@@ -87,10 +97,11 @@ def run_mission(
                 mission.tick(next_tick)
             except Exception as exc:
                 # A fault in the mission logic must not crash the companion in the air: log it,
-                # hand the vehicle to its own LAND mode, and still write the report.
+                # hand the vehicle to its own RTL, and still write the report.
                 log.exception("mission fault")
-                mission.fail(Outcome.ERROR, next_tick, f"mission fault: {exc!r}")
-                link.set_mode(LAND)
+                mission.fail(
+                    Outcome.ERROR, next_tick, f"mission fault: {exc!r}", Fault.MISSION_FAULT, RTL
+                )
             next_tick = round((next_tick + period) / period) * period
         bar.update(mission, t)
 
@@ -114,25 +125,35 @@ def run_mission(
             now = time.monotonic()
             if n:
                 last_rx = now
+            t = link.telemetry.time_s
             reason = abort_check()
             if reason is not None:
-                mission.fail(Outcome.ERROR, link.telemetry.time_s, reason)
+                mission.end_now(Outcome.ERROR, t, reason, Fault.LINK_LOST)
                 break
+            stops = stop_check()
+            if stops >= 2:
+                mission.interrupt(t)
+                mission.end_now(
+                    Outcome.INTERRUPTED, t, "stopped again: not waiting", Fault.USER_STOP
+                )
+                break
+            if stops == 1:
+                mission.interrupt(t)
+                link.flush()
             silent = now - last_rx
             if not link.telemetry.heartbeat_seen and now - started > connect_timeout_s:
-                mission.fail(
-                    Outcome.ERROR, 0.0, f"no heartbeat from the vehicle on {link.endpoint}"
-                )
+                why = f"no heartbeat from the vehicle on {link.endpoint}"
+                mission.end_now(Outcome.ERROR, 0.0, why, Fault.LINK_LOST)
                 break
             if link.telemetry.heartbeat_seen and silent > link_timeout_s:
-                mission.fail(
-                    Outcome.ABORTED_LINK, link.telemetry.time_s, f"no message for {silent:.0f} s"
-                )
+                why = f"no message for {silent:.0f} s"
+                mission.end_now(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST)
                 break
             if not lockstep and link.telemetry.heartbeat_seen:
                 tick_until(link.telemetry.time_s)
     finally:
         bar.close()
+        mission.background.close()
     # Let the last answers (a lockstep reply, the landing) reach the log.
     link.poll(DRAIN_S)
     return mission
@@ -145,9 +166,9 @@ def build_report(
     track = mission.record.track
     pts = np.array([p[1:] for p in track]) if track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
-    coverage = 0.0
-    if mission.plan is not None and len(pts) > 1:
-        coverage = mission.plan.pattern.coverage_fraction(pts[:, :2], mission.config.sensor.range_m)
+    flown = mission.flown_coverage()
+    coverage = flown.fraction if flown is not None else 0.0
+    holes = flown.holes if flown is not None else ()
     start = mission.mission_start_s or 0.0
     end = (
         mission.mission_end_s
@@ -180,6 +201,8 @@ def build_report(
         path_length_m=length,
         coverage_fraction=coverage,
         victims=victims,
+        fault=mission.fault.value if mission.fault is not None else None,
+        holes=holes,
     )
     plot_data = None
     if mission.site is not None:
@@ -204,6 +227,12 @@ def finish(
 ) -> RunResult:
     """The evaluation and the outputs, after landing; the exit code a CLI should return."""
     report, plot_data = build_report(mission, seed=seed, truth_path=truth_path)
-    write_outputs(out_dir, report, mission.site.origin if mission.site else None, plot_data)
-    ok = report.outcome in (Outcome.ALL_FOUND.value, Outcome.AREA_COVERED.value)
-    return RunResult(report, 0 if ok else 1, mission)
+    code = Outcome(report.outcome).exit_code
+    try:
+        write_outputs(out_dir, report, mission.site.origin if mission.site else None, plot_data)
+    except OSError as exc:
+        # The flight is over and the report is in memory: say which file, never a traceback.
+        where = exc.filename or out_dir
+        why = f"cannot write {where}: {exc.strerror or exc}"
+        return RunResult(report, code or Outcome.ERROR.exit_code, mission, why)
+    return RunResult(report, code, mission)

@@ -6,6 +6,7 @@ bytes. Our timestamps are the flight's clock — the run's start time plus the v
 so that a log of a run faster than real time replays at the pace the vehicle flew.
 """
 
+import contextlib
 import logging
 import os
 import pathlib
@@ -32,26 +33,47 @@ class TlogError(CompanionError):
 
 
 class TlogWriter:
-    """Appends messages to a tlog, flushing regularly so that a crash loses little."""
+    """Appends messages to a tlog, flushing regularly so that a crash loses little.
+
+    A log that cannot be written in flight (a full disk, a removed folder) never stops the
+    flight: the first failure is kept in ``error``, logged once, and writing stops.
+    """
 
     def __init__(self, path: pathlib.Path, start_unix_us: int) -> None:
         self.path = path
         self.start_unix_us = start_unix_us
         self._file: BinaryIO = open(path, "wb")  # noqa: SIM115 - closed in close()
         self._pending = 0
+        self.error: OSError | None = None
 
     def write(self, vehicle_time_us: int, raw: bytes) -> None:
-        self._file.write(_STAMP.pack(self.start_unix_us + vehicle_time_us) + raw)
-        self._pending += 1
-        if self._pending >= 500:
-            self._file.flush()
-            self._pending = 0
+        if self.error is not None:
+            return
+        try:
+            self._file.write(_STAMP.pack(self.start_unix_us + vehicle_time_us) + raw)
+            self._pending += 1
+            if self._pending >= 500:
+                self._file.flush()
+                self._pending = 0
+        except OSError as exc:
+            self._failed(exc)
+
+    def _failed(self, exc: OSError) -> None:
+        self.error = exc
+        log.error("the flight log %s cannot be written: %s; the flight goes on", self.path, exc)
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        if self._file.closed:
+            return
+        try:
+            if self.error is None:
+                self._file.flush()
+                os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._failed(exc)
+        finally:
+            with contextlib.suppress(OSError):
+                self._file.close()
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 ARVA_COMPID = mavlink.MAV_COMP_ID_PERIPHERAL
 GUIDED = 4
+RTL = 6
 LAND = 9
 
 # pos + vel + acc + yaw (yaw rate ignored): the full state Ruckig produces.
@@ -38,8 +39,11 @@ SETPOINT_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 COMMAND_RETRY_S = 1.0
 COMMAND_ATTEMPTS = 5
 READING_WAIT_S = 0.2
-DATAGRAM_BYTES = 1400
 """How long a reading may wait for the attitude sample that brackets its time."""
+READING_MAX_LEAD_S = 0.5
+"""A reading stamped this far ahead of the vehicle's clock is on a clock of its own: passed on
+at once (for the mission to refuse), never left to block the readings behind it."""
+DATAGRAM_BYTES = 1400
 
 
 class LinkError(CompanionError):
@@ -303,7 +307,8 @@ class TelemetryDecoder:
         while self._raw_readings:
             t, msg = self._raw_readings[0]
             q = tm.attitude_at(t)
-            if q is None and tm.time_s - t < READING_WAIT_S:
+            ahead = t - tm.time_s > READING_MAX_LEAD_S
+            if q is None and tm.time_s - t < READING_WAIT_S and not ahead:
                 return
             self._raw_readings.popleft()
             q = q or tm.attitude

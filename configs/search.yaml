@@ -13,7 +13,9 @@ area:                        # the debris field: a parallelogram, corners in ord
 
 sensor:                      # the avalanche transceiver (ARVA) receiver
   range_m: 50.0              # a transmitter is heard within this distance, metres (seed eq. 2)
-  overlap_m: 20.0            # overlap of neighbouring strips, metres: line spacing = 2·range − overlap
+  # overlap_m: 20.0          # overlap of neighbouring strips, metres: line spacing = 2·range − overlap.
+  #                          # Omitted: the spacing that guarantees a burial of victims.max_depth_m,
+  #                          # in any orientation, is heard inside approach_range_m (42 m here).
   track_range_m: 50.0        # from here the flux direction is tracked, pattern continues, metres
   approach_range_m: 35.0     # from here the pattern is left to follow the flux, metres
   found_range_m: 2.5         # a victim counts as found this close, metres
@@ -38,12 +40,14 @@ approach:                    # closing in on a heard victim (seed §VII, eq. 8-1
   speed_gain_per_s: 0.2      # approach speed = gain · distance, 1/s (eq. 8: distance / 5) ...
   min_speed_m_s: 0.5         # ... but at least this, m/s
   max_speed_m_s: 2.0         # ... and at most this, m/s
-  signal_hold_s: 3.0         # a lost signal is bridged with the last reliable reading this long, s
+  signal_hold_s: 4.0         # a lost signal is bridged with the last reliable reading this long, s
+  #                          # (more than two pulses of the slowest transmitter, 2 x 1.3 s)
   fine_search_half_width_m: 3.0  # the final bracketing search: half its width, metres
   fine_search_speed_m_s: 1.0     # the final bracketing search: speed, m/s
 
 victims:
   expected: 4                # the search ends once this many are found (0: cover the whole area)
+  max_depth_m: 2.5           # the deepest burial planned for, metres below the snow surface
 
 control:
   rate_hz: 25.0              # setpoint rate, Hz (one Ruckig step per setpoint)

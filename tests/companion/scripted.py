@@ -4,15 +4,17 @@
 that sends what an ArduCopter and its ARVA peripheral (component 158) would: heartbeat,
 attitude, local position, GPS, home, extended state, the ARVA's ``DEBUG_FLOAT_ARRAY``, and the
 answers to commands. Its "physics" is a script: by default the vehicle is exactly where the
-last setpoint put it, climbs on a take-off, descends and disarms in LAND. Every wait is for a
-message, bounded by a wall-clock timeout; the time of the flight is the vehicle's, in the
-messages.
+last setpoint put it, climbs on a take-off, descends and disarms in LAND, flies home and lands
+in RTL; its receiver sends a "no signal" reading every second when it has nothing else to say.
+Every wait is for a message, bounded by a wall-clock timeout; the time of the flight is the
+vehicle's, in the messages.
 
 :func:`fly` drives a :class:`~companion.mission.Mission` on the vehicle's clock: one vehicle
 step (telemetry at ``t``), one ``Mission.tick(t)``, then everything the companion sent is read
 back, tick after tick.
 """
 
+import dataclasses
 import math
 import os
 import threading
@@ -42,6 +44,7 @@ WIDE_AREA = [[10.0, -60.0], [10.0, 60.0], [80.0, 60.0], [80.0, -60.0]]
 STABILIZE, GUIDED, RTL, LAND = 0, 4, 6, 9
 CLIMB_M_S = 2.0
 LAND_M_S = 1.0
+RTL_M_S = 5.0
 WAIT_S = 5.0
 """Wall-clock bound of every wait for a message (loopback UDP delivers in microseconds)."""
 
@@ -86,7 +89,7 @@ class ScriptedVehicle:
     home: Geodetic | None = HOME
     gps_fix: int = 3
     receiver: bool = True
-    """Whether the ARVA receiver (component 158) is on the network and sends heartbeats."""
+    """Whether the ARVA receiver (component 158) is on the network: heartbeats, readings."""
     mode: int = STABILIZE
     armed: bool = False
     pos_ned_m: Vec3 = (0.0, 0.0, 0.0)
@@ -94,6 +97,10 @@ class ScriptedVehicle:
     euler_rad: Vec3 = (0.0, 0.0, 0.0)
     landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
     follow_setpoints: bool = True
+    battery_pct: int | None = None
+    """Battery remaining in SYS_STATUS (None: no SYS_STATUS sent)."""
+    reading_clock_offset_s: float = 0.0
+    """Added to the ARVA readings' time stamps (a receiver on a clock of its own)."""
     readings: Readings | None = None
     answers: dict[int, Answer] = field(default_factory=dict)
     """Per command, how to answer it (overrides the default autopilot behaviour)."""
@@ -113,6 +120,7 @@ class ScriptedVehicle:
         self.conn.mav.robust_parsing = True
         self._encoders: dict[tuple[int, int], mavlink.MAVLink] = {}
         self._last_slow_s = -math.inf
+        self._last_reading_s = -math.inf
 
     @classmethod
     def on(cls, link: VehicleLink, **kwargs: Any) -> "ScriptedVehicle":
@@ -196,6 +204,12 @@ class ScriptedVehicle:
                 mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state
             )
         )
+        if self.battery_pct is not None:
+            self.send(
+                mavlink.MAVLink_sys_status_message(
+                    0, 0, 0, 500, 15800, 1000, self.battery_pct, 0, 0, 0, 0, 0, 0
+                )
+            )
 
     def home_position(self) -> None:
         assert self.home is not None
@@ -239,9 +253,16 @@ class ScriptedVehicle:
             self.slow_telemetry()
         self.attitude()
         self.local_position()
-        if self.readings is not None:
-            for r in self.readings(t_s, self.pos_ned_m, rotation(*self.euler_rad)):
-                self.arva(r)
+        if self.receiver:
+            got = []
+            if self.readings is not None:
+                got = self.readings(t_s, self.pos_ned_m, rotation(*self.euler_rad))
+            if not got and t_s - self._last_reading_s >= 1.0:
+                got = [SitlReading(t_s, -1.0, (0.0, 0.0, 0.0), 0, -1)]
+            for r in got:
+                off = self.reading_clock_offset_s
+                self.arva(SitlReading(r.time_s + off, *dataclasses.astuple(r)[1:]))
+                self._last_reading_s = t_s
         if deliver:
             self.deliver()
 
@@ -253,7 +274,11 @@ class ScriptedVehicle:
             if d <= self.climb_to_d:
                 self.climb_to_d = None
             self.pos_ned_m = (n, e, d)
-        elif self.mode == LAND and self.armed:
+        elif self.mode == RTL and self.armed and math.hypot(n, e) > 0.5:
+            k = min(1.0, RTL_M_S * dt / math.hypot(n, e))
+            self.pos_ned_m = (n - k * n, e - k * e, d)
+            self.vel_ned_m_s = (-k * n / dt if dt else 0.0, -k * e / dt if dt else 0.0, 0.0)
+        elif self.mode in (LAND, RTL) and self.armed:
             d = min(0.0, d + LAND_M_S * dt)
             self.vel_ned_m_s = (0.0, 0.0, LAND_M_S if d < 0.0 else 0.0)
             self.pos_ned_m = (n, e, d)

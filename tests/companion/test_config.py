@@ -49,7 +49,16 @@ def test_default_file_loads_the_documented_defaults() -> None:
         10.0,
     )
     assert config.setpoint_period_s == pytest.approx(0.04)
-    assert config.sensor.line_spacing_m == 80.0
+    # No overlap given: the spacing that guarantees detection (companion.detection).
+    assert config.sensor.overlap_m is None
+    assert config.max_depth_m == 2.5
+    assert config.line_spacing_m == pytest.approx(2.0 * (config.coverage_radius_m - 1.0))
+    assert 35.0 < config.line_spacing_m < 45.0
+
+
+def test_an_overlap_set_by_the_team_spaces_the_lines_as_the_seed_did() -> None:
+    config = parse_search_config(with_value("sensor.overlap_m", 20.0))
+    assert config.line_spacing_m == 80.0
     assert default_search_path().name == "search.yaml"
 
 
@@ -61,8 +70,9 @@ def test_default_file_writes_every_default_out() -> None:
         ("limits", Limits()),
         ("approach", ApproachSpec()),
     ):
-        assert data[section] == vars(spec), section
-    assert data["victims"] == {"expected": 4}
+        given = {k: v for k, v in vars(spec).items() if v is not None}
+        assert data[section] == given, section
+    assert data["victims"] == {"expected": 4, "max_depth_m": 2.5}
     assert data["control"] == {"rate_hz": 25.0}
     assert data["takeoff"] == {"altitude_m": 10.0}
 
@@ -107,7 +117,11 @@ def test_sections_with_everything_commented_out_take_the_defaults() -> None:
         ("pattern.step_m", -5.0, "pattern.step_m", "> 0"),
         ("pattern.altitude_m", 0.0, "pattern.altitude_m", "> 0"),
         ("pattern.altitude_m", 50.0, "pattern.altitude_m", "below sensor.range_m"),
-        ("pattern.altitude_m", 45.0, "sensor.overlap_m", "ground swath"),
+        ("pattern.altitude_m", 45.0, "pattern.altitude_m", "not sure to be heard"),
+        ("approach.signal_hold_s", 2.0, "approach.signal_hold_s", "one missed pulse"),
+        ("victims.max_depth_m", -1.0, "victims.max_depth_m", "[0, 10]"),
+        ("victims.max_depth_m", 250.0, "victims.max_depth_m", "[0, 10]"),
+        ("victims.max_depth", 2.0, "victims.max_depth", "unknown key"),
         ("pattern.turn_radius_m", 0.0, "pattern.turn_radius_m", "> 0"),
         ("pattern.fence_margin_m", -1.0, "pattern.fence_margin_m", "> 0"),
         ("approach.offset_to_plane_m", 0.0, "approach.offset_to_plane_m", "> 0"),

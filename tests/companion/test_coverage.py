@@ -1,4 +1,9 @@
-"""The boustrophedon: spacing, full coverage, start corner, shape, altitude, fence, home."""
+"""The boustrophedon: spacing, full coverage, start corner, shape, altitude, fence, home.
+
+Most geometry tests plan with the seed's spacing (``overlap_m`` 20: lines 80 m apart, every
+point within the 50 m range), as a team that sets the overlap does; the default, the spacing
+the detection model guarantees, has tests of its own below.
+"""
 
 import math
 
@@ -8,7 +13,8 @@ from scipy.spatial import cKDTree
 
 from avalanche import ConfigError, Parallelogram, TerrainPlane
 from companion.config import SearchConfig, parse_search_config
-from companion.coverage import ArcSegment, LineSegment, Pattern, plan_pattern
+from companion.coverage import ArcSegment, LineSegment, Pattern, plan_pattern, start_corner
+from companion.flown import flown_coverage
 
 HOME_ALT_M = 2600.0
 FLAT = TerrainPlane.flat(HOME_ALT_M)
@@ -22,7 +28,8 @@ def config(**sections: dict[str, float]) -> SearchConfig:
     return parse_search_config(data)
 
 
-DEFAULT = config()
+DEFAULT = config(sensor={"overlap_m": 20.0})
+MODEL = config()
 
 
 def parallelogram(
@@ -92,7 +99,7 @@ def inside_convex(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("name", AREAS)
 def test_neighbouring_lines_are_two_ranges_minus_overlap_apart(name: str) -> None:
     pattern = plan(AREAS[name])
-    spacing = 2 * DEFAULT.sensor.range_m - DEFAULT.sensor.overlap_m
+    spacing = 2 * DEFAULT.sensor.range_m - 20.0
     assert pattern.line_spacing_m == spacing
     lines = pattern.lines_ne_m
     gaps = []
@@ -260,3 +267,39 @@ def test_turn_radius_shapes_the_turns_and_keeps_the_coverage(radius: float) -> N
     radii = [seg.radius_m for seg in pattern.path.segments if isinstance(seg, ArcSegment)]
     assert max(radii) <= radius + 1e-9
     assert distances(area_grid(area), pattern).max() <= 50.0 + SAMPLING_TOL_M
+
+
+def flown(pattern: Pattern, cfg: SearchConfig, speed_m_s: float = 5.0) -> float:
+    """Coverage of the pattern flown exactly at ``speed_m_s`` with the receiver live."""
+    s = np.arange(0.0, pattern.length_m, 0.2)
+    ned = pattern.path.eval_array(s)
+    track = np.column_stack([s / speed_m_s, ned])
+    live = np.ones(len(s), dtype=bool)
+    return flown_coverage(pattern.area, FLAT, HOME_ALT_M, track, live, cfg.detection).fraction
+
+
+@pytest.mark.parametrize("name", ["default", "rotated 30°", "sheared 60 m", "tall", "small"])
+def test_the_default_spacing_leaves_no_point_beyond_the_detection_radius(name: str) -> None:
+    area = AREAS[name]
+    pattern = plan(area, cfg=MODEL)
+    radius = MODEL.coverage_radius_m
+    # The model's spacing, narrowed where a sheared corner needs it.
+    assert MODEL.line_spacing_m - 15.0 <= pattern.line_spacing_m <= MODEL.line_spacing_m
+    assert pattern.line_spacing_m < 2 * radius
+    assert distances(area_grid(area), pattern).max() <= radius
+    assert flown(pattern, MODEL) == 1.0
+
+
+def test_the_seed_spacing_leaves_stripes_where_a_deep_burial_could_be_missed() -> None:
+    # 80 m between lines at 10 m height: a burial 2.5 m deep, 40 m from both lines, in the
+    # worst orientation, is never heard inside the approach range.
+    pattern = plan(AREAS["default"])
+    assert flown(pattern, DEFAULT) < 0.9
+
+
+def test_home_midway_between_two_corners_always_starts_at_the_same_one() -> None:
+    area = AREAS["default"]  # home (0, 0) is midway between the corners (20, ±150)
+    picks = {start_corner(area, (0.0, de)) for de in np.linspace(-0.05, 0.05, 11)}
+    assert picks == {0}
+    # Clearly nearer another corner, that one.
+    assert start_corner(area, (0.0, 40.0)) == 1

@@ -17,8 +17,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import SearchConfig, parse_search_config
-from companion.mission import Mission, Outcome, Phase
+from companion.mission import NEAR_FLOOR_M, Fault, Mission, Outcome, Phase
 from companion.runner import finish, run_mission
+from companion.supervise import Bounds, Supervisor
 from companion.vehicle import ARVA_COMPID, VehicleLink
 from tests.companion.scripted import (
     GUIDED,
@@ -68,7 +69,10 @@ def assert_continuous(setpoints: list[Received], cfg: SearchConfig) -> None:
     assert np.all(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1) <= lim.speed_m_s * dt * slack)
     assert np.all(np.abs(np.diff(p[:, 2])) <= max(lim.climb_m_s, lim.descent_m_s) * dt * slack)
     assert np.all(np.linalg.norm(np.diff(v[:, :2], axis=0), axis=1) <= lim.accel_m_s2 * dt * slack)
-    assert np.all(np.abs(np.diff(v[:, 2])) <= lim.vertical_accel_m_s2 * dt * slack)
+    # Near the floor the downward feed-forward tapers to zero at the floor (a stalled stream
+    # must not carry the vehicle into the snow): d(taper·vz)/dt adds at most vz²/band.
+    taper_rate = lim.descent_m_s**2 / NEAR_FLOOR_M
+    assert np.all(np.abs(np.diff(v[:, 2])) <= (lim.vertical_accel_m_s2 + taper_rate) * dt * slack)
     assert np.all(np.isfinite(p)) and np.all(np.isfinite(v))
 
 
@@ -144,7 +148,7 @@ def test_a_vehicle_that_never_gets_healthy_is_an_error_without_arming(
     mission = Mission(search_config(), link)
     t = fly(mission, vehicle, lambda m: m.done, max_s=90.0)
     assert t == pytest.approx(60.0, abs=0.5)
-    assert mission.outcome is Outcome.ERROR and mission.phase is Phase.ABORTED
+    assert mission.outcome is Outcome.ERROR and mission.phase is Phase.DONE
     assert mission.error is not None and "no GPS fix" in mission.error
     assert vehicle.commands(ARM) == [] and vehicle.setpoints() == []
 
@@ -180,11 +184,11 @@ def test_a_refused_arming_is_retried_then_reported_with_the_vehicles_reason(
 
     vehicle.answers[ARM] = answer
     mission = Mission(search_config(), link)
-    fly(mission, vehicle, in_phase(Phase.TAKEOFF, Phase.ABORTED), max_s=60.0)
+    fly(mission, vehicle, in_phase(Phase.TAKEOFF, Phase.DONE), max_s=60.0)
     gaps = np.diff(tries)
     assert np.all(gaps >= 1.0) and np.all(gaps < 1.3), gaps  # once a second
     if refusals is None:
-        assert mission.phase is Phase.ABORTED and mission.outcome is Outcome.ERROR
+        assert mission.phase is Phase.DONE and mission.outcome is Outcome.ERROR
         assert mission.error == f"arming refused: {REASON}"
         assert 25 <= len(tries) <= 31  # for the 30 s the pre-arm checks may need to settle
         assert vehicle.commands(TAKEOFF) == []
@@ -285,8 +289,10 @@ def test_the_approach_speed_is_a_fifth_of_the_distance_between_its_limits(
     cfg = search_config(sensor={"found_range_m": 1.0})
     mission = Mission(cfg, link)
     searching(mission, vehicle)
-    # The vehicle hovers where it is (it does not follow): the reading stays the same.
+    # The vehicle hovers where it is (it does not follow): the reading stays the same. A
+    # vehicle that does not follow its setpoints is a fault: not watched in this test.
     vehicle.follow_setpoints = False
+    mission.supervisor = Supervisor(Bounds(pos_h_m=math.inf, pos_v_m=math.inf, vel_m_s=math.inf))
     vehicle.readings = Pulses(lambda t: distance_m, flux_body=(0.0, 1.0, 0.0))
     t0 = fly(mission, vehicle, in_phase(Phase.APPROACH), max_s=3.0)
     fly(mission, vehicle, None, max_s=10.0)
@@ -301,7 +307,7 @@ def test_the_approach_speed_is_a_fifth_of_the_distance_between_its_limits(
     assert_continuous(vehicle.setpoints(), cfg)
 
 
-@pytest.mark.parametrize("hold_s", [3.0, 1.5])
+@pytest.mark.parametrize("hold_s", [4.0, 3.0])
 def test_a_signal_lost_for_the_hold_time_ends_the_approach_and_the_pattern_resumes(
     link: VehicleLink, vehicle: ScriptedVehicle, hold_s: float
 ) -> None:
@@ -354,6 +360,8 @@ def test_a_victim_is_found_marked_announced_and_the_search_goes_on(search_flight
         "mark",
         "rejoin",
         "search",
+        "assess",
+        "return",
         "land",
         "done",
     ]
@@ -489,7 +497,8 @@ def test_the_vehicle_leaving_guided_aborts_the_mission(
 
 def test_a_fault_inside_the_mission_never_escapes_the_runner(tmp_path: pathlib.Path) -> None:
     """A search file for another site (339 km away) raises inside the tick: the runner logs it,
-    hands the vehicle to LAND, and the report is still written."""
+    ends the mission (the vehicle, still on the ground, is left alone; an armed one would be
+    sent home by RTL), and the report is still written."""
     cfg = parse_search_config(
         {
             "area": {
@@ -508,7 +517,8 @@ def test_a_fault_inside_the_mission_never_escapes_the_runner(tmp_path: pathlib.P
     assert mission.outcome is Outcome.ERROR and mission.done
     assert mission.error is not None and mission.error.startswith("mission fault:")
     assert "area.corners_latlon_deg[0]" in mission.error and "20 km" in mission.error
-    assert [r.msg.param2 for r in vehicle.commands(SET_MODE)] == [LAND]
+    assert vehicle.commands(SET_MODE) == [] and vehicle.commands(ARM) == []
+    assert mission.fault is Fault.MISSION_FAULT
     result = finish(mission, tmp_path, seed=None, truth_path=None)
     assert result.exit_code == 1
     report = json.loads((tmp_path / "report.json").read_text())
@@ -522,7 +532,12 @@ def test_a_receiver_that_falls_silent_sends_the_vehicle_home(
     mission = Mission(search_config(), link)
     fly(mission, vehicle, lambda m: m.phase is Phase.SEARCH, max_s=120.0)
     vehicle.receiver = False
+    t_silent = vehicle.time_s
     fly(mission, vehicle, lambda m: m.done, max_s=300.0)
-    assert phases(mission)[-4:] == ["search", "return", "land", "done"]
-    assert mission.outcome is Outcome.ERROR
-    assert mission.error is not None and "ARVA receiver silent" in mission.error
+    assert phases(mission)[-3:] == ["search", "aborted", "done"]
+    assert mission.outcome is Outcome.ABORTED_FAILSAFE and mission.fault is Fault.RECEIVER_SILENT
+    assert mission.error is not None and "no ARVA reading for 5 s" in mission.error
+    # Sent home by the autopilot's own RTL, about 5 s after the last reading.
+    (rtl,) = [r for r in vehicle.commands(SET_MODE) if r.msg.param2 == RTL]
+    assert 4.0 < rtl.t_s - t_silent < 6.5
+    assert not vehicle.armed

@@ -42,6 +42,8 @@ TOP_KEYS = {
     "mission_time_s": float,
     "path_length_m": float,
     "coverage_fraction": float,
+    "fault": (str, type(None)),
+    "holes": list,
     "victims": list,
 }
 VICTIM_KEYS = {
@@ -213,7 +215,10 @@ def test_the_geojson_is_a_feature_collection_of_lon_lat_alt_points(
     data = json.loads((outputs / "victims.geojson").read_text())
     assert data["type"] == "FeatureCollection"
     points = [f for f in data["features"] if f["geometry"]["type"] == "Point"]
-    (area,) = [f for f in data["features"] if f["geometry"]["type"] == "Polygon"]
+    polygons = [f for f in data["features"] if f["geometry"]["type"] == "Polygon"]
+    (area,) = [f for f in polygons if f["properties"]["name"] == "Search area"]
+    holes = [f for f in polygons if f["properties"]["name"].startswith("Hole")]
+    assert len(holes) == len(json.loads((outputs / "report.json").read_text())["holes"])
     assert len(points) == len(flight.mission.victims)
     for f, v in zip(points, flight.mission.victims, strict=True):
         assert f["type"] == "Feature"

@@ -73,8 +73,11 @@ def test_fast_sim_finds_every_victim_and_writes_every_output(fast_run: pathlib.P
         "mission_time_s",
         "path_length_m",
         "coverage_fraction",
+        "fault",
+        "holes",
         "victims",
     }
+    assert report["fault"] is None
     assert report["seed"] == 3
     assert report["outcome"] == "ALL_FOUND"
     assert report["found"] == report["expected_victims"] == 2

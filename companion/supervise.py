@@ -1,0 +1,167 @@
+"""Closed-loop supervision: believe the vehicle, not the plan.
+
+Every control tick in flight, :class:`Supervisor` compares what the vehicle and the receiver
+*report* with what the mission expects, and names the first departure beyond the bounds
+below as a :class:`~companion.outcome.Fault` with the safe action to take:
+
+=================  ==========================================================  ===========
+fault              when                                                        action
+=================  ==========================================================  ===========
+VEHICLE_DISARMED   HEARTBEAT says disarmed                                     none left
+MODE_CHANGED       HEARTBEAT's custom_mode is not the one the phase flies in   none: the
+                                                                               pilot or the
+                                                                               autopilot's
+                                                                               failsafe has
+                                                                               it
+VEHICLE_LANDED     EXTENDED_SYS_STATE says ON_GROUND                           LAND
+TOO_LOW            height above the terrain plane below ``min_height_m``       RTL
+TRACKING           reported position ``pos_h_m`` / ``pos_v_m`` or velocity     RTL
+                   ``vel_m_s`` away from the setpoint, for ``sustain_s``
+RECEIVER_SILENT    no reading delivered for ``receiver_timeout_s``             RTL
+RECEIVER_CLOCK     ``clock_strikes`` readings in a row older than              RTL
+                   ``reading_max_age_s`` when delivered, or stamped ahead of
+                   the vehicle's clock
+=================  ==========================================================  ===========
+
+RTL is the default safe action: the autopilot flies it on its own, whatever becomes of the
+companion. LAND is for a vehicle already on the ground, where RTL would take off again.
+"""
+
+import math
+from dataclasses import dataclass
+
+from companion.outcome import Fault
+from companion.trajectory import State
+from companion.vehicle import GUIDED, LAND, READING_MAX_LEAD_S, RTL, ArvaReading, Telemetry
+
+ON_GROUND = 1
+"""MAV_LANDED_STATE_ON_GROUND."""
+MODE_NAMES = {GUIDED: "GUIDED", RTL: "RTL", LAND: "LAND"}
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """How far the vehicle and the receiver may depart from the mission's expectations."""
+
+    pos_h_m: float = 6.0
+    pos_v_m: float = 3.0
+    vel_m_s: float = 3.0
+    sustain_s: float = 2.0
+    min_height_m: float = 0.75
+    receiver_timeout_s: float = 5.0
+    reading_max_age_s: float = 1.0
+    reading_max_lead_s: float = READING_MAX_LEAD_S
+    clock_strikes: int = 3
+
+
+@dataclass(frozen=True)
+class Departure:
+    """A named fault, why, and the mode to command (None: nothing left to command)."""
+
+    fault: Fault
+    why: str
+    action: int | None
+
+
+class Supervisor:
+    """Watches the vehicle and the receiver; see the module doc."""
+
+    def __init__(self, bounds: Bounds | None = None) -> None:
+        self.bounds = bounds or Bounds()
+        self.last_reading_s: float | None = None
+        """Vehicle time of the last reading delivered in time (None: none yet)."""
+        self._strikes = 0
+        self._off_since: float | None = None
+
+    def start_listening(self, now_s: float) -> None:
+        """The receiver is expected from now on (it was heard before take-off)."""
+        if self.last_reading_s is None:
+            self.last_reading_s = now_s
+
+    def admit(self, r: ArvaReading, now_s: float) -> bool:
+        """Whether a reading delivered at ``now_s`` is live; counts stale ones as strikes."""
+        age = now_s - r.time_s
+        if -self.bounds.reading_max_lead_s <= age <= self.bounds.reading_max_age_s:
+            self.last_reading_s = now_s
+            self._strikes = 0
+            return True
+        self._strikes += 1
+        return False
+
+    def check(
+        self,
+        now_s: float,
+        tm: Telemetry,
+        mode: int,
+        commanded: State | None,
+        terrain_down_m: float | None,
+    ) -> Departure | None:
+        """The first departure from the expected flight at ``now_s``, or None.
+
+        ``mode``: the custom_mode the phase flies in; ``commanded``: the setpoint last sent
+        (None: none to track); ``terrain_down_m``: the terrain plane's down coordinate below
+        the vehicle (None: not checked).
+        """
+        b = self.bounds
+        if not tm.armed:
+            return Departure(Fault.VEHICLE_DISARMED, "the vehicle disarmed in flight", None)
+        if tm.custom_mode != mode:
+            name = MODE_NAMES.get(mode, str(mode))
+            return Departure(
+                Fault.MODE_CHANGED, f"vehicle left {name} (mode {tm.custom_mode})", None
+            )
+        if tm.landed_state == ON_GROUND:
+            # The autopilot's land detector has its own debounce: believe it at once.
+            return Departure(Fault.VEHICLE_LANDED, "the vehicle is on the ground", LAND)
+        pos = tm.pos_ned_m
+        if pos is not None and terrain_down_m is not None:
+            height = terrain_down_m - pos[2]
+            if height < b.min_height_m:
+                return Departure(
+                    Fault.TOO_LOW,
+                    f"{height:.2f} m above the snow (at least {b.min_height_m:g})",
+                    RTL,
+                )
+        departure = self._tracking(now_s, tm, commanded)
+        if departure is not None:
+            return departure
+        return self._receiver(now_s)
+
+    def _tracking(self, now_s: float, tm: Telemetry, commanded: State | None) -> Departure | None:
+        b = self.bounds
+        pos = tm.pos_ned_m
+        if commanded is None or pos is None:
+            self._off_since = None
+            return None
+        cp, cv, v = commanded.pos_ned_m, commanded.vel_ned_m_s, tm.vel_ned_m_s
+        off_h = math.hypot(pos[0] - cp[0], pos[1] - cp[1])
+        off_v = abs(pos[2] - cp[2])
+        off_vel = math.dist(v, cv)
+        if off_h <= b.pos_h_m and off_v <= b.pos_v_m and off_vel <= b.vel_m_s:
+            self._off_since = None
+            return None
+        self._off_since = now_s if self._off_since is None else self._off_since
+        if now_s - self._off_since < b.sustain_s:
+            return None
+        return Departure(
+            Fault.TRACKING,
+            f"off the setpoint by {off_h:.1f} m across, {off_v:.1f} m up/down, "
+            f"{off_vel:.1f} m/s for {b.sustain_s:g} s",
+            RTL,
+        )
+
+    def _receiver(self, now_s: float) -> Departure | None:
+        b = self.bounds
+        if self._strikes >= b.clock_strikes:
+            return Departure(
+                Fault.RECEIVER_CLOCK,
+                f"{self._strikes} ARVA readings stale or ahead of the vehicle's clock",
+                RTL,
+            )
+        if self.last_reading_s is not None and now_s - self.last_reading_s > b.receiver_timeout_s:
+            return Departure(
+                Fault.RECEIVER_SILENT,
+                f"no ARVA reading for {b.receiver_timeout_s:g} s",
+                RTL,
+            )
+        return None

@@ -1,0 +1,191 @@
+"""Believe the vehicle, not the plan: each fault of the vehicle or the receiver, named.
+
+A scripted vehicle (real UDP MAVLink) does something else than it is told — disarms, lands,
+drifts from its setpoints, sinks towards the snow, its receiver stamps readings on a clock of
+its own — and the mission must name the fault, command the safe action and never report a
+success. The end of the pattern is judged by the coverage of the reported track: holes are
+flown while the battery allows, and what is left makes the outcome INCOMPLETE.
+"""
+
+import json
+import math
+import pathlib
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.mission import Fault, Mission, Outcome, Phase
+from companion.outcome import EXIT_CODES
+from companion.runner import finish
+from companion.vehicle import VehicleLink
+from tests.companion.scripted import (
+    LAND,
+    RTL,
+    SMALL_AREA,
+    ScriptedVehicle,
+    fly,
+    in_phase,
+    phases,
+    search_config,
+)
+
+SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+
+
+def modes_sent(vehicle: ScriptedVehicle, since_s: float = 0.0) -> list[int]:
+    return [int(r.msg.param2) for r in vehicle.commands(SET_MODE) if r.t_s >= since_s - 1e-9]
+
+
+def searching(mission: Mission, vehicle: ScriptedVehicle, s: float = 3.0) -> float:
+    """Fly until ``s`` seconds into the search pattern; the vehicle time then."""
+    fly(mission, vehicle, in_phase(Phase.SEARCH), max_s=200.0)
+    return fly(mission, vehicle, None, max_s=s)
+
+
+def aborted(mission: Mission, vehicle: ScriptedVehicle, max_s: float = 10.0) -> float:
+    return fly(mission, vehicle, in_phase(Phase.ABORTED, Phase.DONE), max_s=max_s)
+
+
+def test_a_force_disarm_in_flight_is_named_and_nothing_more_is_commanded(
+    link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.armed = False  # a third party's force-disarm: it falls
+    vehicle.heartbeat()
+    t = aborted(mission, vehicle, max_s=1.0)
+    assert t - t0 < 0.2
+    assert mission.outcome is Outcome.ABORTED_FAILSAFE
+    assert mission.fault is Fault.VEHICLE_DISARMED
+    fly(mission, vehicle, lambda m: m.done, max_s=1.0)
+    assert not [r for r in vehicle.setpoints() if r.t_s > t + 1e-9]
+    result = finish(mission, tmp_path, seed=None, truth_path=None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert (report["outcome"], report["fault"]) == ("ABORTED_FAILSAFE", "VEHICLE_DISARMED")
+    assert result.exit_code == EXIT_CODES[Outcome.ABORTED_FAILSAFE] != 0
+    # Coverage counts only the few seconds flown, never the plan.
+    assert 0.0 < report["coverage_fraction"] < 0.7 and report["holes"]
+
+
+def test_a_vehicle_that_lands_in_the_middle_of_the_search_is_told_to_land_and_disarm(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.follow_setpoints = False
+    vehicle.landed_state = mavlink.MAV_LANDED_STATE_ON_GROUND
+    vehicle.pos_ned_m = (*vehicle.pos_ned_m[:2], 0.0)
+    vehicle.slow_telemetry()  # its land detector says so
+    aborted(mission, vehicle)
+    assert mission.fault is Fault.VEHICLE_LANDED
+    assert modes_sent(vehicle, t0) == [LAND]
+    fly(mission, vehicle, lambda m: m.done, max_s=20.0)
+    assert mission.outcome is Outcome.ABORTED_FAILSAFE and not vehicle.armed
+
+
+def test_a_vehicle_that_stops_following_its_setpoints_is_sent_home(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.follow_setpoints = False  # it hovers (a stuck controller, a pilot's stick)
+    t = aborted(mission, vehicle, max_s=10.0)
+    assert mission.fault is Fault.TRACKING
+    # Off by more than the bounds (6 m across or 3 m/s) for 2 s: at 5 m/s, within 4 s.
+    assert 2.0 <= t - t0 <= 4.0
+    assert modes_sent(vehicle, t0) == [RTL]
+    fly(mission, vehicle, lambda m: m.done, max_s=120.0)
+    assert not vehicle.armed and math.hypot(*vehicle.pos_ned_m[:2]) < 1.0
+
+
+def test_a_vehicle_sinking_towards_the_snow_is_sent_home(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.follow_setpoints = False
+    n, e, _ = vehicle.pos_ned_m
+    vehicle.pos_ned_m = (n, e, -0.5)  # 0.5 m above the snow (flat, at home's altitude)
+    aborted(mission, vehicle, max_s=1.0)
+    assert mission.fault is Fault.TOO_LOW
+    assert modes_sent(vehicle, t0) == [RTL]
+
+
+@pytest.mark.parametrize("offset_s", [-8.0, 100.0], ids=["stale", "ahead"])
+def test_a_receiver_on_a_clock_of_its_own_is_a_receiver_fault(
+    link: VehicleLink, vehicle: ScriptedVehicle, offset_s: float
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.reading_clock_offset_s = offset_s
+    t = aborted(mission, vehicle)
+    assert mission.fault is Fault.RECEIVER_CLOCK
+    # Three readings in a row (the "no signal" reading comes once a second).
+    assert 2.0 <= t - t0 <= 4.5
+    assert modes_sent(vehicle, t0) == [RTL]
+
+
+def test_an_interrupted_search_returns_disarms_and_reports_what_was_found(
+    link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    mission.interrupt(t0)
+    fly(mission, vehicle, lambda m: m.done, max_s=120.0)
+    assert modes_sent(vehicle, t0) == [RTL]
+    assert (mission.outcome, mission.fault) == (Outcome.INTERRUPTED, Fault.USER_STOP)
+    assert not vehicle.armed and math.hypot(*vehicle.pos_ned_m[:2]) < 1.0
+    result = finish(mission, tmp_path, seed=None, truth_path=None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["outcome"] == "INTERRUPTED" and result.exit_code == 130
+
+
+# --- the end of the pattern: coverage of the reported track ---------------------------------
+
+
+def wide_spaced(**sections: dict[str, float]) -> dict[str, dict[str, float]]:
+    """One line, 80 m wide strips, over a 50 m deep area: 25 m to both long edges."""
+    return {"sensor": {"overlap_m": 20.0}, **sections}
+
+
+def test_holes_the_pattern_left_are_flown_before_going_home(
+    link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
+) -> None:
+    cfg = search_config(SMALL_AREA, expected=0, **wide_spaced())
+    mission = Mission(cfg, link)
+    fly(mission, vehicle, lambda m: m.done, max_s=600.0)
+    seen = phases(mission)
+    assert "holes" in seen and seen[-3:] == ["return", "land", "done"]
+    assert mission.outcome is Outcome.AREA_COVERED
+    finish(mission, tmp_path, seed=None, truth_path=None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["coverage_fraction"] == 1.0 and report["holes"] == []
+
+
+def test_holes_left_for_want_of_battery_make_the_search_incomplete(
+    link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
+) -> None:
+    vehicle.battery_pct = 20
+    cfg = search_config(SMALL_AREA, expected=0, **wide_spaced())
+    mission = Mission(cfg, link)
+    fly(mission, vehicle, lambda m: m.done, max_s=600.0)
+    assert "holes" not in phases(mission)
+    assert mission.outcome is Outcome.INCOMPLETE
+    result = finish(mission, tmp_path, seed=None, truth_path=None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["outcome"] == "INCOMPLETE" and result.exit_code == 3
+    assert report["coverage_fraction"] < 1.0
+    # The hole lies along the north edge, 25 m from the only line (the legs from and to home
+    # cover the south edge).
+    (hole,) = report["holes"]
+    assert hole["centre_ne_m"][0] > 50.0 and hole["area_m2"] > 100.0
+
+
+def test_the_default_spacing_covers_the_area_without_holes(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(SMALL_AREA, expected=0), link)
+    fly(mission, vehicle, lambda m: m.done, max_s=600.0)
+    assert "holes" not in phases(mission)
+    assert mission.outcome is Outcome.AREA_COVERED
+    assert mission.coverage is not None and mission.coverage.fraction == 1.0

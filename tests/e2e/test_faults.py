@@ -1,0 +1,199 @@
+"""Trust under real conditions, over real UDP between real processes, paced (issue 7).
+
+A third MAVLink connection force-disarms the vehicle in the middle of a paced search; a user
+presses Ctrl-C in ``companion fly``; a SIGTERM or a SIGKILL hits ``companion sim``. Each
+must end with a named outcome and a non-zero exit, the vehicle disarmed, and no process left.
+"""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.e2e.mavclient import REPO, GroundStation, ground_station, mavlink, sitl
+
+DATA = pathlib.Path(__file__).parent / "data"
+SEARCH = DATA / "small_search.yaml"
+WORLD = DATA / "small_world.yaml"
+FORCE = 21196
+"""ArduPilot's magic param2 of MAV_CMD_COMPONENT_ARM_DISARM: disarm even in flight."""
+
+
+def _start(*args: str, out: pathlib.Path) -> subprocess.Popen[str]:
+    out.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "companion", *args],
+        cwd=REPO,
+        stdout=(out / "stdout.txt").open("w"),
+        stderr=(out / "stderr.txt").open("w"),
+        text=True,
+    )
+
+
+def _searching(gs: GroundStation, sim_s: float = 20.0, timeout_s: float = 300.0) -> None:
+    """Wait (for messages) until the vehicle has flown the search for ``sim_s`` sim seconds."""
+    started: list[float] = []
+
+    def search_under_way(g: GroundStation) -> bool:
+        if not g.armed or g.mode != 4 or g.local_ned()[2] > -8.0 or g.speed() < 1.0:
+            return False
+        started.append(g.sim_s)
+        return g.sim_s - started[0] >= sim_s
+
+    gs.until(search_under_way, timeout_s)
+
+
+def _sitl_pids(marker: str) -> list[int]:
+    """Live ``python -m sitl`` processes whose command line holds ``marker``."""
+    pids = []
+    for entry in pathlib.Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            state = (entry / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if b"sitl" in cmd and any(marker.encode() in c for c in cmd) and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+def _report(out: pathlib.Path) -> dict[str, object]:
+    data: dict[str, object] = json.loads((out / "report.json").read_text())
+    return data
+
+
+def test_a_force_disarm_mid_search_from_a_third_connection_is_a_named_fault(
+    tmp_path: pathlib.Path,
+) -> None:
+    gs = ground_station()
+    try:
+        out = tmp_path / "run"
+        proc = _start(
+            "sim",
+            "--speedup",
+            "10",
+            "--gcs",
+            f"udpout:127.0.0.1:{gs.port}",
+            "--search",
+            str(SEARCH),
+            "--world",
+            str(WORLD),
+            "--seed",
+            "3",
+            "--out-dir",
+            str(out),
+            out=tmp_path,
+        )
+        try:
+            gs.vehicle_heartbeat(timeout_s=30.0)
+            assert gs.set_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10) == 0
+            _searching(gs)
+            gs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE)
+            code = proc.wait(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    finally:
+        gs.close()
+    stderr = (tmp_path / "stderr.txt").read_text()
+    assert "Traceback" not in stderr
+    report = _report(out)
+    assert (report["outcome"], report["fault"]) == ("ABORTED_FAILSAFE", "VEHICLE_DISARMED")
+    assert code == 4
+    # Coverage counts only what was flown before the disarm.
+    assert 0.0 < float(report["coverage_fraction"]) < 1.0  # type: ignore[arg-type]
+    assert report["holes"]
+
+
+def test_ctrl_c_in_fly_returns_the_vehicle_disarms_it_and_reports_interrupted(
+    tmp_path: pathlib.Path,
+) -> None:
+    gs = ground_station()
+    probe = ground_station()  # reserves a free port for the companion's udpin
+    port = probe.port
+    probe.close()
+    try:
+        with sitl(
+            tmp_path,
+            [f"udpout:127.0.0.1:{port}", f"udpout:127.0.0.1:{gs.port}"],
+            speedup=10.0,
+            world=WORLD,
+            extra=("--seed", "3"),
+        ):
+            out = tmp_path / "fly"
+            proc = _start(
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--search",
+                str(SEARCH),
+                "--out-dir",
+                str(out),
+                out=tmp_path,
+            )
+            try:
+                gs.vehicle_heartbeat(timeout_s=30.0)
+                assert gs.set_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10) == 0
+                _searching(gs)
+                proc.send_signal(signal.SIGINT)
+                gs.until(lambda g: g.mode == 6, 10.0)  # RTL
+                code = proc.wait(timeout=180)
+                # It waited for the vehicle to come home and disarm (read through what the
+                # station's socket buffered meanwhile).
+                gs.until(lambda g: not g.armed, 600.0)
+                n, e, _ = gs.local_ned()
+                assert abs(n) < 3.0 and abs(e) < 3.0
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+    finally:
+        gs.close()
+    assert code == 130
+    assert "Traceback" not in (tmp_path / "stderr.txt").read_text()
+    report = _report(out)
+    assert (report["outcome"], report["fault"]) == ("INTERRUPTED", "USER_STOP")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Signals) -> None:
+    out = tmp_path / f"run-{sig.name}"
+    proc = _start(
+        "sim",
+        "--fast",
+        "--search",
+        str(SEARCH),
+        "--world",
+        str(WORLD),
+        "--out-dir",
+        str(out),
+        out=tmp_path,
+    )
+    marker = str(out / "sitl")
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (out / "flight.tlog").exists() or (out / "flight.tlog").stat().st_size < 50_000:
+            assert time.monotonic() < deadline, "the mission never got going"
+            time.sleep(0.05)
+        assert _sitl_pids(marker), "the SITL should be running"
+        os.kill(proc.pid, sig)
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    deadline = time.monotonic() + 10.0
+    while _sitl_pids(marker) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _sitl_pids(marker) == []
+    if sig is signal.SIGTERM:
+        assert code == 130
+        assert _report(out)["outcome"] == "INTERRUPTED"

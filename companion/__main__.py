@@ -25,6 +25,7 @@ from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from avalanche import AvalancheError, signing
+from avalanche.version import version_text
 
 if TYPE_CHECKING:
     from companion.mission import Mission
@@ -126,6 +127,7 @@ def _run_dir(out_dir: pathlib.Path | None) -> pathlib.Path:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m companion", description="Avalanche-victim search over MAVLink.")
     p.add_argument("-v", "--verbose", action="store_true", help="log every mission transition")
+    p.add_argument("--version", action="version", version=version_text("avalanche-companion"))
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     fly = sub.add_parser("fly", help="fly the search with any MAVLink vehicle (SITL or real)")
@@ -141,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.add_argument(
         "--sign-key", type=pathlib.Path, metavar="FILE", help="sign MAVLink (passphrase file)"
+    )
+    fly.add_argument(
+        "--resume",
+        type=pathlib.Path,
+        metavar="RUN_DIR",
+        help="continue the search of an earlier fly in RUN_DIR (the vehicle still airborne)",
     )
     fly.add_argument(
         "--wait",
@@ -295,23 +303,37 @@ def _print_result(result: "RunResult", out: pathlib.Path) -> int:
 
 def _fly(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
+    from companion.resume import STATE_FILE, load_state
     from companion.vehicle import LinkError, VehicleLink
 
     config = load_search_config(args.search)
     key = signing.load_key(args.sign_key) if args.sign_key is not None else None
+    if args.resume is not None and args.out_dir is not None:
+        print(
+            "companion: error: --resume writes into its run folder: no --out-dir", file=sys.stderr
+        )
+        return EXIT_USAGE
+    state = load_state(args.resume) if args.resume is not None else None
     # A bad endpoint fails here, before a run folder and an empty log are left behind.
     try:
         link = VehicleLink(args.connect, signing_key=key)
     except LinkError as exc:
         print(f"companion: error: --connect: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from companion.runner import finish, run_mission
+    from companion.rebuild import flown_track
+    from companion.runner import Resumed, finish, run_mission
     from companion.tlog import TlogWriter
 
-    out = _run_dir(args.out_dir)
+    out = args.resume or _run_dir(args.out_dir)
+    logs = [out / "flight.tlog", *sorted(out.glob("flight-resume-*.tlog"))]
+    resumed = None
+    if state is not None:
+        track, listening = flown_track([p for p in logs if p.is_file()])
+        resumed = Resumed(state, track, listening)
+    name = f"flight-resume-{len(logs)}.tlog" if state is not None else "flight.tlog"
     try:
         out.mkdir(parents=True, exist_ok=True)
-        tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
+        tlog = TlogWriter(out / name, start_unix_us=int(time.time() * 1e6))
     except BaseException:
         link.close()
         raise
@@ -324,6 +346,8 @@ def _fly(args: argparse.Namespace) -> int:
                 progress=TerminalProgress(),
                 connect_timeout_s=args.wait,
                 stop_check=stops,
+                state_path=out / STATE_FILE,
+                resume=resumed,
             )
     finally:
         link.close()
@@ -430,6 +454,11 @@ def _replay(args: argparse.Namespace) -> int:
         n = replay(args.tlog, send, speed=args.speed)
     print(f"replayed {n} messages to {args.to}")
     return 0
+
+
+def main_exit() -> None:
+    """The console entry point (``avalanche-companion``): ``main`` with its exit code."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from avalanche import signing
 from companion.config import SearchConfig
+from companion.resume import STATE_FILE
 from companion.runner import ProgressSink, RunResult, finish, run_mission
 from companion.tlog import TlogWriter
 from companion.vehicle import VehicleLink
@@ -113,6 +114,7 @@ def simulate(
             progress=progress,
             abort_check=sitl_died,
             stop_check=stop_check,
+            state_path=out / STATE_FILE,
         )
     finally:
         link.close()

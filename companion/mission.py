@@ -36,6 +36,7 @@ from companion.errors import CompanionError
 from companion.flown import LISTEN_S, Coverage, flown_coverage
 from companion.localise import VictimEstimate, fit_dipole, full_field_distance, locate
 from companion.outcome import Fault, Outcome
+from companion.resume import MissionState, SavedVictim
 from companion.supervise import Departure, Supervisor
 from companion.trajectory import PathTrajectory, SetpointGenerator, State, plan_trajectory
 from companion.vehicle import GUIDED, LAND, RTL, ArvaReading, VehicleLink
@@ -60,6 +61,8 @@ WAYPOINT_REACHED_M = 0.25
 FLOOR_GAIN_PER_S = 1.0
 PROGRESS_PERIOD_S = 5.0
 """How often the coverage shown on the progress bar is measured, vehicle seconds."""
+TAKEOVER_HEIGHT_M = 1.0
+"""Armed and this high above home (or IN_AIR): a vehicle already flying, to take over."""
 NEAR_FLOOR_M = 2.0
 """Within this above the floor, the downward feed-forward of the setpoints tapers to zero."""
 MARK_TIMEOUT_S = 5.0
@@ -211,11 +214,24 @@ class Mission:
     """The companion's mission logic, driven by ``tick(now_s)`` at the control rate."""
 
     def __init__(
-        self, config: SearchConfig, link: VehicleLink, *, deterministic: bool = True
+        self,
+        config: SearchConfig,
+        link: VehicleLink,
+        *,
+        deterministic: bool = True,
+        resume: MissionState | None = None,
+        on_change: Callable[[MissionState], None] | None = None,
     ) -> None:
         """``deterministic``: results of background work are taken up at fixed ticks (lockstep
-        runs, tests); otherwise as soon as they are ready, never waiting (paced, real)."""
+        runs, tests); otherwise as soon as they are ready, never waiting (paced, real).
+        ``resume``: a saved state to continue (``fly --resume``); ``on_change``: told the
+        state after every change (to save it)."""
         self.config = config
+        self.resume = resume
+        self.on_change = on_change
+        self.start_ne_m: tuple[float, float] | None = None
+        self.pattern_done = False
+        self.taking_over = False
         self.link = link
         self.background = Background(deterministic)
         self.now_s = 0.0
@@ -294,6 +310,27 @@ class Mission:
         self.attempts = 0
         if self.done:
             self._announce_end()
+        self._changed()
+
+    def state(self) -> MissionState:
+        """What another companion needs to take over this search (see companion.resume)."""
+        return MissionState(
+            phase=self.phase.value,
+            start_ne_m=self.start_ne_m,
+            leave_tau_s=self.leave_tau_s,
+            pattern_done=self.pattern_done,
+            mission_start_s=self.mission_start_s,
+            victims=tuple(
+                SavedVictim(
+                    v.id, v.channel, v.estimate, v.baseline, v.time_found_s, v.geodetic, v.marked
+                )
+                for v in self.victims
+            ),
+        )
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change(self.state())
 
     def _announce_end(self) -> None:
         """Tell the ground (and the log: a report can be rebuilt from it) how it ended."""
@@ -510,10 +547,13 @@ class Mission:
         if tm.position_ok and origin is not None and tm.receiver_seen:
             area, terrain = self.config.area.resolve(origin)
             self.site = Site(origin, area, terrain)
-            # The whole plan, made and checked on the ground: nothing to compute in the air.
+            # The whole plan, made and checked on the ground: nothing to compute in the air. A
+            # resumed search plans the same pattern from the same point as before.
             n, e, _ = self._position()
+            saved = self.resume.start_ne_m if self.resume is not None else None
+            self.start_ne_m = saved or (n, e)
             try:
-                pattern = plan_pattern(area, terrain, origin.alt_m, (n, e), self.config)
+                pattern = plan_pattern(area, terrain, origin.alt_m, self.start_ne_m, self.config)
             except AvalancheError as exc:
                 self._error(now_s, f"not taking off: {exc}")
                 return
@@ -527,6 +567,13 @@ class Mission:
                 trajectory.planning_time_s * 1e3,
             )
             self._ground_plan = (pattern, trajectory)
+            if self._airborne():
+                # A vehicle already flying (a companion restarted mid-search): take it over,
+                # never take off again or land it in the debris.
+                self.taking_over = True
+                if tm.custom_mode == GUIDED:
+                    self._take_over(now_s)
+                    return
             self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known, receiver present")
             self.link.set_mode(GUIDED)
         elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
@@ -592,6 +639,9 @@ class Mission:
             HEALTHY_TIMEOUT_S,
             "GUIDED",
         ):
+            if self.taking_over:
+                self._take_over(now_s)
+                return
             self._goto(Phase.ARM, now_s, "GUIDED")
             self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
@@ -630,19 +680,72 @@ class Mission:
         elif now_s - self.phase_since_s > TAKEOFF_TIMEOUT_S:
             self._error(now_s, f"take-off did not reach {self.config.takeoff_alt_m} m")
 
-    def _plan(self, now_s: float) -> None:
-        """Fly the plan made on the ground: a transit from here to its first point."""
+    def _airborne(self) -> bool:
+        tm = self.link.telemetry
+        if not tm.armed:
+            return False
+        if tm.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR:
+            return True
+        pos, home = tm.pos_ned_m, tm.home_ned_m
+        return pos is not None and home is not None and home[2] - pos[2] > TAKEOVER_HEIGHT_M
+
+    def _take_over(self, now_s: float) -> None:
+        """Continue with a vehicle already in the air: from where it is, as it moves."""
+        tm = self.link.telemetry
+        self.supervisor.start_listening(now_s)
+        self.yaw_rad = tm.yaw_rad
+        if self.resume is None:
+            # A new search: what an earlier companion marked must be heard again.
+            self.link.command(
+                mavlink.MAV_CMD_USER_1, 0, 1, component=mavlink.MAV_COMP_ID_PERIPHERAL
+            )
+        self._plan(now_s, took_over=True)
+
+    def _restore(self, now_s: float) -> None:
+        """A resumed search: the victims found before, marked again on the receiver."""
+        r = self.resume
+        if r is None:
+            return
+        self.mission_start_s = r.mission_start_s if r.mission_start_s is not None else now_s
+        self.victims = [
+            FoundVictim(
+                v.id, v.channel, v.estimate, v.baseline, v.time_found_s, v.geodetic, v.marked
+            )
+            for v in r.victims
+        ]
+        self.found_channels = {v.channel for v in r.victims}
+        for v in r.victims:
+            # Receivers keep their marks, but one restarted meanwhile would lock on it again.
+            self.link.send_command(
+                mavlink.MAV_CMD_USER_1, v.channel, component=mavlink.MAV_COMP_ID_PERIPHERAL
+            )
+
+    def _plan(self, now_s: float, took_over: bool = False) -> None:
+        """Fly the plan made on the ground: a transit from here to its first point; or, for a
+        resumed search, back to where the pattern was left."""
         if self._ground_plan is None:
             raise CompanionError("takeoff: no plan made on the ground")
         pattern, trajectory = self._ground_plan
         n, e, d = self._position()
-        start = State((n, e, d), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        if self.mission_start_s is None:
+            self.mission_start_s = now_s
+        self._restore(now_s)
+        vel = self.link.telemetry.vel_ned_m_s if took_over else (0.0, 0.0, 0.0)
+        start = State((n, e, d), vel, (0.0, 0.0, 0.0))
         gen = SetpointGenerator(
             self.config.limits, self.period_s, start, frame_yaw_rad=trajectory.frame_yaw_rad
         )
         self.plan = Plan(pattern, trajectory, gen)
-        self._goto(Phase.TRANSIT, now_s, "at take-off altitude")
-        self._tick_transit(now_s, [])
+        r = self.resume
+        if r is not None and r.pattern_done:
+            self._pattern_flown(now_s)
+        elif r is not None:
+            self.leave_tau_s = r.leave_tau_s
+            self._goto(Phase.REJOIN, now_s, f"resumed: {len(self.victims)} victims found before")
+        else:
+            why = "took over an airborne vehicle" if took_over else "at take-off altitude"
+            self._goto(Phase.TRANSIT, now_s, why)
+            self._tick_transit(now_s, [])
 
     # --- flying -------------------------------------------------------------------------------
 
@@ -931,6 +1034,7 @@ class Mission:
         found_s = self.phase_since_s
         victim = FoundVictim(len(self.victims) + 1, a.channel, estimate, baseline, found_s, g)
         self.victims.append(victim)
+        self._changed()
         self.link.statustext(
             f"VICTIM {victim.id} {g.lat_deg:.6f} {g.lon_deg:.6f} +-{estimate.uncertainty_m:.1f}m",
             mavlink.MAV_SEVERITY_ALERT,
@@ -1004,6 +1108,7 @@ class Mission:
 
     def _pattern_flown(self, now_s: float) -> None:
         """The pattern (or the holes) flown: measure the coverage of the reported track."""
+        self.pattern_done = True
         self._submit_coverage("coverage", now_s)
         self._goto(
             Phase.ASSESS, now_s, "pattern flown" if self.hole_passes is None else "holes flown"

@@ -92,6 +92,20 @@ def _read(path: pathlib.Path) -> _Flight:
     return f
 
 
+def flown_track(
+    paths: list[pathlib.Path],
+) -> tuple[list[tuple[float, float, float, float]], list[bool]]:
+    """The reported track (t, n, e, d) while armed, and the receiver's liveness along it, of
+    the flight logs ``paths`` in order (a search taken over by another companion)."""
+    track: list[tuple[float, float, float, float]] = []
+    listening: list[bool] = []
+    for path in paths:
+        f = _read(path)
+        track += f.track
+        listening += f.listening
+    return track, listening
+
+
 def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
     """A message the companion sent: a mark, the end announcement, the first setpoint."""
     tm = f.decoder.telemetry

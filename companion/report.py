@@ -15,7 +15,6 @@ import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
-from xml.sax.saxutils import escape
 
 import matplotlib
 
@@ -24,7 +23,8 @@ matplotlib.use("Agg")  # files only: no display on a companion computer or in CI
 import matplotlib.pyplot as plt
 from matplotlib.patches import Circle, Polygon
 
-from avalanche import Geodetic, Parallelogram, geodetic_from_ned
+from avalanche import Geodetic, Parallelogram
+from companion import exports
 from companion.errors import CompanionError
 from companion.flown import Hole
 
@@ -208,81 +208,6 @@ def table(report: MissionReport) -> str:
     return "\n".join(lines)
 
 
-def geojson(
-    report: MissionReport, area_corners: Sequence[Geodetic] | None, home: Geodetic | None = None
-) -> dict[str, Any]:
-    features: list[dict[str, Any]] = []
-    for v in report.victims:
-        g = v.geodetic
-        features.append(
-            {
-                "type": "Feature",
-                "geometry": {"type": "Point", "coordinates": [g.lon_deg, g.lat_deg, g.alt_m]},
-                "properties": {
-                    "name": f"Victim {v.id}",
-                    "id": v.id,
-                    "channel": v.channel,
-                    "uncertainty_m": round(v.uncertainty_m, 3),
-                    "time_found_s": round(v.time_found_s, 2),
-                    "depth_below_home_m": round(v.estimate_ned_m[2], 2),
-                },
-            }
-        )
-    if area_corners:
-        ring = [[c.lon_deg, c.lat_deg] for c in area_corners]
-        ring.append(ring[0])
-        features.append(
-            {
-                "type": "Feature",
-                "geometry": {"type": "Polygon", "coordinates": [ring]},
-                "properties": {"name": "Search area"},
-            }
-        )
-    for i, hole in enumerate(report.holes if home is not None else (), start=1):
-        pts = [geodetic_from_ned(home, n, e, 0.0) for n, e in hole.polygon_ne_m]  # type: ignore[arg-type]
-        ring = [[round(g.lon_deg, 7), round(g.lat_deg, 7)] for g in pts]
-        ring.append(ring[0])
-        features.append(
-            {
-                "type": "Feature",
-                "geometry": {"type": "Polygon", "coordinates": [ring]},
-                "properties": {"name": f"Hole {i}", "area_m2": round(hole.area_m2, 1)},
-            }
-        )
-    return {"type": "FeatureCollection", "features": features}
-
-
-def kml(report: MissionReport, area_corners: Sequence[Geodetic] | None) -> str:
-    marks = []
-    for v in report.victims:
-        g = v.geodetic
-        about = f"channel {v.channel}, ±{v.uncertainty_m:.2f} m, found at {v.time_found_s:.0f} s"
-        where = f"{g.lon_deg:.8f},{g.lat_deg:.8f},{g.alt_m:.2f}"
-        marks.append(
-            "  <Placemark>\n"
-            f"    <name>Victim {v.id}</name>\n"
-            f"    <description>{escape(about)}</description>\n"
-            "    <Point><altitudeMode>absolute</altitudeMode>"
-            f"<coordinates>{where}</coordinates></Point>\n"
-            "  </Placemark>"
-        )
-    if area_corners:
-        coords = " ".join(
-            f"{c.lon_deg:.8f},{c.lat_deg:.8f},0" for c in [*area_corners, area_corners[0]]
-        )
-        marks.append(
-            "  <Placemark>\n    <name>Search area</name>\n"
-            "    <Polygon><outerBoundaryIs><LinearRing>"
-            f"<coordinates>{coords}</coordinates>"
-            "</LinearRing></outerBoundaryIs></Polygon>\n  </Placemark>"
-        )
-    return (
-        '<?xml version="1.0" encoding="UTF-8"?>\n'
-        '<kml xmlns="http://www.opengis.net/kml/2.2">\n<Document>\n'
-        "  <name>Avalanche search</name>\n" + "\n".join(marks) + "\n</Document>\n</kml>\n"
-    )
-
-
 @dataclass(frozen=True)
 class PlotData:
     area: Parallelogram
@@ -292,9 +217,51 @@ class PlotData:
     """(n, e, flux_n, flux_e) where a signal was tracked."""
 
 
+INSETS = 6
+"""Victims shown close up below the map (the first ones found)."""
+INSET_HALF_M = 2.0
+
+
+def _inset(ax: Any, v: VictimReport) -> None:
+    """One victim close up: the estimate, its 1-σ and 2-σ circles, the truth if known."""
+    n, e, _ = v.estimate_ned_m
+    for k, style in ((1, "-"), (2, ":")):
+        ax.add_patch(
+            Circle((0.0, 0.0), k * v.uncertainty_m, fc="none", ec="#c0392b", lw=1.2, ls=style)
+        )
+    ax.plot(0.0, 0.0, "x", color="#c0392b", ms=8, mew=2)
+    title = f"{v.id}: ±{v.uncertainty_m:.2f} m"
+    if v.truth_ned_m is not None:
+        tn, te, _ = v.truth_ned_m
+        ax.plot(te - e, tn - n, "o", mfc="none", mec="#27ae60", ms=9, mew=2)
+        err = v.error()
+        title += f", off {err['horizontal']:.2f} m" if err else ""
+    half = max(INSET_HALF_M, 2.2 * v.uncertainty_m)
+    ax.set_xlim(-half, half)
+    ax.set_ylim(-half, half)
+    ax.set_aspect("equal")
+    ax.grid(True, alpha=0.4)
+    ax.tick_params(labelsize=7)
+    ax.set_title(title, fontsize=8)
+
+
 def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
-    """mission.png: the area, the pattern, the flown track, flux arrows, estimates vs truth."""
-    fig, ax = plt.subplots(figsize=(10, 7), dpi=110)
+    """mission.png: the area, the pattern, the flown track, flux arrows, the holes, estimates
+    vs truth; below, each victim close up (metres from the estimate; circles: 1 and 2 σ)."""
+    fig = plt.figure(figsize=(10, 9.5), dpi=110)
+    ax = fig.add_axes((0.08, 0.30, 0.9, 0.65))
+    shown = report.victims[:INSETS]
+    if shown:
+        fig.text(
+            0.08,
+            0.245,
+            "Close up, metres from each estimate: circles 1 σ (solid) and 2 σ (dotted); "
+            "green: the truth",
+            fontsize=8,
+        )
+    for i, v in enumerate(shown):
+        width = 0.9 / INSETS
+        _inset(fig.add_axes((0.08 + i * width + 0.01, 0.04, width - 0.03, 0.18)), v)
     corners = [(e, n) for n, e in data.area.corners_ne_m]
     ax.add_patch(
         Polygon(
@@ -363,7 +330,6 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
         f"{report.mission_time_s:.0f} s"
     )
     ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
-    fig.tight_layout()
     write_atomic(path, lambda p: fig.savefig(p, format="png"))
     plt.close(fig)
 
@@ -374,13 +340,19 @@ def write_outputs(
     home: Geodetic | None,
     plot_data: PlotData | None,
 ) -> None:
-    """report.json, victims.geojson, victims.kml and mission.png in ``out_dir``."""
+    """report.json, the map and ground-station files (:mod:`companion.exports`) and
+    mission.png in ``out_dir``; ``home`` is the local frame's origin."""
     write_json(out_dir / "report.json", report.to_json())
-    corners = None
-    if home is not None and plot_data is not None:
-        corners = [geodetic_from_ned(home, n, e, 0.0) for n, e in plot_data.area.corners_ne_m]
-    write_json(out_dir / "victims.geojson", geojson(report, corners, home))
-    write_text_atomic(out_dir / "victims.kml", kml(report, corners))
+    data = None
+    if home is not None:
+        area = plot_data.area.corners_ne_m if plot_data is not None else None
+        track = plot_data.track_ne_m if plot_data is not None else ()
+        data = exports.MapData.of(home, area, track)
+    write_json(out_dir / "victims.geojson", exports.geojson(report, data))
+    write_text_atomic(out_dir / "victims.kml", exports.kml(report, data))
+    write_text_atomic(out_dir / "victims.gpx", exports.gpx(report))
+    if data is not None:
+        write_text_atomic(out_dir / "victims.plan", exports.qgc_plan(report, data))
     if plot_data is not None:
         try:
             plot(out_dir / "mission.png", report, plot_data)

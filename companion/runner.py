@@ -25,8 +25,10 @@ from companion.report import (
     VictimReport,
     load_truth,
     with_truth,
+    write_json,
     write_outputs,
 )
+from companion.resume import MissionState
 from companion.vehicle import RTL, VehicleLink
 
 log = logging.getLogger(__name__)
@@ -35,6 +37,29 @@ LINK_TIMEOUT_S = 10.0
 """Wall seconds without any message before the mission counts the link as lost."""
 CONNECT_TIMEOUT_S = 60.0
 DRAIN_S = 0.2
+
+
+@dataclass(frozen=True)
+class Resumed:
+    """A search to continue: its saved state and the track flown before."""
+
+    state: MissionState
+    track: list[tuple[float, float, float, float]]
+    listening: list[bool]
+
+
+def _state_writer(path: pathlib.Path) -> Callable[[MissionState], None]:
+    failed: list[OSError] = []
+
+    def write(state: MissionState) -> None:
+        try:
+            write_json(path, state.to_json())
+        except OSError as exc:
+            if not failed:
+                log.error("cannot save the mission state to %s: %s; the flight goes on", path, exc)
+            failed.append(exc)
+
+    return write
 
 
 @dataclass(frozen=True)
@@ -72,15 +97,28 @@ def run_mission(
     stop_check: Callable[[], int] = lambda: 0,
     link_timeout_s: float = LINK_TIMEOUT_S,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    state_path: pathlib.Path | None = None,
+    resume: Resumed | None = None,
 ) -> Mission:
     """Fly the mission to its end (landed, aborted or link lost); returns the mission.
 
     ``abort_check``: why the vehicle is gone (a simulator that exited), or None.
     ``stop_check``: how many times the user asked to stop (SIGINT, SIGTERM): at the first,
     the mission is interrupted (the vehicle returns and the mission waits for it to disarm);
-    at the second, the waiting ends too.
+    at the second, the waiting ends too. ``state_path``: where the mission's state is saved
+    after every change (atomically; a failure to write it never stops the flight).
+    ``resume``: a search to continue (its state and its track so far).
     """
-    mission = Mission(config, link, deterministic=lockstep)
+    mission = Mission(
+        config,
+        link,
+        deterministic=lockstep,
+        resume=resume.state if resume is not None else None,
+        on_change=_state_writer(state_path) if state_path is not None else None,
+    )
+    if resume is not None:
+        mission.record.track = list(resume.track)
+        mission.record.listening = list(resume.listening)
     period = config.setpoint_period_s
     next_tick: float | None = None
     bar = progress or _Silent()

@@ -79,13 +79,19 @@ class Supervisor:
             self.last_reading_s = now_s
 
     def admit(self, r: ArvaReading, now_s: float) -> bool:
-        """Whether a reading delivered at ``now_s`` is live; counts stale ones as strikes."""
+        """Whether a reading delivered at ``now_s`` is live; counts stale ones as strikes.
+
+        Before the receiver is listened to (take-off, or a take-over), a stale reading is only
+        dropped: a link can deliver a backlog from before this companion connected.
+        """
         age = now_s - r.time_s
         if -self.bounds.reading_max_lead_s <= age <= self.bounds.reading_max_age_s:
-            self.last_reading_s = now_s
+            if self.last_reading_s is not None:
+                self.last_reading_s = now_s
             self._strikes = 0
             return True
-        self._strikes += 1
+        if self.last_reading_s is not None:
+            self._strikes += 1
         return False
 
     def check(

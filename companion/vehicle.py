@@ -483,6 +483,11 @@ class VehicleLink:
         self.telemetry.acks.pop(command, None)
         self._send_command(self.pending[command], 0)
 
+    def send_command(self, command: int, *params: float, component: int = AUTOPILOT_COMPID) -> None:
+        """Send a COMMAND_LONG once, untracked (its answer is not awaited)."""
+        p = tuple(params) + (0.0,) * (7 - len(params))
+        self._send_command(PendingCommand(command, p, component, self.telemetry.time_s), 0)
+
     def _send_command(self, pc: PendingCommand, confirmation: int) -> None:
         self.send(
             mavlink.MAVLink_command_long_message(

@@ -21,6 +21,7 @@ from typing import NoReturn
 import numpy as np
 
 from avalanche import AvalancheError, signing
+from avalanche.version import version_text
 from sitl.mavlink_io import parse_endpoint
 from sitl.sim import SimOptions, Simulation
 from sitl.world import build_world, load_world_config, write_truth
@@ -77,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="sign every message and accept only signed ones; FILE holds the passphrase",
     )
     p.add_argument("-v", "--verbose", action="store_true", help="log the autopilot's messages")
+    p.add_argument("--version", action="version", version=version_text("avalanche-sitl"))
     return p
 
 
@@ -156,6 +158,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         flush=True,
     )
     return 0
+
+
+def main_exit() -> None:
+    """The console entry point (``avalanche-sitl``): ``main`` with its exit code."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":

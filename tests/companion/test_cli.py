@@ -121,3 +121,36 @@ def test_replay_streams_a_log_to_a_ground_station(tmp_path: pathlib.Path) -> Non
         assert proc.stdout.strip() == f"replayed 20 messages to udpout:127.0.0.1:{port}"
         got = [gcs.recv(2048) for _ in raws]
     assert got == raws  # one datagram per message, in order, byte for byte
+
+
+@pytest.mark.parametrize(
+    ("module", "program"), [("companion", "avalanche-companion"), ("sitl", "avalanche-sitl")]
+)
+def test_both_programs_say_their_version_and_install_as_commands(
+    tmp_path: pathlib.Path, module: str, program: str
+) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", module, "--version"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    name, version = proc.stdout.split()
+    assert name == program and version[0].isdigit()
+    command = pathlib.Path(sys.executable).parent / program
+    assert command.is_file(), f"{program} is not installed as a command beside {sys.executable}"
+    installed = subprocess.run(
+        [str(command), "--version"], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert installed.stdout == proc.stdout
+
+
+def test_a_bad_gcs_endpoint_for_sim_is_refused_before_anything_starts(
+    workdir: pathlib.Path,
+) -> None:
+    proc = run(["sim", "--speedup", "2", "--gcs", "bogus"], workdir)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "companion: error: --gcs: 'bogus' is not udpout:HOST:PORT"

@@ -2,7 +2,7 @@
 
 A mission is flown once (a scripted vehicle over two buried transmitters) and reported with
 and without the simulator's truth file; the files are then read back the way their users'
-tools would: JSON, GeoJSON, KML (XML), a PNG, the terminal table.
+tools would: JSON, GeoJSON, KML and GPX (XML), a QGroundControl plan, a PNG, the table.
 """
 
 import itertools
@@ -16,14 +16,13 @@ from typing import Any
 import pytest
 
 from avalanche import Geodetic, Parallelogram, TerrainPlane
+from companion.exports import MapData, geojson, kml
 from companion.mission import Outcome, Phase
 from companion.report import (
     MissionReport,
     PlotData,
     TruthError,
     VictimReport,
-    geojson,
-    kml,
     load_truth,
     table,
     write_atomic,
@@ -223,9 +222,9 @@ def test_the_geojson_is_a_feature_collection_of_lon_lat_alt_points(
     for f, v in zip(points, flight.mission.victims, strict=True):
         assert f["type"] == "Feature"
         lon, lat, alt = f["geometry"]["coordinates"]  # RFC 7946: longitude first
-        assert (lon, lat, alt) == pytest.approx(
-            (v.geodetic.lon_deg, v.geodetic.lat_deg, v.geodetic.alt_m)
-        )
+        # 7 decimals (about 1 cm), heights to the centimetre.
+        assert (lon, lat) == pytest.approx((v.geodetic.lon_deg, v.geodetic.lat_deg), abs=1e-7)
+        assert alt == pytest.approx(v.geodetic.alt_m, abs=0.005)
         assert 10.9 < lon < 11.1 and 47.4 < lat < 47.5  # near home, not swapped
         assert f["properties"]["id"] == v.id and f["properties"]["channel"] == v.channel
     (ring,) = area["geometry"]["coordinates"]
@@ -233,21 +232,68 @@ def test_the_geojson_is_a_feature_collection_of_lon_lat_alt_points(
     assert all(10.9 < lon < 11.1 and 47.4 < lat < 47.5 for lon, lat in ring)
 
 
-def test_the_kml_parses_with_one_placemark_per_victim(
+def test_the_kml_parses_with_the_victims_on_the_ground_home_track_and_area(
     flight: Flight, outputs: pathlib.Path
 ) -> None:
     root = ET.fromstring((outputs / "victims.kml").read_bytes())
     assert root.tag == "{http://www.opengis.net/kml/2.2}kml"
     marks = root.findall("k:Document/k:Placemark", KML_NS)
     names = [m.findtext("k:name", namespaces=KML_NS) for m in marks]
-    assert names == [f"Victim {v.id}" for v in flight.mission.victims] + ["Search area"]
-    for mark, v in zip(marks[:-1], flight.mission.victims, strict=True):
-        coords = mark.findtext("k:Point/k:coordinates", namespaces=KML_NS)
+    victims = flight.mission.victims
+    assert names[: len(victims) + 3] == [f"Victim {v.id}" for v in victims] + [
+        "Home",
+        "Search area",
+        "Flown track",
+    ]
+    assert all(n is not None and n.startswith("Hole") for n in names[len(victims) + 3 :])
+    for mark, v in zip(marks, victims, strict=False):
+        point = mark.find("k:Point", KML_NS)
+        assert point is not None
+        # Clamped to the ground: under the snow, Google Earth would hide it.
+        assert point.findtext("k:altitudeMode", namespaces=KML_NS) == "clampToGround"
+        coords = point.findtext("k:coordinates", namespaces=KML_NS)
         assert coords is not None
-        lon, lat, alt = (float(c) for c in coords.split(","))
-        assert (lon, lat) == pytest.approx((v.geodetic.lon_deg, v.geodetic.lat_deg), abs=1e-8)
-        assert alt == pytest.approx(v.geodetic.alt_m, abs=0.005)
+        lon, lat, _ = coords.split(",")
+        assert len(lon.split(".")[1]) == len(lat.split(".")[1]) == 7
+        assert (float(lon), float(lat)) == pytest.approx(
+            (v.geodetic.lon_deg, v.geodetic.lat_deg), abs=1e-7
+        )
         assert f"channel {v.channel}" in (mark.findtext("k:description", namespaces=KML_NS) or "")
+    track = marks[len(victims) + 2].findtext("k:LineString/k:coordinates", namespaces=KML_NS)
+    assert track is not None and len(track.split()) > 20
+
+
+def test_the_qgroundcontrol_plan_has_the_victims_as_rally_points_and_the_area_as_fence(
+    flight: Flight, outputs: pathlib.Path
+) -> None:
+    plan = json.loads((outputs / "victims.plan").read_text())
+    assert (plan["fileType"], plan["version"], plan["groundStation"]) == (
+        "Plan",
+        1,
+        "QGroundControl",
+    )
+    assert plan["mission"]["items"] == []  # nothing to fly by mistake
+    points = plan["rallyPoints"]["points"]
+    assert plan["rallyPoints"]["version"] == 2 and len(points) == len(flight.mission.victims)
+    for (lat, lon, alt), v in zip(points, flight.mission.victims, strict=True):
+        assert (lat, lon) == pytest.approx((v.geodetic.lat_deg, v.geodetic.lon_deg), abs=1e-7)
+        assert alt == pytest.approx(v.geodetic.alt_m, abs=0.01)
+    (fence,) = plan["geoFence"]["polygons"]
+    assert fence["inclusion"] is True and len(fence["polygon"]) == 4
+    assert all(47.4 < lat < 47.5 and 10.9 < lon < 11.1 for lat, lon in fence["polygon"])
+
+
+def test_the_gpx_has_one_waypoint_per_victim(flight: Flight, outputs: pathlib.Path) -> None:
+    ns = {"g": "http://www.topografix.com/GPX/1/1"}
+    root = ET.fromstring((outputs / "victims.gpx").read_bytes())
+    assert root.tag == "{http://www.topografix.com/GPX/1/1}gpx" and root.get("version") == "1.1"
+    wpts = root.findall("g:wpt", ns)
+    assert [w.findtext("g:name", namespaces=ns) for w in wpts] == [
+        f"Victim {v.id}" for v in flight.mission.victims
+    ]
+    for w, v in zip(wpts, flight.mission.victims, strict=True):
+        lat, lon = float(w.get("lat", "nan")), float(w.get("lon", "nan"))
+        assert (lat, lon) == pytest.approx((v.geodetic.lat_deg, v.geodetic.lon_deg), abs=1e-7)
 
 
 def test_the_plot_is_a_png(outputs: pathlib.Path) -> None:
@@ -293,6 +339,7 @@ def test_the_table_of_a_real_flight_has_no_error_columns_and_lists_no_victim_twi
 def test_map_files_without_an_area_hold_just_the_victims() -> None:
     r = report(victim(1, (10.0, 5.0, 1.5)))
     assert [f["geometry"]["type"] for f in geojson(r, None)["features"]] == ["Point"]
+    assert len(geojson(r, MapData(HOME))["features"]) == 1
     root = ET.fromstring(kml(r, None))
     assert len(root.findall("k:Document/k:Placemark", KML_NS)) == 1
 
@@ -334,7 +381,9 @@ def test_outputs_replace_the_previous_run_and_leave_no_temporaries(tmp_path: pat
         "mission.png",
         "report.json",
         "victims.geojson",
+        "victims.gpx",
         "victims.kml",
+        "victims.plan",
     ]
     # Readable by other tools and users (a bare temporary file would be 0600).
     assert (tmp_path / "report.json").stat().st_mode & 0o777 == 0o644

@@ -15,6 +15,7 @@ import time
 
 import pytest
 
+from companion.tlog import read_tlog
 from tests.e2e.mavclient import REPO, GroundStation, ground_station, mavlink, sitl
 
 DATA = pathlib.Path(__file__).parent / "data"
@@ -197,3 +198,69 @@ def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Sign
     if sig is signal.SIGTERM:
         assert code == 130
         assert _report(out)["outcome"] == "INTERRUPTED"
+
+
+def _victims_saved(run_dir: pathlib.Path) -> int:
+    try:
+        state = json.loads((run_dir / "mission_state.json").read_text())
+    except (OSError, ValueError):
+        return 0
+    return len(state["victims"])
+
+
+def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
+    tmp_path: pathlib.Path,
+) -> None:
+    probe = ground_station()  # reserves a free port for the companion's udpin
+    port = probe.port
+    probe.close()
+    out = tmp_path / "fly"
+    with sitl(
+        tmp_path, [f"udpout:127.0.0.1:{port}"], speedup=10.0, world=WORLD, extra=("--seed", "3")
+    ) as vehicle:
+        fly = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--search", str(SEARCH)]
+        first = _start(*fly, "--out-dir", str(out), out=tmp_path / "first")
+        try:
+            deadline = time.monotonic() + 240.0
+            while _victims_saved(out) < 1:
+                assert first.poll() is None, "the first companion ended before a victim"
+                assert time.monotonic() < deadline, "no victim found by the first companion"
+                time.sleep(0.05)
+            first.kill()  # SIGKILL: no goodbye, the vehicle flies on in GUIDED
+            first.wait()
+        finally:
+            if first.poll() is None:
+                first.kill()
+                first.wait()
+        second = _start(
+            *fly,
+            "--resume",
+            str(out),
+            "--truth",
+            str(vehicle.log_dir / "truth.json"),
+            out=tmp_path / "second",
+        )
+        try:
+            code = second.wait(timeout=300)
+        finally:
+            if second.poll() is None:
+                second.kill()
+                second.wait()
+    stderr = (tmp_path / "second" / "stderr.txt").read_text()
+    assert code == 0, stderr
+    report = _report(out)
+    assert report["outcome"] == "ALL_FOUND"
+    victims = report["victims"]
+    assert isinstance(victims, list) and len(victims) == 2
+    truths = {tuple(v["truth_ned_m"]) for v in victims}
+    assert len(truths) == 2, "a victim found twice"
+    assert all(v["error_m"]["horizontal"] < 1.0 for v in victims)
+    # No second take-off: the resumed companion never sent an arm or a take-off.
+    assert (out / "flight-resume-1.tlog").is_file()
+    sent = [
+        m.msg.command
+        for m in read_tlog(out / "flight-resume-1.tlog")
+        if m.msg.get_type() == "COMMAND_LONG" and m.msg.get_srcComponent() == 191
+    ]
+    assert mavlink.MAV_CMD_NAV_TAKEOFF not in sent
+    assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in sent

@@ -1,0 +1,114 @@
+"""The mission's state on disk, so that another companion can take over the same search.
+
+After every change (a phase, a victim) the mission's :class:`MissionState` is written
+atomically to ``mission_state.json`` in the run folder. ``companion fly --resume RUN_DIR``
+reads it back, with the flight so far from ``RUN_DIR/flight.tlog`` (the reported track, for
+the coverage), and continues against the vehicle still in the air: no take-off, no landing in
+place, every victim once. The vehicle's clock runs on across the take-over, so times stay
+comparable.
+"""
+
+import json
+import pathlib
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from avalanche import Geodetic
+from companion.errors import CompanionError
+from companion.localise import VictimEstimate
+
+STATE_FILE = "mission_state.json"
+VERSION = 1
+
+
+class ResumeError(CompanionError):
+    """The run folder holds no mission state that can be resumed."""
+
+
+@dataclass(frozen=True)
+class SavedVictim:
+    id: int
+    channel: int
+    estimate: VictimEstimate
+    baseline: VictimEstimate
+    time_found_s: float
+    geodetic: Geodetic
+    marked: bool
+
+
+@dataclass(frozen=True)
+class MissionState:
+    """What a take-over needs: where the pattern was planned from, how far it was flown, the
+    victims found and when the mission started (vehicle time)."""
+
+    phase: str
+    start_ne_m: tuple[float, float] | None
+    leave_tau_s: float
+    pattern_done: bool
+    mission_start_s: float | None
+    victims: tuple[SavedVictim, ...] = field(default=())
+
+    def to_json(self) -> dict[str, Any]:
+        return {"version": VERSION, **asdict(self)}
+
+    @classmethod
+    def from_json(cls, data: Any, source: str) -> "MissionState":
+        try:
+            if data.get("version") != VERSION:
+                raise ValueError(f"version {data.get('version')!r}, expected {VERSION}")
+            victims = tuple(
+                SavedVictim(
+                    id=int(v["id"]),
+                    channel=int(v["channel"]),
+                    estimate=_estimate(v["estimate"]),
+                    baseline=_estimate(v["baseline"]),
+                    time_found_s=float(v["time_found_s"]),
+                    geodetic=Geodetic(**v["geodetic"]),
+                    marked=bool(v["marked"]),
+                )
+                for v in data["victims"]
+            )
+            start = data["start_ne_m"]
+            return cls(
+                phase=str(data["phase"]),
+                start_ne_m=None if start is None else (float(start[0]), float(start[1])),
+                leave_tau_s=float(data["leave_tau_s"]),
+                pattern_done=bool(data["pattern_done"]),
+                mission_start_s=None
+                if data["mission_start_s"] is None
+                else float(data["mission_start_s"]),
+                victims=victims,
+            )
+        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ResumeError(
+                f"{source}: not a mission state this companion wrote ({exc})"
+            ) from None
+
+
+def _estimate(d: dict[str, Any]) -> VictimEstimate:
+    moment = d["moment_ned"]
+    return VictimEstimate(
+        pos_ned_m=(float(d["pos_ned_m"][0]), float(d["pos_ned_m"][1]), float(d["pos_ned_m"][2])),
+        uncertainty_m=float(d["uncertainty_m"]),
+        moment_ned=None
+        if moment is None
+        else (float(moment[0]), float(moment[1]), float(moment[2])),
+        method=str(d["method"]),
+        n_readings=int(d["n_readings"]),
+    )
+
+
+def load_state(run_dir: pathlib.Path) -> MissionState:
+    """The state saved in ``run_dir``; ResumeError naming the file if there is none."""
+    path = run_dir / STATE_FILE
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ResumeError(f"--resume: {path}: no such file (not a run folder of fly)") from None
+    except OSError as exc:
+        raise ResumeError(f"--resume: {path}: {exc.strerror}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ResumeError(f"--resume: {path}: not JSON ({exc.msg})") from None
+    return MissionState.from_json(data, f"--resume: {path}")

@@ -164,7 +164,7 @@ def test_the_tlog_holds_the_parameters_and_replays_in_flight_time(fast_run: path
 
 
 def test_companion_never_imports_the_simulator() -> None:
-    for path in (REPO / "companion").glob("*.py"):
+    for path in (REPO / "companion").rglob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             names = []
@@ -176,8 +176,8 @@ def test_companion_never_imports_the_simulator() -> None:
                 assert name.split(".")[0] != "sitl", f"{path.name} imports {name}"
     code = (
         "import sys, pkgutil, importlib, companion\n"
-        "for m in pkgutil.iter_modules(companion.__path__):\n"
-        "    importlib.import_module('companion.' + m.name)\n"
+        "for m in pkgutil.walk_packages(companion.__path__, 'companion.'):\n"
+        "    importlib.import_module(m.name)\n"
         "print(sorted(n for n in sys.modules if n.split('.')[0] == 'sitl'))\n"
     )
     res = subprocess.run(

@@ -1,0 +1,332 @@
+"""What every phase of the mission shares: its state, the transitions, the setpoint stream
+(with its near-floor taper), the terrain floor, the faults and the saved state.
+"""
+
+import logging
+import math
+from collections.abc import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.background import Background
+from companion.config import SearchConfig
+from companion.coverage import Pattern
+from companion.errors import CompanionError
+from companion.flown import Coverage, flown_coverage
+from companion.localise import full_field_distance
+from companion.mission.model import (
+    FLOOR_GAIN_PER_S,
+    FLUX_ARROW_SPACING_M,
+    NEAR_FLOOR_M,
+    Approach,
+    Contact,
+    FoundVictim,
+    MissionRecord,
+    Phase,
+    Plan,
+    Site,
+    Vec3,
+)
+from companion.outcome import Fault, Outcome
+from companion.resume import MissionState, SavedVictim
+from companion.supervise import Departure, Supervisor
+from companion.trajectory import PathTrajectory, State
+from companion.vehicle import RTL, ArvaReading, VehicleLink
+
+log = logging.getLogger("companion.mission")
+
+
+class MissionBase:
+    """The mission's state and what every phase uses; the phases are mixins of it."""
+
+    def __init__(
+        self,
+        config: SearchConfig,
+        link: VehicleLink,
+        *,
+        deterministic: bool = True,
+        resume: MissionState | None = None,
+        on_change: Callable[[MissionState], None] | None = None,
+    ) -> None:
+        """``deterministic``: results of background work are taken up at fixed ticks (lockstep
+        runs, tests); otherwise as soon as they are ready, never waiting (paced, real).
+        ``resume``: a saved state to continue (``fly --resume``); ``on_change``: told the
+        state after every change (to save it)."""
+        self.config = config
+        self.resume = resume
+        self.on_change = on_change
+        self.start_ne_m: tuple[float, float] | None = None
+        self.pattern_done = False
+        self.taking_over = False
+        self.link = link
+        self.background = Background(deterministic)
+        self.now_s = 0.0
+        self.period_s = config.setpoint_period_s
+        self.phase = Phase.CONNECT
+        self.phase_since_s = 0.0
+        self.outcome: Outcome | None = None
+        self.fault: Fault | None = None
+        self.error: str | None = None
+        self.victims: list[FoundVictim] = []
+        self.found_channels: set[int] = set()
+        self.record = MissionRecord()
+        self.site: Site | None = None
+        self._ground_plan: tuple[Pattern, PathTrajectory] | None = None
+        self.plan: Plan | None = None
+        self.yaw_rad = 0.0
+        self.leave_tau_s = 0.0
+        self.approach: Approach | None = None
+        self.mission_start_s: float | None = None
+        self.mission_end_s: float | None = None
+        self.last_heartbeat_s = -math.inf
+        self.attempts = 0
+        self.contacts: dict[int, Contact] = {}
+        self.supervisor = Supervisor()
+        self.last_sent: State | None = None
+        self._sent_s = -math.inf
+        self.coverage: Coverage | None = None
+        self._coverage_so_far = 0.0
+        self._progress_s = -math.inf
+        self.hole_passes: list[tuple[float, float]] | None = None
+        """The points still to fly through the holes (None: the holes are not being flown)."""
+
+    def _need_site(self) -> Site:
+        if self.site is None:
+            raise CompanionError(f"{self.phase.value}: the vehicle's home is not known yet")
+        return self.site
+
+    def _need_plan(self) -> Plan:
+        if self.plan is None:
+            raise CompanionError(f"{self.phase.value}: no search pattern planned yet")
+        return self.plan
+
+    def _need_approach(self) -> Approach:
+        if self.approach is None:
+            raise CompanionError(f"{self.phase.value}: no approach under way")
+        return self.approach
+
+    def _position(self) -> Vec3:
+        pos = self.link.telemetry.pos_ned_m
+        if pos is None:
+            raise CompanionError(f"{self.phase.value}: no position from the vehicle yet")
+        return pos
+
+    @property
+    def done(self) -> bool:
+        """Nothing more to do: landed and disarmed, or the link is gone."""
+        return self.phase is Phase.DONE or (
+            self.phase is Phase.ABORTED and self.outcome is Outcome.ABORTED_LINK
+        )
+
+    def _goto(self, phase: Phase, now_s: float, why: str = "") -> None:
+        log.info("%7.2f s  %s → %s  %s", now_s, self.phase.value, phase.value, why)
+        self.record.transitions.append((now_s, self.phase.value, phase.value, why))
+        self.phase = phase
+        self.phase_since_s = now_s
+        self.attempts = 0
+        if self.done:
+            self._announce_end()
+        self._changed()
+
+    def state(self) -> MissionState:
+        """What another companion needs to take over this search (see companion.resume)."""
+        return MissionState(
+            phase=self.phase.value,
+            start_ne_m=self.start_ne_m,
+            leave_tau_s=self.leave_tau_s,
+            pattern_done=self.pattern_done,
+            mission_start_s=self.mission_start_s,
+            victims=tuple(
+                SavedVictim(
+                    v.id, v.channel, v.estimate, v.baseline, v.time_found_s, v.geodetic, v.marked
+                )
+                for v in self.victims
+            ),
+        )
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change(self.state())
+
+    def _announce_end(self) -> None:
+        """Tell the ground (and the log: a report can be rebuilt from it) how it ended."""
+        outcome = (self.outcome or Outcome.ERROR).value
+        self.link.statustext(
+            f"MISSION {outcome} {len(self.victims)}/{self.config.expected_victims}",
+            mavlink.MAV_SEVERITY_NOTICE,
+        )
+
+    def fail(
+        self, outcome: Outcome, now_s: float, why: str, fault: Fault, action: int | None = None
+    ) -> None:
+        """End the mission: name the fault, command the safe action, wait for the vehicle.
+
+        ``action``: the mode to command (RTL, LAND), if the vehicle is armed and there is a
+        link to command it over; None leaves the vehicle to what it is doing.
+        """
+        if self.phase in (Phase.ABORTED, Phase.DONE):
+            return
+        self.error = why
+        self.outcome = outcome
+        self.fault = fault
+        log.warning("%s: %s", fault.value, why)
+        self.link.statustext(f"{fault.value}: {why}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
+        if action is not None and self.link.telemetry.armed:
+            self.link.set_mode(action)
+        self.mission_end_s = now_s  # until the vehicle is seen to disarm
+        self._goto(Phase.ABORTED, now_s, why)
+
+    def end_now(self, outcome: Outcome, now_s: float, why: str, fault: Fault) -> None:
+        """End the mission at once: the link or the vehicle is gone, nothing to wait for."""
+        if self.phase is Phase.DONE:
+            return
+        if self.outcome is None or self.phase is not Phase.ABORTED:
+            self.error, self.outcome, self.fault = why, outcome, fault
+        self.mission_end_s = self.mission_end_s or now_s
+        self._goto(Phase.DONE, now_s, why)
+
+    def interrupt(self, now_s: float, why: str = "stopped by the user") -> None:
+        """The user stopped the mission: the vehicle returns (RTL) and the mission waits."""
+        if self.phase in (Phase.ABORTED, Phase.DONE):
+            return
+        tm = self.link.telemetry
+        airborne = tm.armed and self.phase not in (Phase.CONNECT, Phase.WAIT_HEALTHY)
+        if tm.armed and self.phase is Phase.LAND:
+            action: int | None = None  # already landing: let it
+        elif airborne and self.phase not in (Phase.SET_GUIDED, Phase.ARM):
+            action = RTL
+        elif tm.armed:
+            action = None
+            self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        else:
+            action = None
+        self.fail(Outcome.INTERRUPTED, now_s, why, Fault.USER_STOP, action)
+
+    def _depart(self, now_s: float, d: Departure) -> None:
+        self.approach = None
+        self.fail(Outcome.ABORTED_FAILSAFE, now_s, d.why, d.fault, d.action)
+
+    def _terrain_down(self, n: float, e: float) -> float:
+        site = self._need_site()
+        return site.terrain.down_m(n, e, site.origin.alt_m)
+
+    def _floor_down(self, n: float, e: float) -> float:
+        """The lowest the vehicle may go (eq. 9–10): terrain plane + offset_to_plane."""
+        return self._terrain_down(n, e) - self.config.approach.offset_to_plane_m
+
+    def _max_descent(self, n: float, e: float, d: float, vn: float, ve: float) -> float:
+        """The fastest descent (down velocity, m/s) that stays above the floor (eq. 9–10).
+
+        Closes the gap to the floor at FLOOR_GAIN_PER_S and feeds forward how fast the floor
+        rises under the horizontal velocity (vn, ve) m/s: without it, flying uphill on a slope
+        sinks below the floor by slope · speed / gain.
+        """
+        floor = self._floor_down(n, e)
+        return FLOOR_GAIN_PER_S * (floor - d) + (self._floor_down(n + vn, e + ve) - floor)
+
+    def _heard(self, r: ArvaReading) -> None:
+        """Record a reading; keep track of every transmitter heard and not yet found."""
+        self.record.readings.setdefault(r.channel, []).append(r)
+        flux = self.record.flux
+        spaced = not flux or math.dist(flux[-1][:2], r.pos_ned_m[:2]) >= FLUX_ARROW_SPACING_M
+        if r.distance_m <= self.config.sensor.track_range_m and spaced:
+            flux.append(
+                (
+                    r.pos_ned_m[0],
+                    r.pos_ned_m[1],
+                    r.flux_ned[0],
+                    r.flux_ned[1],
+                    r.distance_m,
+                    r.channel,
+                )
+            )
+        if r.channel in self.found_channels:
+            return
+        d = full_field_distance(r)
+        c = self.contacts.get(r.channel)
+        if c is None:
+            self.contacts[r.channel] = Contact(r.channel, r, d, d)
+        else:
+            c.last = r
+            c.last_m = d
+            c.closest_m = min(c.closest_m, d)
+
+    def _send(self, s: State) -> None:
+        """Stream one setpoint; near the terrain offset, none that carries it into the snow.
+
+        Within :data:`NEAR_FLOOR_M` above the floor, the downward velocity and acceleration
+        sent taper to zero at the floor (the position target still descends): should the
+        stream stall, the autopilot flies on along a feed-forward that ends at the floor, not
+        into the snow. The taper is continuous, so the stream still never jumps.
+        """
+        self.last_sent = s
+        self._sent_s = self.now_s
+        vel, acc = s.vel_ned_m_s, s.acc_ned_m_s2
+        n, e, d = s.pos_ned_m
+        if self.site is not None and (vel[2] > 0.0 or acc[2] > 0.0):
+            taper = min(max((self._floor_down(n, e) - d) / NEAR_FLOOR_M, 0.0), 1.0)
+            vel = (vel[0], vel[1], vel[2] * taper if vel[2] > 0.0 else vel[2])
+            acc = (acc[0], acc[1], acc[2] * taper if acc[2] > 0.0 else acc[2])
+        self.link.setpoint(s.pos_ned_m, vel, acc, self.yaw_rad)
+
+    def _hold(self) -> None:
+        """Brake to a hover (while a result is awaited)."""
+        self._send(self._need_plan().gen.track_velocity((0.0, 0.0, 0.0)))
+
+    def flown_coverage(self) -> Coverage | None:
+        """Coverage of the area by the track the vehicle reported so far."""
+        if self.site is None or not self.record.track:
+            return None
+        site = self.site
+        return flown_coverage(
+            site.area,
+            site.terrain,
+            site.origin.alt_m,
+            np.asarray(self.record.track, dtype=float),
+            np.asarray(self.record.listening, dtype=bool),
+            self.config.detection,
+        )
+
+    def _submit_coverage(self, job: str, now_s: float) -> None:
+        site, model = self._need_site(), self.config.detection
+        track = np.asarray(self.record.track, dtype=float).reshape(-1, 4)
+        listening = np.asarray(self.record.listening, dtype=bool)
+        self.background.submit(
+            job,
+            now_s,
+            lambda: flown_coverage(
+                site.area, site.terrain, site.origin.alt_m, track, listening, model
+            ),
+        )
+
+    # --- provided by the phases -----------------------------------------------------
+    # Each is implemented by the phase module named beside it; declared here so that the
+    # phases, mixins of this class, can hand over to one another.
+
+    def _approach_reading(self, r: ArvaReading) -> None:
+        raise NotImplementedError  # ApproachPhases
+
+    def _fresh_contact(self, now_s: float) -> Contact | None:
+        raise NotImplementedError  # SearchPhases
+
+    def _pattern_flown(self, now_s: float) -> None:
+        raise NotImplementedError  # EndingPhases
+
+    def _start_approach(self, c: Contact, now_s: float) -> None:
+        raise NotImplementedError  # SearchPhases
+
+    def _start_fine_search(self, now_s: float, why: str) -> None:
+        raise NotImplementedError  # LocatePhases
+
+    def _start_rejoin(self, now_s: float, why: str) -> None:
+        raise NotImplementedError  # SearchPhases
+
+    def _tick_approach(self, now_s: float, readings: list[ArvaReading]) -> None:
+        raise NotImplementedError  # ApproachPhases
+
+    def _tick_transit(self, now_s: float, readings: list[ArvaReading]) -> None:
+        raise NotImplementedError  # SearchPhases
+
+    def _watch_for_signal(self, now_s: float) -> bool:
+        raise NotImplementedError  # SearchPhases

@@ -1,0 +1,176 @@
+"""The mission's bounds and records: its phases, what it knows of victims, contacts and
+approaches, and what it keeps for the report."""
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from avalanche import Geodetic, Parallelogram, TerrainPlane
+from companion.coverage import Pattern
+from companion.localise import VictimEstimate
+from companion.trajectory import PathTrajectory, SetpointGenerator
+from companion.vehicle import ArvaReading
+
+Vec3 = tuple[float, float, float]
+
+HEALTHY_TIMEOUT_S = 60.0
+ARM_TIMEOUT_S = 30.0
+TAKEOFF_TOLERANCE_M = 0.5
+TAKEOFF_TIMEOUT_S = 60.0
+STALL_READINGS = 4
+"""At the terrain offset, this many readings without getting closer end the approach."""
+STALL_PROGRESS_M = 0.15
+STALL_MAX_DISTANCE_M = 8.0
+MAX_APPROACH_S = 180.0
+MAX_FINE_SEARCH_S = 90.0
+WAYPOINT_REACHED_M = 0.25
+FLOOR_GAIN_PER_S = 1.0
+PROGRESS_PERIOD_S = 5.0
+"""How often the coverage shown on the progress bar is measured, vehicle seconds."""
+TAKEOVER_HEIGHT_M = 1.0
+"""Armed and this high above home (or IN_AIR): a vehicle already flying, to take over."""
+NEAR_FLOOR_M = 2.0
+"""Within this above the floor, the downward feed-forward of the setpoints tapers to zero."""
+MARK_TIMEOUT_S = 5.0
+PASSING_MARGIN_M = 2.0
+PASSING_SHARE = 0.05
+"""A tracked signal farther than its closest reading by this (and the margin): passing by."""
+FLUX_ARROW_SPACING_M = 4.0
+"""The plot's flux arrows: at most one per this much flown distance."""
+COARSE_FIT_READINGS = 4
+COARSE_FIT_WINDOW = 30
+"""The most recent readings a fit during the approach uses (the nearest, and bounded cost)."""
+MAX_APPROACHES = 3
+RETRY_AFTER_S = 20.0
+"""An abandoned approach is tried again, at the earliest this long after."""
+ABORT_WAIT_S = 600.0
+"""After a fault, how long the mission waits for the vehicle to disarm (an RTL from afar)."""
+HOLES_MIN_BATTERY_PCT = 30
+"""Holes are flown only with at least this much battery left (or none reported)."""
+HOLE_PASS_EXTENSION_M = 10.0
+"""A pass through a hole starts and ends this far beyond it."""
+BY_FIT_MAX_UNCERTAINTY_M = 3.0
+"""A dipole fit this good (1-σ) may lead the approach where the flux cannot."""
+BY_FIT_SILENCE_S = 30.0
+"""How long, beyond the signal hold, the approach may fly by the fit without a reading."""
+FINE_RANGE_M = 5.0
+
+
+class Phase(Enum):
+    CONNECT = "connect"
+    WAIT_HEALTHY = "wait-healthy"
+    SET_GUIDED = "set-guided"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    TRANSIT = "transit"
+    SEARCH = "search"
+    APPROACH = "approach"
+    FINE_SEARCH = "fine-search"
+    MARK = "mark"
+    REJOIN = "rejoin"
+    ASSESS = "assess"
+    HOLES = "holes"
+    RETURN = "return"
+    LAND = "land"
+    DONE = "done"
+    ABORTED = "aborted"
+
+
+GROUND_PHASES = (Phase.CONNECT, Phase.WAIT_HEALTHY, Phase.SET_GUIDED, Phase.ARM)
+FLYING_PHASES = (
+    Phase.TRANSIT,
+    Phase.SEARCH,
+    Phase.APPROACH,
+    Phase.FINE_SEARCH,
+    Phase.MARK,
+    Phase.REJOIN,
+    Phase.ASSESS,
+    Phase.HOLES,
+    Phase.RETURN,
+)
+
+
+@dataclass
+class FoundVictim:
+    """A located transmitter."""
+
+    id: int
+    channel: int
+    estimate: VictimEstimate
+    baseline: VictimEstimate
+    time_found_s: float
+    geodetic: Geodetic
+    marked: bool = False
+
+
+@dataclass
+class Contact:
+    """A transmitter heard but not yet found."""
+
+    channel: int
+    last: ArvaReading
+    last_m: float
+    """Full-field distance of the latest reading."""
+    closest_m: float
+    approaches: int = 0
+    retry_after_s: float = -math.inf
+    """Not approached again before this vehicle time (after an abandoned approach)."""
+
+
+@dataclass
+class Approach:
+    """The state of one flux-following approach."""
+
+    channel: int
+    started_s: float
+    direction: Vec3 | None = None
+    """The flux axis with its chosen sign (NED, unit) at the latest reading."""
+    last_reading_s: float = 0.0
+    last_distance_m: float = math.inf
+    """Full-field distance of the latest reading."""
+    best_m: float = math.inf
+    guess: VictimEstimate | None = None
+    """Where the readings so far put the transmitter (a dipole fit)."""
+    by_fit: bool = False
+    """Flying toward ``guess`` because following the flux makes no progress."""
+    readings_without_progress: int = 0
+    fine_points: list[tuple[float, float]] = field(default_factory=list)
+    fine_height_d: float = 0.0
+    fine_started_s: float = 0.0
+    fine_centring: bool = False
+    """The fine search waits for the fit that centres it."""
+
+
+@dataclass(frozen=True)
+class Site:
+    """Where the mission flies, known once the vehicle reports its home.
+
+    ``origin`` is the geodetic point of the local NED frame every position is given in.
+    """
+
+    origin: Geodetic
+    area: Parallelogram
+    terrain: TerrainPlane
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The search pattern, its timing, and the setpoint generator that flies them."""
+
+    pattern: Pattern
+    trajectory: PathTrajectory
+    gen: SetpointGenerator
+
+
+@dataclass
+class MissionRecord:
+    """What happened, for the report and the plot."""
+
+    transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """(t, n, e, d) of the vehicle as it reported itself, one per tick in flight."""
+    listening: list[bool] = field(default_factory=list)
+    """Per track sample: the receiver had delivered a reading in the last LISTEN_S."""
+    flux: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
+    """(n, e, flux_n, flux_e, distance, channel) where a signal was tracked."""
+    readings: dict[int, list[ArvaReading]] = field(default_factory=dict)

@@ -1,0 +1,258 @@
+"""Start-up: connect, wait for a healthy vehicle, plan on the ground, GUIDED, arm, take off;
+or take over a vehicle already in the air (a restarted companion, ``fly --resume``).
+"""
+
+import logging
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from avalanche import AvalancheError
+from companion.coverage import plan_pattern
+from companion.errors import CompanionError
+from companion.mission.base import MissionBase
+from companion.mission.model import (
+    ARM_TIMEOUT_S,
+    HEALTHY_TIMEOUT_S,
+    TAKEOFF_TIMEOUT_S,
+    TAKEOFF_TOLERANCE_M,
+    TAKEOVER_HEIGHT_M,
+    FoundVictim,
+    Phase,
+    Plan,
+    Site,
+)
+from companion.outcome import Outcome
+from companion.trajectory import SetpointGenerator, State, plan_trajectory
+from companion.vehicle import GUIDED, LAND, ArvaReading
+
+log = logging.getLogger("companion.mission")
+
+
+class StartupPhases(MissionBase):
+    """See the module doc."""
+
+    def _tick_connect(self, now_s: float, readings: list[ArvaReading]) -> None:
+        link = self.link
+        if not link.telemetry.heartbeat_seen:
+            return
+        rate = self.config.control_rate_hz
+        for msg_id, hz in (
+            (mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0),
+            (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
+            (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
+            (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5),
+            (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 5.0),
+        ):
+            link.request_interval(msg_id, hz)
+        link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        link.request_parameters()
+        self._goto(Phase.WAIT_HEALTHY, now_s, "heartbeat")
+
+    def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        origin = tm.origin
+        if tm.position_ok and origin is not None and tm.receiver_seen:
+            area, terrain = self.config.area.resolve(origin)
+            self.site = Site(origin, area, terrain)
+            # The whole plan, made and checked on the ground: nothing to compute in the air. A
+            # resumed search plans the same pattern from the same point as before.
+            n, e, _ = self._position()
+            saved = self.resume.start_ne_m if self.resume is not None else None
+            self.start_ne_m = saved or (n, e)
+            try:
+                pattern = plan_pattern(area, terrain, origin.alt_m, self.start_ne_m, self.config)
+            except AvalancheError as exc:
+                self._error(now_s, f"not taking off: {exc}")
+                return
+            trajectory = plan_trajectory(pattern, self.config.limits)
+            log.info(
+                "pattern: %d lines %.0f m apart, %.0f m, %.0f s (timed in %.1f ms)",
+                pattern.n_lines,
+                pattern.line_spacing_m,
+                pattern.length_m,
+                trajectory.duration_s,
+                trajectory.planning_time_s * 1e3,
+            )
+            self._ground_plan = (pattern, trajectory)
+            if self._airborne():
+                # A vehicle already flying (a companion restarted mid-search): take it over,
+                # never take off again or land it in the debris.
+                self.taking_over = True
+                if tm.custom_mode == GUIDED:
+                    self._take_over(now_s)
+                    return
+            self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known, receiver present")
+            self.link.set_mode(GUIDED)
+        elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
+            # A search without a working transceiver would only pretend to search.
+            missing = [
+                what
+                for what, ok in (
+                    ("GPS fix", tm.gps_fix >= 3),
+                    ("home position", origin is not None),
+                    ("ARVA receiver (component 158) heard", tm.receiver_seen),
+                )
+                if not ok
+            ]
+            self._error(now_s, f"not taking off: no {', no '.join(missing)}")
+        elif now_s - self.phase_since_s > 2.0 * (self.attempts + 1):
+            self.attempts += 1
+            self.link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def _error(self, now_s: float, why: str) -> None:
+        self.error = why
+        log.error("%s", why)
+        self.outcome = Outcome.ERROR
+        self.mission_end_s = now_s
+        if self.link.telemetry.armed:
+            self.link.set_mode(LAND)
+            self._goto(Phase.LAND, now_s, why)
+        else:
+            self._goto(Phase.DONE, now_s, why)
+
+    def _command_step(
+        self,
+        now_s: float,
+        command: int,
+        done: bool,
+        retry: Callable[[], None],
+        timeout_s: float,
+        what: str,
+    ) -> bool:
+        """Shared handling of a command awaited as a state: True once ``done`` holds."""
+        if done:
+            return True
+        result = self.link.command_result(command)
+        if result is not None and result != mavlink.MAV_RESULT_ACCEPTED:
+            if now_s - self.phase_since_s > timeout_s:
+                reason = self._last_statustext() or f"result {result}"
+                self._error(now_s, f"{what} refused: {reason}")
+                return False
+            if now_s - self.link.pending[command].sent_s > 1.0:
+                retry()  # refused for now (pre-arm checks settling): try again each second
+        return False
+
+    def _last_statustext(self) -> str | None:
+        texts = self.link.telemetry.statustexts
+        return texts[-1][2] if texts else None
+
+    def _tick_set_guided(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if self._command_step(
+            now_s,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            tm.custom_mode == GUIDED,
+            lambda: self.link.set_mode(GUIDED),
+            HEALTHY_TIMEOUT_S,
+            "GUIDED",
+        ):
+            if self.taking_over:
+                self._take_over(now_s)
+                return
+            self._goto(Phase.ARM, now_s, "GUIDED")
+            self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+    def _tick_arm(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if self._command_step(
+            now_s,
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            tm.armed,
+            lambda: self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+            ARM_TIMEOUT_S,
+            "arming",
+        ):
+            self._goto(Phase.TAKEOFF, now_s, "armed")
+            self.supervisor.start_listening(now_s)
+            self.mission_start_s = now_s
+            self.yaw_rad = tm.yaw_rad
+            self.link.command(
+                mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.config.takeoff_alt_m
+            )
+
+    def _tick_takeoff(self, now_s: float, readings: list[ArvaReading]) -> None:
+        tm = self.link.telemetry
+        if tm.pos_ned_m is None or tm.home_ned_m is None:
+            return
+        alt = tm.home_ned_m[2] - tm.pos_ned_m[2]
+        result = self.link.command_result(mavlink.MAV_CMD_NAV_TAKEOFF)
+        if result is not None and result != mavlink.MAV_RESULT_ACCEPTED:
+            self._error(now_s, f"take-off refused: {self._last_statustext() or result}")
+            return
+        if (
+            abs(alt - self.config.takeoff_alt_m) <= TAKEOFF_TOLERANCE_M
+            and abs(tm.vel_ned_m_s[2]) < 0.3
+        ):
+            self._plan(now_s)
+        elif now_s - self.phase_since_s > TAKEOFF_TIMEOUT_S:
+            self._error(now_s, f"take-off did not reach {self.config.takeoff_alt_m} m")
+
+    def _airborne(self) -> bool:
+        tm = self.link.telemetry
+        if not tm.armed:
+            return False
+        if tm.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR:
+            return True
+        pos, home = tm.pos_ned_m, tm.home_ned_m
+        return pos is not None and home is not None and home[2] - pos[2] > TAKEOVER_HEIGHT_M
+
+    def _take_over(self, now_s: float) -> None:
+        """Continue with a vehicle already in the air: from where it is, as it moves."""
+        tm = self.link.telemetry
+        self.supervisor.start_listening(now_s)
+        self.yaw_rad = tm.yaw_rad
+        if self.resume is None:
+            # A new search: what an earlier companion marked must be heard again.
+            self.link.command(
+                mavlink.MAV_CMD_USER_1, 0, 1, component=mavlink.MAV_COMP_ID_PERIPHERAL
+            )
+        self._plan(now_s, took_over=True)
+
+    def _restore(self, now_s: float) -> None:
+        """A resumed search: the victims found before, marked again on the receiver."""
+        r = self.resume
+        if r is None:
+            return
+        self.mission_start_s = r.mission_start_s if r.mission_start_s is not None else now_s
+        self.victims = [
+            FoundVictim(
+                v.id, v.channel, v.estimate, v.baseline, v.time_found_s, v.geodetic, v.marked
+            )
+            for v in r.victims
+        ]
+        self.found_channels = {v.channel for v in r.victims}
+        for v in r.victims:
+            # Receivers keep their marks, but one restarted meanwhile would lock on it again.
+            self.link.send_command(
+                mavlink.MAV_CMD_USER_1, v.channel, component=mavlink.MAV_COMP_ID_PERIPHERAL
+            )
+
+    def _plan(self, now_s: float, took_over: bool = False) -> None:
+        """Fly the plan made on the ground: a transit from here to its first point; or, for a
+        resumed search, back to where the pattern was left."""
+        if self._ground_plan is None:
+            raise CompanionError("takeoff: no plan made on the ground")
+        pattern, trajectory = self._ground_plan
+        n, e, d = self._position()
+        if self.mission_start_s is None:
+            self.mission_start_s = now_s
+        self._restore(now_s)
+        vel = self.link.telemetry.vel_ned_m_s if took_over else (0.0, 0.0, 0.0)
+        start = State((n, e, d), vel, (0.0, 0.0, 0.0))
+        gen = SetpointGenerator(
+            self.config.limits, self.period_s, start, frame_yaw_rad=trajectory.frame_yaw_rad
+        )
+        self.plan = Plan(pattern, trajectory, gen)
+        r = self.resume
+        if r is not None and r.pattern_done:
+            self._pattern_flown(now_s)
+        elif r is not None:
+            self.leave_tau_s = r.leave_tau_s
+            self._goto(Phase.REJOIN, now_s, f"resumed: {len(self.victims)} victims found before")
+        else:
+            why = "took over an airborne vehicle" if took_over else "at take-off altitude"
+            self._goto(Phase.TRANSIT, now_s, why)
+            self._tick_transit(now_s, [])

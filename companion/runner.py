@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import SearchConfig
 from companion.mission import Mission
@@ -37,6 +38,46 @@ LINK_TIMEOUT_S = 10.0
 """Wall seconds without any message before the mission counts the link as lost."""
 CONNECT_TIMEOUT_S = 60.0
 DRAIN_S = 0.2
+LATE_PERIODS = 1.5
+"""A tick run this many control periods after its time is late."""
+LATE_REPORT_S = 10.0
+"""How often (vehicle seconds) late ticks are announced, if there were any."""
+
+
+class Lateness:
+    """The companion's own lateness: how far behind the vehicle's clock each tick runs.
+
+    A tick that runs more than :data:`LATE_PERIODS` control periods after its time is late
+    (the vehicle flew on along the last setpoint meanwhile). Every :data:`LATE_REPORT_S` of
+    vehicle time with late ticks, the ground is told by STATUSTEXT (and the log), so that a
+    companion that cannot keep the rate on this machine says so.
+    """
+
+    def __init__(self, link: VehicleLink, period_s: float) -> None:
+        self.link = link
+        self.period_s = period_s
+        self.ticks = 0
+        self.late = 0
+        self.worst_s = 0.0
+        self.total_late = 0
+        self._since_s: float | None = None
+
+    def tick(self, tick_s: float, now_s: float) -> None:
+        self._since_s = tick_s if self._since_s is None else self._since_s
+        behind = now_s - tick_s
+        self.ticks += 1
+        if behind > LATE_PERIODS * self.period_s:
+            self.late += 1
+            self.total_late += 1
+            self.worst_s = max(self.worst_s, behind)
+        if tick_s - self._since_s >= LATE_REPORT_S:
+            if self.late:
+                text = f"companion late: {self.late}/{self.ticks} ticks, worst {self.worst_s:.2f} s"
+                log.warning("%s", text)
+                self.link.statustext(text, mavlink.MAV_SEVERITY_WARNING)
+            self.ticks = self.late = 0
+            self.worst_s = 0.0
+            self._since_s = tick_s
 
 
 @dataclass(frozen=True)
@@ -122,6 +163,7 @@ def run_mission(
     period = config.setpoint_period_s
     next_tick: float | None = None
     bar = progress or _Silent()
+    lateness = Lateness(link, period)
 
     def tick_until(t: float) -> None:
         nonlocal next_tick
@@ -131,6 +173,7 @@ def run_mission(
             # Far behind (a stalled process): resume at the present rather than replaying.
             next_tick = math.floor(t / period) * period
         while next_tick <= t + 1e-9 and not mission.done:
+            lateness.tick(next_tick, t)
             try:
                 mission.tick(next_tick)
             except Exception as exc:

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.mission import Fault, Mission, Outcome, Phase
 from companion.outcome import EXIT_CODES
-from companion.runner import finish
+from companion.runner import Lateness, finish
 from companion.vehicle import VehicleLink
 from tests.companion.scripted import (
     LAND,
@@ -189,3 +189,30 @@ def test_the_default_spacing_covers_the_area_without_holes(
     assert "holes" not in phases(mission)
     assert mission.outcome is Outcome.AREA_COVERED
     assert mission.coverage is not None and mission.coverage.fraction == 1.0
+
+
+def test_a_companion_that_cannot_keep_its_rate_says_so(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    vehicle.heartbeat()  # the companion's udpin learns where the vehicle is
+    link.poll(1.0)
+    period = 0.04
+    lateness = Lateness(link, period)
+    for k in range(300):  # 12 s of ticks, every tenth one run 0.2 s late
+        t = k * period
+        lateness.tick(t, t + (0.2 if k % 10 == 0 else 0.01))
+    link.flush()
+    vehicle.receive(timeout_s=1.0)
+    texts = [r.msg.text for r in vehicle.of_type("STATUSTEXT")]
+    assert texts == ["companion late: 26/251 ticks, worst 0.20 s"]
+    assert lateness.total_late == 30
+
+
+def test_a_companion_on_time_says_nothing(link: VehicleLink, vehicle: ScriptedVehicle) -> None:
+    vehicle.heartbeat()
+    link.poll(1.0)
+    lateness = Lateness(link, 0.04)
+    for k in range(600):
+        lateness.tick(k * 0.04, k * 0.04 + 0.05)  # 1.25 periods behind: within the bound
+    link.flush()
+    assert not vehicle.receive(timeout_s=0.3)

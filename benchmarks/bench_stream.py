@@ -39,11 +39,13 @@ def run(speedup: float = 10.0, seed: int = 3) -> dict[str, float]:
     period = load_search_config(search).setpoint_period_s
     with tempfile.TemporaryDirectory() as tmp:
         out = pathlib.Path(tmp) / "run"
+        gcs = f"udpout:127.0.0.1:{_free_udp_port()}"
         subprocess.run(
-            [sys.executable, "-m", "companion", "sim", "--speedup", str(speedup)]
-            + ["--gcs", f"udpout:127.0.0.1:{_free_udp_port()}", "--seed", str(seed)]
-            + ["--search", str(search), "--world", str(DATA / "small_world.yaml")]
-            + ["--out-dir", str(out)],
+            [
+                *(sys.executable, "-m", "companion", "sim", "--speedup", str(speedup)),
+                *("--gcs", gcs, "--seed", str(seed), "--out-dir", str(out)),
+                *("--search", str(search), "--world", str(DATA / "small_world.yaml")),
+            ],
             cwd=REPO,
             check=True,
             capture_output=True,

@@ -16,9 +16,11 @@ from companion.errors import CompanionError
 from companion.flown import Coverage, flown_coverage
 from companion.localise import full_field_distance
 from companion.mission.model import (
+    DEFAULT_GUID_TIMEOUT_S,
     FLOOR_GAIN_PER_S,
     FLUX_ARROW_SPACING_M,
     NEAR_FLOOR_M,
+    SNOW_CLEARANCE_M,
     Approach,
     Contact,
     FoundVictim,
@@ -253,21 +255,32 @@ class MissionBase:
             c.closest_m = min(c.closest_m, d)
 
     def _send(self, s: State) -> None:
-        """Stream one setpoint; near the terrain offset, none that carries it into the snow.
+        """Stream one setpoint, none whose feed-forward could carry the vehicle into the snow.
 
-        Within :data:`NEAR_FLOOR_M` above the floor, the downward velocity and acceleration
-        sent taper to zero at the floor (the position target still descends): should the
-        stream stall, the autopilot flies on along a feed-forward that ends at the floor, not
-        into the snow. The taper is continuous, so the stream still never jumps.
+        Should the stream stall, ArduCopter flies on along the last target's velocity and
+        acceleration until GUID_TIMEOUT (the vehicle's parameter; 3 s by default). So the
+        downward velocity and acceleration sent are scaled, where needed, so that flown for
+        that long they stay :data:`SNOW_CLEARANCE_M` above the snow; and within
+        :data:`NEAR_FLOOR_M` above the floor they taper to zero at it. The position target
+        itself is Ruckig's, unchanged; both scalings are continuous, so the stream never jumps.
         """
         self.last_sent = s
         self._sent_s = self.now_s
         vel, acc = s.vel_ned_m_s, s.acc_ned_m_s2
         n, e, d = s.pos_ned_m
         if self.site is not None and (vel[2] > 0.0 or acc[2] > 0.0):
-            taper = min(max((self._floor_down(n, e) - d) / NEAR_FLOOR_M, 0.0), 1.0)
-            vel = (vel[0], vel[1], vel[2] * taper if vel[2] > 0.0 else vel[2])
-            acc = (acc[0], acc[1], acc[2] * taper if acc[2] > 0.0 else acc[2])
+            vz, az = max(vel[2], 0.0), max(acc[2], 0.0)
+            floor = self._floor_down(n, e)
+            k = min(max((floor - d) / NEAR_FLOOR_M, 0.0), 1.0)
+            timeout = self.link.telemetry.params.get("GUID_TIMEOUT", DEFAULT_GUID_TIMEOUT_S)
+            reach = k * (vz * timeout + 0.5 * az * timeout**2)
+            ahead = self._terrain_down(n + vel[0] * timeout, e + vel[1] * timeout)
+            ground = min(self._terrain_down(n, e), ahead)  # uphill, the snow comes closer
+            room = max(ground - SNOW_CLEARANCE_M - d, 0.0)
+            if reach > room:
+                k *= room / reach
+            vel = (vel[0], vel[1], vel[2] * k if vel[2] > 0.0 else vel[2])
+            acc = (acc[0], acc[1], acc[2] * k if acc[2] > 0.0 else acc[2])
         self.link.setpoint(s.pos_ned_m, vel, acc, self.yaw_rad)
 
     def _hold(self) -> None:

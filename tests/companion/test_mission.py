@@ -43,6 +43,8 @@ from tests.companion.scripted import (
 )
 
 LOITER, BRAKE = 5, 17
+GUID_TIMEOUT_S = 3.0
+"""ArduCopter's default: how long it flies on along the last setpoint when the stream stops."""
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF
@@ -446,6 +448,19 @@ def test_the_approach_never_goes_below_the_terrain_offset(
     )
     assert clearance.min() > -0.02, clearance.min()
     assert clearance.min() < 0.2  # it did go down to the offset: the test means something
+    # A stalled stream: ArduCopter flies on along the last target (its velocity and
+    # acceleration) until GUID_TIMEOUT, 3 s. From no setpoint may that reach the snow.
+    stall = GUID_TIMEOUT_S
+    reach = np.array(
+        [
+            r.msg.z
+            + r.msg.vz * stall
+            + 0.5 * max(r.msg.afz, 0.0) * stall**2
+            - ground(r.msg.x + r.msg.vx * stall, r.msg.y + r.msg.vy * stall)
+            for r in f.vehicle.setpoints()
+        ]
+    )
+    assert reach.max() < 0.0, f"a stalled stream reaches {reach.max():.2f} m into the snow"
     assert f.mission.outcome is Outcome.ALL_FOUND
     (victim,) = f.mission.victims
     assert math.dist(victim.estimate.pos_ned_m, f.transmitters[0].pos_ned_m) < 0.3

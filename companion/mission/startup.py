@@ -22,9 +22,9 @@ from companion.mission.model import (
     Plan,
     Site,
 )
-from companion.outcome import Outcome
+from companion.outcome import Fault, Outcome
 from companion.trajectory import SetpointGenerator, State, plan_trajectory
-from companion.vehicle import GUIDED, LAND, ArvaReading
+from companion.vehicle import GUIDED, LAND, RTL, ArvaReading
 
 log = logging.getLogger("companion.mission")
 
@@ -77,6 +77,12 @@ class StartupPhases(MissionBase):
                 trajectory.planning_time_s * 1e3,
             )
             self._ground_plan = (pattern, trajectory)
+            if self._airborne() and tm.custom_mode in (RTL, LAND):
+                # Its own failsafe (or a pilot, or the last companion's safe action) is bringing
+                # it down or home: that is not ours to undo.
+                why = f"the vehicle is flying its own {'RTL' if tm.custom_mode == RTL else 'LAND'}"
+                self.fail(Outcome.ERROR, now_s, f"not taking over: {why}", Fault.MODE_CHANGED)
+                return
             if self._airborne():
                 # A vehicle already flying (a companion restarted mid-search): take it over,
                 # never take off again or land it in the debris.

@@ -19,6 +19,7 @@ from companion.outcome import EXIT_CODES
 from companion.runner import Lateness, finish
 from companion.vehicle import VehicleLink
 from tests.companion.scripted import (
+    GUIDED,
     LAND,
     RTL,
     SMALL_AREA,
@@ -27,9 +28,11 @@ from tests.companion.scripted import (
     in_phase,
     phases,
     search_config,
+    transition,
 )
 
 SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+LOITER = 5
 
 
 def modes_sent(vehicle: ScriptedVehicle, since_s: float = 0.0) -> list[int]:
@@ -216,3 +219,41 @@ def test_a_companion_on_time_says_nothing(link: VehicleLink, vehicle: ScriptedVe
         lateness.tick(k * 0.04, k * 0.04 + 0.05)  # 1.25 periods behind: within the bound
     link.flush()
     assert not vehicle.receive(timeout_s=0.3)
+
+
+# --- taking over a vehicle already in the air ------------------------------------------------
+
+
+def airborne(vehicle: ScriptedVehicle, mode: int) -> None:
+    vehicle.armed, vehicle.mode = True, mode
+    vehicle.pos_ned_m = (2.0, 3.0, -10.0)
+    vehicle.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
+
+
+@pytest.mark.parametrize("mode", [GUIDED, LOITER], ids=["GUIDED", "LOITER"])
+def test_a_vehicle_already_flying_is_taken_over_without_a_second_take_off(
+    link: VehicleLink, vehicle: ScriptedVehicle, mode: int
+) -> None:
+    airborne(vehicle, mode)
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, in_phase(Phase.TRANSIT), max_s=30.0)
+    assert transition(mission, Phase.TRANSIT)[3] == "took over an airborne vehicle"
+    assert vehicle.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == []
+    assert vehicle.commands(mavlink.MAV_CMD_NAV_TAKEOFF) == []
+    assert modes_sent(vehicle) == ([] if mode == GUIDED else [GUIDED])
+    # A new search: whatever an earlier companion marked is unmarked, to be heard again.
+    (unmark,) = vehicle.commands(mavlink.MAV_CMD_USER_1)
+    assert unmark.msg.param2 == 1
+    fly(mission, vehicle, in_phase(Phase.SEARCH), max_s=60.0)
+    assert vehicle.armed
+
+
+def test_a_vehicle_flying_its_own_rtl_is_left_to_it(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    airborne(vehicle, RTL)
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, in_phase(Phase.ABORTED, Phase.DONE), max_s=30.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error == "not taking over: the vehicle is flying its own RTL"
+    assert modes_sent(vehicle) == [] and vehicle.setpoints() == []

@@ -14,6 +14,7 @@ from companion.mission.model import (
     ABORT_WAIT_S,
     HOLE_PASS_EXTENSION_M,
     HOLES_MIN_BATTERY_PCT,
+    MAX_APPROACHES,
     Phase,
 )
 from companion.outcome import Fault, Outcome
@@ -44,9 +45,17 @@ class EndingPhases(MissionBase):
         self.coverage = cov
         holes = cov.holes if cov is not None else ()
         battery = self.link.telemetry.battery_remaining_pct
-        if holes and self.hole_passes is None and (battery < 0 or battery >= HOLES_MIN_BATTERY_PCT):
-            self.hole_passes = self._plan_hole_passes(cov)
-            why = f"{len(holes)} holes left, {len(self.hole_passes) // 2} passes"
+        revisits = self._revisit_passes()
+        if (
+            (holes or revisits)
+            and self.hole_passes is None
+            and (battery < 0 or battery >= HOLES_MIN_BATTERY_PCT)
+        ):
+            self.hole_passes = revisits + self._plan_hole_passes(cov)
+            why = (
+                f"{len(holes)} holes left, {len(revisits) // 2} transmitters to try again, "
+                f"{len(self.hole_passes) // 2} passes"
+            )
             self._goto(Phase.HOLES, now_s, why)
             return
         self.hole_passes = None
@@ -57,6 +66,20 @@ class EndingPhases(MissionBase):
             self.outcome = Outcome.AREA_COVERED
             why = "the whole area covered"
         self._goto(Phase.RETURN, now_s, why)
+
+    def _revisit_passes(self) -> list[tuple[float, float]]:
+        """A pass through where each transmitter heard but not found was last heard (an
+        approach abandoned, tried again), along the pattern's lines."""
+        plan = self._need_plan()
+        u = (math.cos(plan.pattern.line_yaw_rad), math.sin(plan.pattern.line_yaw_rad))
+        points: list[tuple[float, float]] = []
+        for c in sorted(self.contacts.values(), key=lambda c: c.channel):
+            if c.channel in self.found_channels or c.approaches >= MAX_APPROACHES:
+                continue
+            n, e, _ = c.last.pos_ned_m
+            half = HOLE_PASS_EXTENSION_M
+            points += [(n - half * u[0], e - half * u[1]), (n + half * u[0], e + half * u[1])]
+        return points
 
     def _plan_hole_passes(self, cov: Coverage | None) -> list[tuple[float, float]]:
         """Straight passes through every hole, along its long axis, nearest first.

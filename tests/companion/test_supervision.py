@@ -23,6 +23,7 @@ from tests.companion.scripted import (
     LAND,
     RTL,
     SMALL_AREA,
+    Pulses,
     ScriptedVehicle,
     fly,
     in_phase,
@@ -257,3 +258,24 @@ def test_a_vehicle_flying_its_own_rtl_is_left_to_it(
     assert mission.outcome is Outcome.ERROR
     assert mission.error == "not taking over: the vehicle is flying its own RTL"
     assert modes_sent(vehicle) == [] and vehicle.setpoints() == []
+
+
+def test_an_abandoned_approach_is_tried_again_before_going_home(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(SMALL_AREA, expected=1), link)
+    t0 = searching(mission, vehicle, s=1.0)
+    pulses = Pulses.of([30.0, 29.0, 28.0], t0 + 0.5)  # heard, then never again
+    vehicle.readings = pulses
+    fly(mission, vehicle, lambda m: m.done, max_s=600.0)
+    seen = phases(mission)
+    assert seen.count("approach") == 1 and "holes" in seen
+    why = transition(mission, Phase.HOLES)[3]
+    assert why.startswith("0 holes left, 1 transmitters to try again")
+    # The pass goes through where it was last heard.
+    (last,) = [r for r in mission.record.readings[1]][-1:]
+    t_holes = transition(mission, Phase.HOLES)[0]
+    track = [p for p in mission.record.track if p[0] >= t_holes]
+    closest = min(math.dist(p[1:3], last.pos_ned_m[:2]) for p in track)
+    assert closest < 1.0
+    assert mission.outcome is Outcome.AREA_COVERED  # covered, though not everyone was found

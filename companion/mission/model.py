@@ -25,7 +25,7 @@ MAX_APPROACH_S = 180.0
 MAX_FINE_SEARCH_S = 90.0
 WAYPOINT_REACHED_M = 0.25
 FLOOR_GAIN_PER_S = 1.0
-PROGRESS_PERIOD_S = 5.0
+PROGRESS_PERIOD_S = 30.0
 """How often the coverage shown on the progress bar is measured, vehicle seconds."""
 TAKEOVER_HEIGHT_M = 1.0
 """Armed and this high above home (or IN_AIR): a vehicle already flying, to take over."""

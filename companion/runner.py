@@ -9,6 +9,7 @@ simulator advance, so the run depends on nothing but its seed.
 import logging
 import math
 import pathlib
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,6 +39,8 @@ LINK_TIMEOUT_S = 10.0
 """Wall seconds without any message before the mission counts the link as lost."""
 CONNECT_TIMEOUT_S = 60.0
 DRAIN_S = 0.2
+SWITCH_INTERVAL_S = 0.0005
+"""How often Python hands the GIL between threads in a paced flight (the default is 5 ms)."""
 LATE_PERIODS = 1.5
 """A tick run this many control periods after its time is late."""
 LATE_REPORT_S = 10.0
@@ -150,6 +153,10 @@ def run_mission(
     after every change (atomically; a failure to write it never stops the flight).
     ``resume``: a search to continue (its state and its track so far).
     """
+    if not lockstep:
+        # Fits and coverage run on a worker thread; with Python's default 5 ms switch
+        # interval, a busy worker keeps the control loop from the GIL for several periods.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
     mission = Mission(
         config,
         link,

@@ -461,7 +461,7 @@ def _fillet(vertices: list[FloatArray], radius_m: float, tangent_cap_m: float) -
     return segments
 
 
-def _convex_hull(points: FloatArray) -> FloatArray:
+def convex_hull(points: FloatArray) -> FloatArray:
     """Andrew's monotone chain: the hull's vertices in counter-clockwise (x=north, y=east)."""
     pts = sorted({(float(p[0]), float(p[1])) for p in points})
 
@@ -496,7 +496,7 @@ def _fence(area: Parallelogram, margin_m: float) -> FloatArray:
     n = 4 * _FENCE_ARC_VERTICES
     discs = [_rounded_disc(np.asarray(c), margin_m, n) for c in area.corners_ne_m]
     discs.append(_rounded_disc(np.zeros(2), margin_m, n))
-    return _convex_hull(np.vstack(discs))
+    return convex_hull(np.vstack(discs))
 
 
 def start_corner(area: Parallelogram, start_ne_m: tuple[float, float]) -> int:

@@ -23,6 +23,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from avalanche import Parallelogram, TerrainPlane
+from companion.coverage import convex_hull
 from companion.detection import DetectionModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -93,25 +94,8 @@ def _hull(points: FloatArray, pad_m: float) -> tuple[Ne, ...]:
     """The convex hull of grid points each grown to a square of half-side ``pad_m``."""
     corners = np.array([[-1, -1], [-1, 1], [1, 1], [1, -1]], dtype=float) * pad_m
     grown = (points[:, None, :] + corners[None]).reshape(-1, 2)
-    pts = sorted({(float(p[0]), float(p[1])) for p in grown})
-
-    def half(seq: list[Ne]) -> list[Ne]:
-        out: list[Ne] = []
-        for p in seq:
-            while (
-                len(out) >= 2
-                and (
-                    (out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
-                    - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])
-                )
-                <= 0.0
-            ):
-                out.pop()
-            out.append(p)
-        return out
-
-    lower, upper = half(pts), half(pts[::-1])
-    return tuple(lower[:-1] + upper[:-1])
+    hull = convex_hull(grown)
+    return tuple((float(n), float(e)) for n, e in hull)
 
 
 def flown_coverage(

@@ -3,8 +3,8 @@
 A dipole fit costs tens of milliseconds and the coverage of a whole track a few hundred: run
 inside a control tick, they stall the setpoint stream, and the autopilot flies on along the
 last target (against ArduCopter at ×5, 9 m ahead of the command). :class:`Background` runs each
-job on a worker thread and hands its result over at a tick no earlier than ``latency_s``
-after it was asked for:
+job beside the loop and hands its result over at a tick no earlier than ``latency_s`` after it
+was asked for:
 
 - ``deterministic`` (lockstep runs, tests): exactly at that tick, waiting for the worker if it
   is not done yet (the simulator waits for the companion anyway), so that one seed still gives
@@ -12,15 +12,29 @@ after it was asked for:
 - otherwise (a paced or real flight): at the first tick from then on at which it is done,
   never waiting: the control loop keeps its rate whatever the worker costs.
 
+Where the job runs follows from that: in a deterministic run, on a worker thread (the loop
+waits for the simulator anyway, and a thread costs nothing to start); otherwise in a worker
+*process*. A thread would share the interpreter's lock with the control loop: a fit of 50 ms
+in pure-Python-heavy scipy code keeps the loop from the lock for whole control periods, which
+no switch interval cures (a paced flight measured gaps of 20 periods that way). The process
+is started at once, dies with the companion, and is replaced by a thread if it is lost (a
+job that cannot be run beside the loop must still run). Jobs must therefore be picklable:
+module-level functions, or ``functools.partial`` of them, with picklable arguments.
+
 One job per name at a time: asking again before its result is taken replaces the one still
 waiting, so the result is always the newest the worker could give.
 """
 
 import concurrent.futures
+import importlib
 import logging
+import multiprocessing
 from collections.abc import Callable
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
+
+from companion.child import die_with_parent
 
 log = logging.getLogger(__name__)
 
@@ -28,21 +42,54 @@ LATENCY_S = 0.12
 """When a result is taken up at the earliest: three control periods at 25 Hz."""
 
 
+def _worker_start() -> None:
+    """In the worker process: die with the companion and leave Ctrl-C to it.
+
+    Not at a lower priority: the control loop sleeps between ticks, so the scheduler wakes it
+    ahead of a busy worker anyway, and a niced worker on a loaded machine took 12 s to give
+    its first result (the fine search holds the vehicle until the centre fit is in)."""
+    die_with_parent()
+
+
+def _warm_up() -> None:
+    """Import the jobs' modules while the vehicle is still on the ground."""
+    for module in ("companion.localise", "companion.flown"):
+        importlib.import_module(module)
+
+
+def _thread_pool() -> concurrent.futures.Executor:
+    return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="companion-fit")
+
+
 @dataclass
 class _Job:
     due_s: float
     future: "concurrent.futures.Future[Any]"
+    fn: Callable[[], Any]
 
 
 class Background:
     """Jobs by name on one worker thread; see the module doc."""
 
-    def __init__(self, deterministic: bool = True, latency_s: float = LATENCY_S) -> None:
+    def __init__(
+        self,
+        deterministic: bool = True,
+        latency_s: float = LATENCY_S,
+        process: bool | None = None,
+    ) -> None:
+        """``process``: run the jobs in a worker process (default: when not deterministic)."""
         self.deterministic = deterministic
         self.latency_s = latency_s
-        self._pool = concurrent.futures.ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix="companion-fit"
-        )
+        self._pool: concurrent.futures.Executor
+        if process if process is not None else not deterministic:
+            self._pool = concurrent.futures.ProcessPoolExecutor(
+                max_workers=1,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_worker_start,
+            )
+            self._pool.submit(_warm_up)
+        else:
+            self._pool = _thread_pool()
         self._jobs: dict[str, _Job] = {}
         self._waiting: dict[str, tuple[float, Callable[[], Any]]] = {}
 
@@ -54,7 +101,21 @@ class Background:
             # wall clock, and a deterministic run must not).
             self._waiting[name] = (now_s, fn)
             return
-        self._jobs[name] = _Job(now_s + self.latency_s - 1e-9, self._pool.submit(fn))
+        self._jobs[name] = _Job(now_s + self.latency_s - 1e-9, self._run(fn), fn)
+
+    def _run(self, fn: Callable[[], Any]) -> "concurrent.futures.Future[Any]":
+        try:
+            return self._pool.submit(fn)
+        except BrokenProcessPool:
+            self._lost_worker()
+            return self._pool.submit(fn)
+
+    def _lost_worker(self) -> None:
+        if not isinstance(self._pool, concurrent.futures.ProcessPoolExecutor):
+            return  # already replaced, by an earlier job of the same lost worker
+        log.warning("background worker process lost: jobs now run on a thread")
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = _thread_pool()
 
     def busy(self, name: str) -> bool:
         """A job of that name is asked for and its result not yet taken."""
@@ -71,8 +132,14 @@ class Background:
             return False, None
         if not self.deterministic and not job.future.done():
             return False, None
+        try:
+            result = job.future.result()
+        except BrokenProcessPool:
+            # The worker died under the job (killed, out of memory): run it again, on a thread.
+            self._lost_worker()
+            job.future = self._run(job.fn)
+            return False, None
         del self._jobs[name]
-        result = job.future.result()
         waiting = self._waiting.pop(name, None)
         if waiting is not None:
             self.submit(name, max(now_s, waiting[0]), waiting[1])

@@ -6,12 +6,9 @@ byte. With a speed-up they run paced against the wall clock, the SITL also sendi
 station on UDP 14550, for watching in QGroundControl or MAVProxy.
 """
 
-import ctypes
-import ctypes.util
 import logging
 import os
 import pathlib
-import signal
 import subprocess
 import sys
 import time
@@ -19,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from avalanche import signing
+from companion.child import die_with_parent
 from companion.config import SearchConfig
 from companion.resume import STATE_FILE
 from companion.runner import ProgressSink, RunResult, finish, run_mission
@@ -29,7 +27,6 @@ log = logging.getLogger(__name__)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 GCS_ENDPOINT = "udpout:127.0.0.1:14550"
-PR_SET_PDEATHSIG = 1
 
 
 @dataclass(frozen=True)
@@ -43,18 +40,6 @@ class SimRequest:
     gcs: str | None = GCS_ENDPOINT
     sign_key_path: pathlib.Path | None = None
     """MAVLink 2 signing between the two programs (the file holds the passphrase)."""
-
-
-def _die_with_parent() -> None:
-    """In the SITL child, before exec: SIGTERM it when the companion dies, even by SIGKILL."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):  # not Linux: the finally below still stops it
-        pass
-    # The companion handles Ctrl-C for both (it lands the vehicle first): the terminal's
-    # SIGINT must not kill the simulator under the flying mission.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def simulate(
@@ -95,7 +80,7 @@ def simulate(
         stdout=log_file,
         stderr=subprocess.STDOUT,
         env=env,
-        preexec_fn=_die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
+        preexec_fn=die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
     )
 
     def sitl_died() -> str | None:

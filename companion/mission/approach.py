@@ -2,6 +2,7 @@
 background dipole fit, flying by the fit where the flux cannot lead, abandoning a lost one.
 """
 
+import functools
 import logging
 import math
 
@@ -48,7 +49,8 @@ class ApproachPhases(MissionBase):
             self.background.submit(
                 f"guess-{a.channel}",
                 self.now_s,
-                lambda: fit_dipole(
+                functools.partial(
+                    fit_dipole,
                     window,
                     max_distance_m=range_m,
                     min_readings=COARSE_FIT_READINGS,

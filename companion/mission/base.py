@@ -2,6 +2,7 @@
 (with its near-floor taper), the terrain floor, the faults and the saved state.
 """
 
+import functools
 import logging
 import math
 from collections.abc import Callable
@@ -308,8 +309,8 @@ class MissionBase:
         self.background.submit(
             job,
             now_s,
-            lambda: flown_coverage(
-                site.area, site.terrain, site.origin.alt_m, track, listening, model
+            functools.partial(
+                flown_coverage, site.area, site.terrain, site.origin.alt_m, track, listening, model
             ),
         )
 

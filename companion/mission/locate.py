@@ -2,6 +2,7 @@
 mark the channel on the receiver and locate the victim (a background fit), announced.
 """
 
+import functools
 import logging
 import math
 
@@ -38,7 +39,7 @@ class LocatePhases(MissionBase):
         a.fine_points = []
         readings = list(self.record.readings.get(a.channel, []))
         if len(readings) >= 6:
-            self.background.submit("centre", now_s, lambda: fit_dipole(readings))
+            self.background.submit("centre", now_s, functools.partial(fit_dipole, readings))
             a.fine_centring = True
         else:
             self._bracket(a, (n, e))
@@ -88,7 +89,7 @@ class LocatePhases(MissionBase):
         tm = self.link.telemetry
         readings = list(self.record.readings.get(a.channel, []))
         h_acc, v_acc = tm.gps_h_acc_m, tm.gps_v_acc_m
-        self.background.submit("locate", now_s, lambda: locate(readings, h_acc, v_acc))
+        self.background.submit("locate", now_s, functools.partial(locate, readings, h_acc, v_acc))
         self.found_channels.add(a.channel)
         self.contacts.pop(a.channel, None)
         self.link.command(

@@ -13,7 +13,8 @@ import pytest
 from tests.e2e.mavclient import REPO
 
 DATA = pathlib.Path(__file__).parent / "data"
-SMALL = ("--search", str(DATA / "small_search.yaml"), "--world", str(DATA / "small_world.yaml"))
+# The point is the campaign, not the search: the smallest world with a whole mission.
+TINY = ("--search", str(DATA / "tiny_search.yaml"), "--world", str(DATA / "tiny_world.yaml"))
 
 
 def _campaign(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
@@ -30,7 +31,7 @@ def _campaign(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess
 @pytest.fixture(scope="module")
 def local(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
     out = tmp_path_factory.mktemp("campaign") / "local"
-    res = _campaign("--runs", "2", "--workers", "2", "--seed", "1", *SMALL, "--out-dir", str(out))
+    res = _campaign("--runs", "2", "--workers", "2", "--seed", "1", *TINY, "--out-dir", str(out))
     assert res.returncode == 0, res.stdout + res.stderr
     return out
 
@@ -40,7 +41,7 @@ def test_a_local_campaign_summarises_every_seeded_run(local: pathlib.Path) -> No
     assert summary["runs"] == 2
     assert summary["seeds"] == [1, 2]
     assert summary["outcomes"] == {"ALL_FOUND": 2}
-    assert summary["victims_found"] == summary["victims_expected"] == 4
+    assert summary["victims_found"] == summary["victims_expected"] == 2
     assert summary["recall"] == 1.0
     l1 = summary["error_m"]["l1"]
     assert 0.0 < l1["p50"] <= l1["p90"] <= l1["p100"] < 1.5
@@ -130,7 +131,7 @@ def test_a_dask_campaign_gives_the_same_summary_as_the_local_pool(
 ) -> None:
     out = tmp_path / "dask"
     res = _campaign(
-        "--runs", "2", "--scheduler", dask_cluster, "--seed", "1", *SMALL, "--out-dir", str(out)
+        "--runs", "2", "--scheduler", dask_cluster, "--seed", "1", *TINY, "--out-dir", str(out)
     )
     assert res.returncode == 0, res.stdout + res.stderr
     assert (out / "campaign.json").read_bytes() == (local / "campaign.json").read_bytes()
@@ -157,7 +158,7 @@ def test_no_scheduler_at_the_address_is_a_one_line_error(tmp_path: pathlib.Path)
         "1",
         "--scheduler",
         f"tcp://127.0.0.1:{_free_port()}",
-        *SMALL,
+        *TINY,
         "--out-dir",
         str(tmp_path / "none"),
         timeout=120,

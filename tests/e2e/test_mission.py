@@ -23,6 +23,7 @@ from tests.e2e.mavclient import REPO, ground_station, mavlink, sitl
 DATA = pathlib.Path(__file__).parent / "data"
 SEARCH = DATA / "small_search.yaml"
 WORLD = DATA / "small_world.yaml"
+TINY_SEARCH, TINY_WORLD = DATA / "tiny_search.yaml", DATA / "tiny_world.yaml"
 OUTPUTS = ("report.json", "flight.tlog", "victims.geojson", "victims.kml", "mission.png")
 
 
@@ -221,7 +222,7 @@ def test_the_mission_reads_no_ground_truth(tmp_path: pathlib.Path) -> None:
     script = tmp_path / "audit.py"
     script.write_text(FLIGHT_AUDIT)
     res = subprocess.run(
-        [sys.executable, str(script), str(tmp_path), str(SEARCH), str(WORLD)],
+        [sys.executable, str(script), str(tmp_path), str(TINY_SEARCH), str(TINY_WORLD)],
         cwd=REPO,
         capture_output=True,
         text=True,

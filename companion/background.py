@@ -121,16 +121,18 @@ class Background:
         """A job of that name is asked for and its result not yet taken."""
         return name in self._jobs or name in self._waiting
 
-    def take(self, name: str, now_s: float) -> tuple[bool, Any]:
+    def take(self, name: str, now_s: float, wait: bool = True) -> tuple[bool, Any]:
         """``(True, result)`` once the job is due and done; ``(False, None)`` before.
 
+        ``wait=False``: never wait, even in a deterministic run (for results that only go on
+        the display, never into a decision or the report).
         An exception in the job is raised here, in the control loop, where the mission's own
         fault handling takes it.
         """
         job = self._jobs.get(name)
         if job is None or now_s < job.due_s:
             return False, None
-        if not self.deterministic and not job.future.done():
+        if (not self.deterministic or not wait) and not job.future.done():
             return False, None
         try:
             result = job.future.result()

@@ -81,17 +81,23 @@ def _worst_stretch_m(
     x = np.arange(-half, half + 0.5 * _STEP_M, _STEP_M)
     r = np.column_stack([x, np.full_like(x, offset_m), np.full_like(x, height_m)])
     dist = np.linalg.norm(r, axis=1)
-    rhat = r / dist[:, None]
+    # margin · dist · (κ / g)^(1/3) ≤ R  ⇔  g ≥ κ (margin · dist / R)³: a threshold on g² per
+    # sample instead of a cube root per sample and orientation.
+    coarse = (kappa * (margin * dist / range_m) ** 3) ** 2
+    full = (kappa * (margin * dist / approach_range_m) ** 3) ** 2
+    # g ≤ 2 (g² = 1 + 3 (m̂·r̂)²): where a threshold exceeds 4 nothing is heard in any
+    # orientation. Those samples are the pass's two ends; leaving them out changes no run.
+    near = np.maximum(coarse, full) <= 4.0 * (1.0 + 1e-9)
+    if not np.any(near):
+        return 0.0
+    dist, coarse, full = dist[near], coarse[near], full[near]
+    rhat = r[near] / dist[:, None]
     m = _hemisphere(_ORIENTATIONS)
     c3 = 3.0 * (m @ rhat.T)  # (orientations, samples)
     fx = c3 * rhat[:, 0] - m[:, :1]
     fy = c3 * rhat[:, 1] - m[:, 1:2]
     fz = c3 * rhat[:, 2] - m[:, 2:]
     gh2 = fx * fx + fy * fy
-    # margin · dist · (κ / g)^(1/3) ≤ R  ⇔  g ≥ κ (margin · dist / R)³: one threshold per
-    # sample instead of a cube root per sample and orientation (the same test, 30× faster).
-    coarse = (kappa * (margin * dist / range_m) ** 3) ** 2
-    full = (kappa * (margin * dist / approach_range_m) ** 3) ** 2
     heard = (gh2 >= coarse) & (gh2 + fz * fz >= full)
     return float(_longest_run_m(heard, _STEP_M).min())
 
@@ -163,3 +169,11 @@ class DetectionModel:
             )
             for k in range(lo, hi + 1)
         )
+
+
+def warm_up(model: DetectionModel, highest_m: float) -> None:
+    """Compute (and cache, in this process) the radius of every height band up to
+    ``highest_m``: run beside the loop on the ground, so that coverage in the air only looks
+    them up."""
+    for k in range(math.ceil(max(0.0, highest_m) * 2.0) + 1):
+        model.radius_m(k / 2.0)

@@ -2,12 +2,14 @@
 or take over a vehicle already in the air (a restarted companion, ``fly --resume``).
 """
 
+import functools
 import logging
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import AvalancheError
+from companion import detection
 from companion.coverage import plan_pattern
 from companion.errors import CompanionError
 from companion.mission.base import MissionBase
@@ -27,6 +29,9 @@ from companion.trajectory import SetpointGenerator, State, plan_trajectory
 from companion.vehicle import GUIDED, LAND, RTL, ArvaReading
 
 log = logging.getLogger("companion.mission")
+
+WARM_UP_ABOVE_M = 2.0
+"""Detection radii are computed on the ground up to this far above the pattern's height."""
 
 
 class StartupPhases(MissionBase):
@@ -77,6 +82,11 @@ class StartupPhases(MissionBase):
                 trajectory.planning_time_s * 1e3,
             )
             self._ground_plan = (pattern, trajectory)
+            # The detection radius of every height band the search flies at, beside the loop
+            # and never taken: coverage in the air then only looks them up.
+            highest = self.config.pattern.altitude_m + WARM_UP_ABOVE_M
+            warm = functools.partial(detection.warm_up, self.config.detection, highest)
+            self.background.submit("warm-up", now_s, warm)
             if self._airborne() and tm.custom_mode in (RTL, LAND):
                 # Its own failsafe (or a pilot, or the last companion's safe action) is bringing
                 # it down or home: that is not ours to undo.

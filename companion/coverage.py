@@ -54,6 +54,7 @@ __all__ = [
     "LineSegment",
     "Pattern",
     "PatternPath",
+    "area_grid",
     "coverage_fraction",
     "plan_pattern",
     "start_corner",
@@ -271,14 +272,17 @@ class PatternPath:
 # Coverage
 
 
-def _area_grid_ne_m(area: Parallelogram, spacing_m: float) -> FloatArray:
-    """Points over the area (its boundary included) at most ~``spacing_m`` apart, (N, 2)."""
-    a, b, _, d = (np.asarray(c) for c in area.corners_ne_m)
+def area_grid(area: Parallelogram, spacing_m: float) -> tuple[FloatArray, tuple[int, int], float]:
+    """Points over the area (its boundary included) at most ~``spacing_m`` apart, (N, 2) north
+    and east metres, row by row; the grid's shape (rows, columns); the area of one cell, m²."""
+    a, b, _, d = (np.asarray(c, dtype=float) for c in area.corners_ne_m)
     ab, ad = b - a, d - a
     nu = max(1, math.ceil(float(np.linalg.norm(ab)) / spacing_m))
     nv = max(1, math.ceil(float(np.linalg.norm(ad)) / spacing_m))
     u, v = np.meshgrid(np.linspace(0.0, 1.0, nu + 1), np.linspace(0.0, 1.0, nv + 1))
-    return a + u.reshape(-1, 1) * ab + v.reshape(-1, 1) * ad
+    points = a + u.reshape(-1, 1) * ab + v.reshape(-1, 1) * ad
+    cell = abs(float(ab[0] * ad[1] - ab[1] * ad[0])) / (nu * nv)
+    return points, (nv + 1, nu + 1), cell
 
 
 def _side_bands_ne_m(
@@ -332,7 +336,7 @@ def coverage_fraction(
     track = np.asarray(track_ne_m, dtype=float).reshape(-1, 2)
     if track.shape[0] == 0:
         return 0.0
-    grid = _area_grid_ne_m(area, grid_m)
+    grid, _, _ = area_grid(area, grid_m)
     return float(np.mean(_distances_to(grid, track, range_m) <= range_m))
 
 

@@ -14,7 +14,6 @@ turn, is credited as if the pass went on. The pattern's lines run past the area'
 turn arcs, so this matters only where a flight stopped short, and then by a few metres.
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +22,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from avalanche import Parallelogram, TerrainPlane
-from companion.coverage import convex_hull
+from companion.coverage import area_grid, convex_hull
 from companion.detection import DetectionModel
 
 FloatArray = npt.NDArray[np.float64]
@@ -60,18 +59,6 @@ class Coverage:
 
     fraction: float
     holes: tuple[Hole, ...]
-
-
-def _grid(area: Parallelogram, spacing_m: float) -> tuple[FloatArray, tuple[int, int], float]:
-    """Grid points over the area, (N, 2); the grid's shape (rows, columns); a cell's area."""
-    a, b, _, d = (np.asarray(c, dtype=float) for c in area.corners_ne_m)
-    ab, ad = b - a, d - a
-    nu = max(1, math.ceil(float(np.linalg.norm(ab)) / spacing_m))
-    nv = max(1, math.ceil(float(np.linalg.norm(ad)) / spacing_m))
-    u, v = np.meshgrid(np.linspace(0.0, 1.0, nu + 1), np.linspace(0.0, 1.0, nv + 1))
-    pts = a + u.reshape(-1, 1) * ab + v.reshape(-1, 1) * ad
-    cell = abs(float(ab[0] * ad[1] - ab[1] * ad[0])) / (nu * nv)
-    return pts, (nv + 1, nu + 1), cell
 
 
 def passing_mask(track_tned: FloatArray) -> npt.NDArray[np.bool_]:
@@ -112,7 +99,7 @@ def flown_coverage(
     ``track_tned``: (N, 4) vehicle time, north, east, down (local NED metres);
     ``listening``: (N,) whether the receiver was live at each sample.
     """
-    grid, shape, cell = _grid(area, grid_m)
+    grid, shape, cell = area_grid(area, grid_m)
     covered = np.zeros(grid.shape[0], dtype=bool)
     track = np.asarray(track_tned, dtype=float).reshape(-1, 4)
     use = passing_mask(track) & np.asarray(listening, dtype=bool)

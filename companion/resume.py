@@ -16,6 +16,7 @@ from typing import Any
 from avalanche import Geodetic
 from companion.errors import CompanionError
 from companion.localise import VictimEstimate
+from companion.victim import FoundVictim
 
 STATE_FILE = "mission_state.json"
 VERSION = 1
@@ -23,17 +24,6 @@ VERSION = 1
 
 class ResumeError(CompanionError):
     """The run folder holds no mission state that can be resumed."""
-
-
-@dataclass(frozen=True)
-class SavedVictim:
-    id: int
-    channel: int
-    estimate: VictimEstimate
-    baseline: VictimEstimate
-    time_found_s: float
-    geodetic: Geodetic
-    marked: bool
 
 
 @dataclass(frozen=True)
@@ -46,7 +36,7 @@ class MissionState:
     leave_tau_s: float
     pattern_done: bool
     mission_start_s: float | None
-    victims: tuple[SavedVictim, ...] = field(default=())
+    victims: tuple[FoundVictim, ...] = field(default=())
 
     def to_json(self) -> dict[str, Any]:
         return {"version": VERSION, **asdict(self)}
@@ -57,7 +47,7 @@ class MissionState:
             if data.get("version") != VERSION:
                 raise ValueError(f"version {data.get('version')!r}, expected {VERSION}")
             victims = tuple(
-                SavedVictim(
+                FoundVictim(
                     id=int(v["id"]),
                     channel=int(v["channel"]),
                     estimate=_estimate(v["estimate"]),

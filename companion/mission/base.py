@@ -2,6 +2,7 @@
 (with its near-floor taper), the terrain floor, the faults and the saved state.
 """
 
+import dataclasses
 import functools
 import logging
 import math
@@ -24,7 +25,6 @@ from companion.mission.model import (
     SNOW_CLEARANCE_M,
     Approach,
     Contact,
-    FoundVictim,
     MissionRecord,
     Phase,
     Plan,
@@ -32,10 +32,11 @@ from companion.mission.model import (
     Vec3,
 )
 from companion.outcome import Fault, Outcome
-from companion.resume import MissionState, SavedVictim
+from companion.resume import MissionState
 from companion.supervise import Departure, Supervisor
 from companion.trajectory import PathTrajectory, State
 from companion.vehicle import RTL, ArvaReading, VehicleLink
+from companion.victim import FoundVictim
 
 log = logging.getLogger("companion.mission")
 
@@ -140,12 +141,7 @@ class MissionBase:
             leave_tau_s=self.leave_tau_s,
             pattern_done=self.pattern_done,
             mission_start_s=self.mission_start_s,
-            victims=tuple(
-                SavedVictim(
-                    v.id, v.channel, v.estimate, v.baseline, v.time_found_s, v.geodetic, v.marked
-                )
-                for v in self.victims
-            ),
+            victims=tuple(dataclasses.replace(v) for v in self.victims),  # a snapshot
         )
 
     def _changed(self) -> None:

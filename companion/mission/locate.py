@@ -17,11 +17,11 @@ from companion.mission.model import (
     MAX_FINE_SEARCH_S,
     WAYPOINT_REACHED_M,
     Approach,
-    FoundVictim,
     Phase,
 )
 from companion.outcome import Outcome
 from companion.vehicle import ArvaReading
+from companion.victim import FoundVictim
 
 log = logging.getLogger("companion.mission")
 

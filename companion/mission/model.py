@@ -95,19 +95,6 @@ FLYING_PHASES = (
 
 
 @dataclass
-class FoundVictim:
-    """A located transmitter."""
-
-    id: int
-    channel: int
-    estimate: VictimEstimate
-    baseline: VictimEstimate
-    time_found_s: float
-    geodetic: Geodetic
-    marked: bool = False
-
-
-@dataclass
 class Contact:
     """A transmitter heard but not yet found."""
 

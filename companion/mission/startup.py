@@ -2,6 +2,7 @@
 or take over a vehicle already in the air (a restarted companion, ``fly --resume``).
 """
 
+import dataclasses
 import functools
 import logging
 from collections.abc import Callable
@@ -19,7 +20,6 @@ from companion.mission.model import (
     TAKEOFF_TIMEOUT_S,
     TAKEOFF_TOLERANCE_M,
     TAKEOVER_HEIGHT_M,
-    FoundVictim,
     Phase,
     Plan,
     Site,
@@ -233,12 +233,7 @@ class StartupPhases(MissionBase):
         if r is None:
             return
         self.mission_start_s = r.mission_start_s if r.mission_start_s is not None else now_s
-        self.victims = [
-            FoundVictim(
-                v.id, v.channel, v.estimate, v.baseline, v.time_found_s, v.geodetic, v.marked
-            )
-            for v in r.victims
-        ]
+        self.victims = [dataclasses.replace(v) for v in r.victims]  # its own, to mark
         self.found_channels = {v.channel for v in r.victims}
         for v in r.victims:
             # Receivers keep their marks, but one restarted meanwhile would lock on it again.

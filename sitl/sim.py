@@ -589,7 +589,7 @@ class Simulation:
                 decode, pos = guided.decode_local, (msg.x, msg.y, msg.z)
             else:
                 decode, pos = guided.decode_global, (0.0, 0.0, 0.0)
-                if (msg.type_mask & guided.POS_IGNORE) != guided.POS_IGNORE:
+                if not msg.type_mask & guided.POS_IGNORE:
                     pos = self._global_to_ned(
                         msg.lat_int, msg.lon_int, msg.alt, msg.coordinate_frame
                     )
@@ -605,8 +605,9 @@ class Simulation:
                 current_yaw_rad=est.yaw_rad,
             )
         except guided.SetpointError as exc:
+            # ArduCopter stops (mode_guided.init) rather than fly on along the last target.
             self._reject_setpoint(str(exc))
-            return
+            target = guided.stop(msg.type_mask, msg.coordinate_frame)
         self.autopilot.set_guided_target(target, self.vehicle.time_s)
 
     def _global_to_ned(

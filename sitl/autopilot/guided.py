@@ -1,21 +1,28 @@
 """ArduCopter's dispatch of SET_POSITION_TARGET_* messages in GUIDED, as a pure function.
 
-Copied from ArduCopter's GCS_MAVLink handlers: the position, velocity and acceleration
-triplets of ``type_mask`` are each all-or-nothing (a triplet counts as ignored only when all
-three of its bits are set); yaw and yaw rate are independent; force is unsupported; and the
-combinations map onto four kinds of target:
+As ArduCopter's ``GCS_MAVLINK_Copter::handle_message_set_position_target_local_ned`` (and
+``_global_int``): a position, velocity or acceleration triplet of ``type_mask`` counts as
+ignored if *any* of its three bits is set (``pos_ignore = type_mask & POS_IGNORE``); yaw and
+yaw rate are independent; force is unsupported; and the combinations map onto four kinds of
+target:
 
 ======================  ================  ===========================
 type_mask               kind              ArduCopter call
 ======================  ================  ===========================
-3576 (pos)              POSITION          set_destination
-3527 (vel)              VELOCITY          set_velaccel (no accel)
+3576 (pos)              POSITION          set_pos_NED_m
+3527 (vel)              VELOCITY          set_vel_accel (no accel)
 3135 (acc)              ACCELERATION      set_accel
-3520 (pos+vel)          POS_VEL_ACCEL     set_destination_posvelaccel
-3072 (pos+vel+acc)      POS_VEL_ACCEL     set_destination_posvelaccel
-vel+acc                 VELOCITY          set_velaccel
-anything else           STOP              init (hold position)
+3520 (pos+vel)          POS_VEL_ACCEL     set_pos_vel_accel (no accel)
+3072 (pos+vel+acc)      POS_VEL_ACCEL     set_pos_vel_accel
+vel+acc                 VELOCITY          set_vel_accel
+anything else           STOP              init (stop where it can)
 ======================  ================  ===========================
+
+So mask 3523 (x and y ignored, z and velocity given) is a velocity target: the z is not
+used. SET_POSITION_TARGET_GLOBAL_INT's position + velocity ignores the acceleration
+(``set_pos_vel_NED_m``). A message ArduCopter cannot use (an unsupported frame, force, an
+insane value) stops the vehicle rather than leaving the last target flying: the caller turns
+:class:`SetpointError` into a STOP target.
 
 In the body frames (BODY_NED, BODY_OFFSET_NED) the horizontal vectors are rotated by the
 vehicle's heading and yaw is relative; in LOCAL_OFFSET_NED and the body frames positions are
@@ -104,9 +111,9 @@ def _rotate(x: float, y: float, yaw: float) -> tuple[float, float]:
 
 def classify(type_mask: int) -> TargetKind:
     """The kind of target a type_mask asks for (force set with accel is refused earlier)."""
-    pos = (type_mask & POS_IGNORE) != POS_IGNORE
-    vel = (type_mask & VEL_IGNORE) != VEL_IGNORE
-    acc = (type_mask & ACC_IGNORE) != ACC_IGNORE
+    pos = not type_mask & POS_IGNORE
+    vel = not type_mask & VEL_IGNORE
+    acc = not type_mask & ACC_IGNORE
     if pos and vel:
         return TargetKind.POS_VEL_ACCEL
     if vel:
@@ -116,6 +123,20 @@ def classify(type_mask: int) -> TargetKind:
     if pos and not acc:
         return TargetKind.POSITION
     return TargetKind.STOP
+
+
+def stop(type_mask: int, frame: int) -> GuidedTarget:
+    """What a message ArduCopter cannot use becomes: stop (``mode_guided.init(true)``)."""
+    return GuidedTarget(
+        kind=TargetKind.STOP,
+        pos_ned_m=None,
+        vel_ned_m_s=(0.0, 0.0, 0.0),
+        acc_ned_m_s2=(0.0, 0.0, 0.0),
+        yaw_rad=None,
+        yaw_rate_rad_s=None,
+        type_mask=type_mask,
+        frame=frame,
+    )
 
 
 def decode_local(
@@ -183,6 +204,7 @@ def decode_global(
         current_pos_ned_m=current_pos_ned_m,
         current_yaw_rad=current_yaw_rad,
         reported_frame=frame,
+        pva_uses_accel=False,  # set_pos_vel_NED_m
     )
 
 
@@ -198,8 +220,9 @@ def _decode(
     current_pos_ned_m: tuple[float, float, float],
     current_yaw_rad: float,
     reported_frame: int | None = None,
+    pva_uses_accel: bool = True,
 ) -> GuidedTarget:
-    if type_mask & FORCE_SET and (type_mask & ACC_IGNORE) != ACC_IGNORE:
+    if type_mask & FORCE_SET and not type_mask & ACC_IGNORE:
         raise SetpointError("Guided: force setpoints not supported")
     kind = classify(type_mask)
     body = frame in {Frame.BODY_NED, Frame.BODY_OFFSET_NED}
@@ -218,8 +241,12 @@ def _decode(
         _finite(vel, MAX_SPEED_M_S, "velocity")
         vx, vy = _rotate(vel[0], vel[1], current_yaw_rad) if body else (vel[0], vel[1])
         vel_ned = (vx, vy, vel[2])
-    use_acc = (type_mask & ACC_IGNORE) != ACC_IGNORE and kind is not TargetKind.POSITION
-    if use_acc and kind is not TargetKind.STOP:
+    use_acc = not type_mask & ACC_IGNORE and kind in {
+        TargetKind.VELOCITY,
+        TargetKind.ACCELERATION,
+        TargetKind.POS_VEL_ACCEL,
+    }
+    if use_acc and (pva_uses_accel or kind is not TargetKind.POS_VEL_ACCEL):
         _finite(acc, MAX_ACCEL_M_S2, "acceleration")
         ax, ay = _rotate(acc[0], acc[1], current_yaw_rad) if body else (acc[0], acc[1])
         acc_ned = (ax, ay, acc[2])

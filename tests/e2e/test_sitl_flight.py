@@ -155,6 +155,37 @@ def test_velocity_setpoint_followed_then_brake_and_hold(
     assert gs.mode == 4 and gs.armed
 
 
+def test_mask_3523_flies_the_velocity_and_not_to_the_z(flying: Connected) -> None:
+    """x and y ignored but z given: ArduCopter counts the position triplet as ignored (any bit)
+    and flies the velocity; the vehicle must not climb to the z of the message."""
+    gs = flying.gs
+    z0 = gs.local_ned()[2]
+
+    def stream(g: GroundStation, m: mavlink.MAVLink_message) -> None:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            g.position_target(3523, pos=(0.0, 0.0, -40.0), vel=(2.0, 0.0, 0.0))
+
+    gs.sim_wait(6.0, stream)
+    m = gs.latest["LOCAL_POSITION_NED"]
+    assert abs(m.vx - 2.0) < 0.3
+    assert abs(m.z - z0) < 0.5  # not on its way to 40 m
+
+
+def test_a_rejected_setpoint_stops_the_vehicle(flying: Connected) -> None:
+    """ArduCopter stops (``mode_guided.init``) on a message it cannot use, rather than flying
+    on along the last target until the setpoint timeout."""
+    gs = flying.gs
+    assert follow_velocity(gs, (3.0, 0.0, 0.0), 10.0, hold_s=1.0) <= 10.0
+    since = len(gs.statustexts)
+    gs.position_target(VEL_MASK, vel=(math.nan, 0.0, 0.0))
+    # Well before GUID_TIMEOUT (3 s) would brake it: it stops from 3 m/s at once.
+    t = gs.until(lambda g: g.speed() < 0.2, 2.9)
+    assert t < 2.9
+    assert any("rejected" in text for text in gs.statustexts[since:])
+    assert TIMEOUT_TEXT not in gs.statustexts[since:]
+    assert gs.mode == 4 and gs.armed
+
+
 def test_land_ends_disarmed_on_the_ground(flying: Connected) -> None:
     gs = flying.gs
     t = land(flying.gs)

@@ -112,24 +112,29 @@ def test_type_mask_selects_arducopters_target(
 
 
 @pytest.mark.parametrize("ignored_bits", [0b001, 0b010, 0b100, 0b011, 0b110, 0b101])
-def test_a_partially_ignored_triplet_counts_as_present(ignored_bits: int) -> None:
-    """All-or-nothing: a triplet is ignored only with all three bits, else all three are used."""
-    # Position with some of its bits set: still a position target, using every component.
-    t = local(POS_ONLY | ignored_bits)
-    assert t.kind is TargetKind.POSITION
-    assert t.pos_ned_m == POS
-    # Velocity partly flagged on a position target: position + velocity.
+def test_a_partially_ignored_triplet_counts_as_ignored(ignored_bits: int) -> None:
+    """As ArduCopter (``pos_ignore = type_mask & POS_IGNORE``): any bit of a triplet set, and
+    the whole triplet is ignored."""
+    # A position target with some of its bits set: nothing left to fly, so stop.
+    assert local(POS_ONLY | ignored_bits).kind is TargetKind.STOP
+    # Velocity partly cleared on a position target: velocity still ignored, position only.
     t = local(POS_ONLY & ~(ignored_bits << 3))
-    assert t.kind is TargetKind.POS_VEL_ACCEL
-    assert t.vel_ned_m_s == VEL
-    # Position partly flagged on a velocity target: position + velocity.
+    assert t.kind is TargetKind.POSITION
+    assert t.vel_ned_m_s == (0.0, 0.0, 0.0)
+    # Position partly cleared on a velocity target: position still ignored, velocity only.
     t = local(VEL_ONLY & ~ignored_bits)
-    assert t.kind is TargetKind.POS_VEL_ACCEL
-    assert t.pos_ned_m == POS
-    # Acceleration partly flagged on an acceleration target: still acceleration, all three.
-    t = local(ACC_ONLY | (ignored_bits << 6))
-    assert t.kind is TargetKind.ACCELERATION
-    assert t.acc_ned_m_s2 == ACC
+    assert t.kind is TargetKind.VELOCITY
+    assert t.pos_ned_m is None
+    # Acceleration partly flagged on an acceleration target: nothing left, stop.
+    assert local(ACC_ONLY | (ignored_bits << 6)).kind is TargetKind.STOP
+
+
+def test_mask_3523_is_a_velocity_target_whose_z_is_not_flown() -> None:
+    """x and y ignored, z and velocity given: ArduCopter flies the velocity, not to z."""
+    t = local(3523, pos=(0.0, 0.0, -40.0))
+    assert t.kind is TargetKind.VELOCITY
+    assert t.pos_ned_m is None
+    assert t.vel_ned_m_s == VEL
 
 
 @pytest.mark.parametrize("mask", [ACC_ONLY, POS_VEL_ACC, POS_IGNORE | YAW_BITS])

@@ -523,7 +523,7 @@ class Simulation:
         if command == mavlink.MAV_CMD_CONDITION_YAW:
             return ap.condition_yaw(p[0], p[1], p[2], p[3] != 0.0)
         if command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            return ap.change_speed(p[1])
+            return ap.change_speed(p[0], p[1])
         if command == mavlink.MAV_CMD_DO_FENCE_ENABLE:
             if p[0] not in (0.0, 1.0):
                 return ap.refuse(f"Fence: param1 {p[0]} is neither 0 nor 1")

@@ -55,6 +55,20 @@ class Estimate(NamedTuple):
     """GPS fix and EKF position estimate available."""
 
 
+class SpeedType(Enum):
+    """What MAV_CMD_DO_CHANGE_SPEED changes (its param1)."""
+
+    GROUND = "ground"
+    CLIMB = "climb"
+    DESCENT = "descent"
+
+
+MIN_SPEED_M_S = 0.2
+MAX_GROUND_SPEED_M_S = 20.0
+MAX_VERTICAL_SPEED_M_S = 10.0
+"""DO_CHANGE_SPEED beyond these is refused: not a flight plan."""
+
+
 class RtlPhase(Enum):
     CLIMB = "climb"
     RETURN = "return"
@@ -98,7 +112,8 @@ class Autopilot:
         self.guided_time_s = 0.0
         self.guided_timed_out = False
         self.taking_off = False
-        self.speed_override_m_s: float | None = None
+        self.speed_override_m_s: dict[SpeedType, float] = {}
+        """DO_CHANGE_SPEED's speeds, until the next mode change."""
         self.yaw_target_rad = 0.0
         self.yaw_rate_target_rad_s = 0.0
         self.rtl_phase = RtlPhase.CLIMB
@@ -159,9 +174,13 @@ class Autopilot:
             return self._limits
         p = self.params
         limits = ctl.MotionLimits(
-            speed_xy_m_s=speed_xy_m_s or self.speed_override_m_s or p["WPNAV_SPEED"] / 100.0,
-            speed_up_m_s=p["WPNAV_SPEED_UP"] / 100.0,
-            speed_down_m_s=p["WPNAV_SPEED_DN"] / 100.0,
+            speed_xy_m_s=speed_xy_m_s
+            or self.speed_override_m_s.get(SpeedType.GROUND)
+            or p["WPNAV_SPEED"] / 100.0,
+            speed_up_m_s=self.speed_override_m_s.get(SpeedType.CLIMB)
+            or p["WPNAV_SPEED_UP"] / 100.0,
+            speed_down_m_s=self.speed_override_m_s.get(SpeedType.DESCENT)
+            or p["WPNAV_SPEED_DN"] / 100.0,
             accel_xy_m_s2=p["WPNAV_ACCEL"] / 100.0,
             accel_z_m_s2=p["WPNAV_ACCEL_Z"] / 100.0,
             jerk_xy_m_s3=p["PSC_JERK_XY"],
@@ -207,7 +226,7 @@ class Autopilot:
         self.mode = mode
         self.guided = None
         self.taking_off = False
-        self.speed_override_m_s = None
+        self.speed_override_m_s = {}
         self._limits = None
         self.yaw_rate_target_rad_s = 0.0
         est = self.last_est
@@ -349,11 +368,20 @@ class Autopilot:
             self.yaw_target_rad = math.radians(angle_deg)
         return ACCEPTED
 
-    def change_speed(self, speed_m_s: float) -> Outcome:
-        """MAV_CMD_DO_CHANGE_SPEED: horizontal speed to position targets."""
-        if not math.isfinite(speed_m_s) or not 0.2 <= speed_m_s <= 20.0:
+    def change_speed(self, speed_type: float, speed_m_s: float) -> Outcome:
+        """MAV_CMD_DO_CHANGE_SPEED, as ArduCopter reads it: param1 above 2.9 is the descent
+        speed, above 1.9 the climb speed, anything else the horizontal speed (param2, m/s)."""
+        if not math.isfinite(speed_type) or not math.isfinite(speed_m_s) or speed_m_s <= 0.0:
             return self.refuse(f"Change speed: {speed_m_s} m/s rejected")
-        self.speed_override_m_s = speed_m_s
+        if speed_type > 2.9:
+            kind, top = SpeedType.DESCENT, MAX_VERTICAL_SPEED_M_S
+        elif speed_type > 1.9:
+            kind, top = SpeedType.CLIMB, MAX_VERTICAL_SPEED_M_S
+        else:
+            kind, top = SpeedType.GROUND, MAX_GROUND_SPEED_M_S
+        if not MIN_SPEED_M_S <= speed_m_s <= top:
+            return self.refuse(f"Change speed: {speed_m_s} m/s rejected")
+        self.speed_override_m_s[kind] = speed_m_s
         self._limits = None
         return ACCEPTED
 

@@ -335,6 +335,47 @@ def test_wpnav_speed_limits_the_flight_to_a_position() -> None:
     assert math.dist(v.state.pos_ned_m, (60.0, 0.0, -10.0)) < 0.1
 
 
+@pytest.mark.parametrize(
+    ("speed_type", "goal", "axis", "expected"),
+    [
+        (0.0, (40.0, 0.0, -10.0), "horizontal", 2.0),  # 0 (airspeed) and 1: the ground speed
+        (1.0, (40.0, 0.0, -10.0), "horizontal", 2.0),
+        (2.0, (0.0, 0.0, -20.0), "up", 1.0),
+        (3.0, (0.0, 0.0, -4.0), "down", 0.5),
+    ],
+)
+def test_do_change_speed_sets_the_speed_its_type_names(
+    speed_type: float, goal: tuple[float, float, float], axis: str, expected: float
+) -> None:
+    """As ArduCopter: param1 above 2.9 the descent speed, above 1.9 the climb speed, else the
+    horizontal speed."""
+    v = airborne(vehicle())
+    assert v.autopilot.change_speed(speed_type, expected).ok
+    send(v, 3576, pos=goal)
+    top = {"horizontal": 0.0, "up": 0.0, "down": 0.0}
+    for _ in range(v.clock.ticks(40.0)):
+        v.tick()
+        vn, ve, vd = v.state.vel_ned_m_s
+        top = {
+            "horizontal": max(top["horizontal"], math.hypot(vn, ve)),
+            "up": max(top["up"], -vd),
+            "down": max(top["down"], vd),
+        }
+    assert expected * 0.9 < top[axis] < expected * 1.05
+    assert math.dist(v.state.pos_ned_m, goal) < 0.2
+
+
+@pytest.mark.parametrize(
+    ("speed_type", "speed"),
+    [(0.0, 0.0), (1.0, -2.0), (2.0, math.nan), (math.nan, 3.0), (3.0, 50.0), (0.0, 99.0)],
+)
+def test_do_change_speed_refuses_what_is_not_a_speed(speed_type: float, speed: float) -> None:
+    v = airborne(vehicle())
+    out = v.autopilot.change_speed(speed_type, speed)
+    assert not out.ok
+    assert out.text is not None and "Change speed" in out.text
+
+
 # --- landing ----------------------------------------------------------------------------------
 
 

@@ -152,9 +152,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         sim.close()
     wall = time.monotonic() - wall0
     t = sim.vehicle.time_s
+    pacer = sim.pacer
+    slowed = (
+        f", fell behind its {args.speedup:g}× schedule {pacer.slowed} times (ran slower there)"
+        if pacer is not None and pacer.slowed
+        else ""
+    )
     print(
         f"sitl: stopped at {t:.1f} s sim time ({t / wall if wall > 0 else 0:.1f}× wall), "
-        f"{sim.bad_datagrams} bad datagrams dropped",
+        f"{sim.bad_datagrams} bad datagrams dropped"
+        f"{slowed}",
         flush=True,
     )
     return 0

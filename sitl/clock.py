@@ -53,3 +53,38 @@ class SimClock:
                 what, f"{rate_hz} Hz does not divide the {self.rate_hz} Hz physics rate"
             )
         return n
+
+
+MAX_LAG_S = 0.05
+"""How far behind its wall-clock schedule a paced simulation may fall before it gives the
+debt up, wall seconds."""
+
+
+@dataclass
+class Pacer:
+    """Paces simulation time against the wall clock at ``speedup``× — and never catches up.
+
+    A simulation that fell behind (a busy machine, a stalled process) and then ran flat out to
+    regain its schedule would hand its peers seconds of simulated time in a burst, while they
+    are the ones starved of CPU: a companion's setpoints would then arrive late in simulated
+    time, though the companion did nothing wrong. Behind by more than ``max_lag_s``, the pacer
+    re-anchors its schedule at the present instead: the simulation runs slower than asked while
+    the machine cannot keep up, and never faster.
+    """
+
+    speedup: float
+    wall0_s: float
+    sim0_s: float
+    max_lag_s: float = MAX_LAG_S
+    slowed: int = 0
+    """How many times the schedule was given up."""
+
+    def delay_s(self, wall_s: float, sim_s: float) -> float:
+        """How long to wait before simulating past ``sim_s`` (0 when behind)."""
+        due = self.wall0_s + (sim_s - self.sim0_s) / self.speedup
+        delay = due - wall_s
+        if delay < -self.max_lag_s:
+            self.wall0_s, self.sim0_s = wall_s, sim_s
+            self.slowed += 1
+            return 0.0
+        return max(0.0, delay)

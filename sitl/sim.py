@@ -26,6 +26,7 @@ from sitl.arva import ArvaReceiver
 from sitl.autopilot import guided
 from sitl.autopilot.core import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC
 from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
+from sitl.clock import Pacer
 from sitl.errors import SitlError
 from sitl.mavlink_io import EndpointSpec, Link, open_endpoint
 from sitl.mission_protocol import MissionProtocol
@@ -132,6 +133,8 @@ class Simulation:
             )
         self.links: list[Link] = []
         self._bad_on_closed_links = 0
+        self.pacer: Pacer | None = None
+        """Paced runs: the wall-clock schedule (None in lockstep or unpaced)."""
         try:
             for i, spec in enumerate(options.outs):
                 self.links.append(
@@ -222,8 +225,8 @@ class Simulation:
         clock = self.vehicle.clock
         end_tick = math.inf if math.isinf(duration_s) else clock.ticks(duration_s)
         speedup = self.options.speedup
-        wall0 = time.monotonic()
-        sim0 = clock.time_s
+        pacer = Pacer(speedup, time.monotonic(), clock.time_s) if math.isfinite(speedup) else None
+        self.pacer = pacer
         self._should_stop = should_stop
         if self.options.lockstep:
             self._lockstep_handshake()
@@ -239,9 +242,8 @@ class Simulation:
                     self._lockstep_wait()
                 continue
             self._flush()
-            if math.isfinite(speedup):
-                wall_due = wall0 + (clock.time_s - sim0) / speedup
-                delay = wall_due - time.monotonic()
+            if pacer is not None:
+                delay = pacer.delay_s(time.monotonic(), clock.time_s)
                 if delay > 0:
                     self._wait_input(delay)
 

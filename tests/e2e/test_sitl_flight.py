@@ -245,11 +245,13 @@ GOAL = (20.0, 0.0, -5.0)
 
 
 def scripted_flight(c: Connected) -> dict[str, float]:
-    """Take off to 5 m; near it, a position setpoint 20 m north; 8 sim s of that.
+    """Take off to 5 m; once at rest there, a position setpoint 20 m north; 8 sim s of that.
 
     Every measurement is taken from the moment the vehicle reports the new target in use
     (POSITION_TARGET_LOCAL_NED, sent every I/O frame), so a command that arrives one frame
-    later at one speed than at the other shifts nothing.
+    later at one speed than at the other shifts nothing. The goal is sent only once the
+    vehicle hovers: sent during the climb, it met the vehicle in a state that depended on when
+    the wall clock let it arrive (and the comparison failed on a loaded machine).
     """
     gs = c.gs
     trace = Trace()
@@ -261,7 +263,7 @@ def scripted_flight(c: Connected) -> dict[str, float]:
     assert gs.set_mode(4) == 0
     assert gs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert gs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
-    gs.until(lambda g: -g.local_ned()[2] > 4.8, 20.0, trace.record)
+    gs.until(lambda g: abs(-g.local_ned()[2] - 5.0) < 0.05 and g.speed() < 0.05, 30.0, trace.record)
     gs.position_target(POS_MASK, pos=GOAL)
     gs.until(lambda g: bool(trace.targets) and trace.targets[-1][1] > 19.0, 2.0, trace.record)
     gs.sim_wait(8.0, trace.record)

@@ -6,6 +6,7 @@ TIMESYNC request; the mission then runs the ticks due and answers, and only then
 simulator advance, so the run depends on nothing but its seed.
 """
 
+import gc
 import logging
 import math
 import pathlib
@@ -154,9 +155,13 @@ def run_mission(
     ``resume``: a search to continue (its state and its track so far).
     """
     if not lockstep:
-        # Fits and coverage run on a worker thread; with Python's default 5 ms switch
-        # interval, a busy worker keeps the control loop from the GIL for several periods.
+        # The link's threads and a lockstep-style worker thread share the GIL with the loop:
+        # with Python's default 5 ms switch interval one keeps the loop waiting for periods.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+    # Everything imported and configured so far lives as long as the program: kept out of
+    # the collector's full passes, which otherwise scan it all and stop the loop for tens of
+    # milliseconds (129 ms measured in a paced flight: three control periods at 10x).
+    gc.freeze()
     mission = Mission(
         config,
         link,

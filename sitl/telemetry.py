@@ -37,6 +37,9 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 
+EKF_USING_GPS = 831
+EKF_NO_GPS = 167
+
 
 class Telemetry:
     """Builds the autopilot component's messages for one vehicle."""
@@ -247,8 +250,10 @@ class Telemetry:
         )
 
     def ekf_status_report(self) -> mavlink.MAVLink_message:
-        ok = self.vehicle.estimate.position_ok
-        flags = 0x3FF if ok else 0x1
+        # As ArduCopter 4.6.3 (docs/arducopter-4.6.3-probe.md): 831 once the EKF uses GPS
+        # (attitude, velocities, horizontal position relative and absolute, vertical absolute,
+        # predicted horizontal); 167 before (attitude, velocities, vertical, CONST_POS_MODE).
+        flags = EKF_USING_GPS if self.vehicle.estimate.position_ok else EKF_NO_GPS
         return mavlink.MAVLink_ekf_status_report_message(flags, 0.02, 0.02, 0.02, 0.01, 0.0)
 
     def system_time(self) -> mavlink.MAVLink_message:

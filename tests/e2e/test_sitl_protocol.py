@@ -255,6 +255,16 @@ def test_autopilot_version_on_request_message(vehicle: Connected) -> None:
     assert gs.command(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == 0
 
 
+def test_ekf_status_reads_as_arducopters_once_gps_is_used(vehicle: Connected) -> None:
+    """831 with a GPS fix, as ArduCopter 4.6.3 (docs/arducopter-4.6.3-probe.md): absolute
+    horizontal position, and no CONST_POS_MODE (which a companion must read as not ready)."""
+    gs = vehicle.gs
+    assert gs.set_interval(mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 10) == 0
+    flags = gs.wait_type("EKF_STATUS_REPORT").flags
+    assert flags == 831
+    assert flags & mavlink.EKF_POS_HORIZ_ABS and not flags & mavlink.EKF_CONST_POS_MODE
+
+
 @pytest.mark.parametrize(
     "request_home",
     [

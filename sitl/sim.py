@@ -193,7 +193,8 @@ class Simulation:
         self.lockstep_reply_ns: int | None = None
         self.unhandled = 0
         self._should_stop: Callable[[], bool] = lambda: False
-        self._rejected_at: dict[str, float] = {}
+        self._rejected_at = -math.inf
+        """When a rejected setpoint was last announced (sim s): at most one a second."""
         self._last_home_sent: tuple[float, float, float] | None = None
 
     # --- lifecycle -------------------------------------------------------------------------
@@ -635,11 +636,12 @@ class Simulation:
         return n, e, d
 
     def _reject_setpoint(self, text: str) -> None:
-        # Rejections of a 25 Hz stream would flood the link: announce each reason once a second.
+        # Rejections of a 25 Hz stream would flood the link: one STATUSTEXT a second, whatever
+        # the reason (keyed on the text, which holds the value, a stream of distinct bad values
+        # sent one each and grew the table without bound).
         now = self.vehicle.time_s
-        last = self._rejected_at.get(text)
-        if last is None or now - last >= 1.0:
-            self._rejected_at[text] = now
+        if now - self._rejected_at >= 1.0:
+            self._rejected_at = now
             self.autopilot.say(Severity.WARNING, text)
 
 

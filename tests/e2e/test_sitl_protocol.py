@@ -554,6 +554,20 @@ def packets(gs: GroundStation, rng: np.random.Generator) -> tuple[list[bytes], i
     return [out[i] for i in order], malformed
 
 
+def test_a_stream_of_distinct_bad_setpoints_is_announced_once_a_second(flying: Connected) -> None:
+    """Each rejection's text holds its value: 200 different bad values in about a second of
+    simulated time must not become 200 STATUSTEXTs on the link."""
+    gs = flying.gs
+    since = len(gs.statustexts)
+    t0 = gs.sim_s
+    for k in range(200):
+        gs.position_target(3527, vel=(500.0 + k, 0.0, 0.0))  # 500 m/s and up: each refused
+    gs.sim_wait(1.0)
+    rejected = [t for t in gs.statustexts[since:] if "rejected" in t]
+    elapsed = gs.sim_s - t0
+    assert 1 <= len(rejected) <= int(elapsed) + 1, (elapsed, rejected)
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_garbage_datagrams_are_survived_and_counted(flying: Connected, seed: int) -> None:
     gs = flying.gs

@@ -247,6 +247,9 @@ def run_mission(
     finally:
         bar.close()
         mission.background.close()
+        # Frozen objects are never collected, not even at exit, where extension types (Ruckig's)
+        # then report themselves leaked: the flight is over, let the collector have them back.
+        gc.unfreeze()
     # Let the last answers (a lockstep reply, the landing) reach the log.
     link.poll(DRAIN_S)
     return mission

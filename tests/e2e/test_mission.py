@@ -59,6 +59,7 @@ def fast_run(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
     res = _sim(out, 3)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "Traceback" not in res.stderr
+    assert "leaked" not in res.stderr  # extension objects freed at exit (nanobind says so if not)
     return out
 
 

@@ -124,6 +124,23 @@ def _run_dir(out_dir: pathlib.Path | None) -> pathlib.Path:
     return pathlib.Path("runs") / stamp
 
 
+class OutDirError(AvalancheError):
+    """The run folder cannot be made or written."""
+
+
+def _writable(out: pathlib.Path) -> pathlib.Path:
+    """Make the run folder and try a file in it, before anything starts (a folder that cannot
+    be written would otherwise be found after the flight)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutDirError(f"--out-dir: {out}: {exc.strerror or exc}") from None
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="python -m companion", description="Avalanche-victim search over MAVLink.")
     p.add_argument("-v", "--verbose", action="store_true", help="log every mission transition")
@@ -269,7 +286,7 @@ def _sim(args: argparse.Namespace) -> int:
     # is known good, so that errors are quick.
     from companion.lockstep import SimRequest, simulate
 
-    out = _run_dir(args.out_dir)
+    out = _writable(_run_dir(args.out_dir))
     with StopRequests().installed() as stops:
         result = simulate(
             SimRequest(
@@ -325,6 +342,11 @@ def _fly(args: argparse.Namespace) -> int:
     from companion.tlog import TlogWriter
 
     out = args.resume or _run_dir(args.out_dir)
+    try:
+        _writable(out)
+    except OutDirError:
+        link.close()
+        raise
     logs = [out / "flight.tlog", *sorted(out.glob("flight-resume-*.tlog"))]
     resumed = None
     if state is not None:
@@ -401,7 +423,7 @@ def _campaign(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     from companion.campaign import run_campaign, table
 
-    out = _run_dir(args.out_dir)
+    out = _writable(_run_dir(args.out_dir))
 
     def progress(r: dict[str, Any], done: int, total: int) -> None:
         l1 = [v["error_m"]["l1"] for v in r.get("victims", []) if v.get("error_m")]

@@ -76,6 +76,9 @@ def workdir(tmp_path: pathlib.Path) -> pathlib.Path:
         (["fly", "--connect", "no-such-device"], "--connect: cannot open no-such-device"),
         (["fly", "--connect", "udpin:127.0.0.1:0", "--search", "bad-key.yaml"], "sensor.rnage_m"),
         (["fly", "--connect", "udpin:127.0.0.1:0", "--wait", "-3"], "--wait: '-3' must be"),
+        (["sim", "--out-dir", "/proc/no/run"], "--out-dir: /proc/no/run: No such file"),
+        (["campaign", "--runs", "1", "--out-dir", "/proc/no"], "--out-dir: /proc/no: No such"),
+        (["fly", "--connect", "udpin:127.0.0.1:0", "--out-dir", "/proc/no"], "--out-dir: /proc/no"),
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) else None,
 )

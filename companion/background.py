@@ -29,6 +29,7 @@ import concurrent.futures
 import importlib
 import logging
 import multiprocessing
+import os
 from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -42,13 +43,17 @@ LATENCY_S = 0.12
 """When a result is taken up at the earliest: three control periods at 25 Hz."""
 
 
-def _worker_start() -> None:
-    """In the worker process: die with the companion and leave Ctrl-C to it.
+WORKER_NICE = 10
+"""The worker process's niceness: on two cores it competes with the simulator and the control
+loop, and at nice 0 the loop's wake-ups waited behind it for a scheduler slice (a paced flight
+at 10x: 84 gaps over 1.5 control periods, 16-34 at nice 10). A fit then takes longer on a
+loaded machine; the mission holds the vehicle meanwhile, never flies on without it."""
 
-    Not at a lower priority: the control loop sleeps between ticks, so the scheduler wakes it
-    ahead of a busy worker anyway, and a niced worker on a loaded machine took 12 s to give
-    its first result (the fine search holds the vehicle until the centre fit is in)."""
+
+def _worker_start() -> None:
+    """In the worker process: die with the companion, leave Ctrl-C to it, yield the CPU."""
     die_with_parent()
+    os.nice(WORKER_NICE)
 
 
 def _warm_up() -> None:

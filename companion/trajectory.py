@@ -74,14 +74,12 @@ from typing import Any
 
 import numpy as np
 import ruckig
-import toppra
-import toppra.algorithm
-import toppra.constraint
 from numpy.typing import NDArray
 
 from companion.config import Limits
 from companion.coverage import Pattern, PatternPath
 from companion.errors import TrajectoryError
+from companion.toppra_lazy import toppra
 
 __all__ = [
     "ARC_GRID_RAD",

@@ -270,6 +270,26 @@ def test_files_are_read_and_their_problems_named(tmp_path: Path) -> None:
     assert err.value.field == str(broken) and "not valid YAML" in err.value.reason
 
 
+def test_aliases_are_refused_before_they_can_expand(tmp_path: Path) -> None:
+    """Nine nested aliases ("billion laughs") inside a number: 10^9 items if expanded, and an
+    error message that never finished. Refused at the first alias, naming the line."""
+    laughs = ["a: &a [1,1,1,1,1,1,1,1,1,1]"]
+    for k in range(9):
+        prev, name = chr(ord("a") + k), chr(ord("b") + k)
+        laughs.append(f"{name}: &{name} [{', '.join(['*' + prev] * 10)}]")
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text(
+        "\n".join(laughs) + "\narea: {corners_ne_m: [[0,0],[0,1],[1,1],[1,0]]}\n"
+        "sensor: {range_m: *j}\n",
+        encoding="utf-8",
+    )
+    with pytest.raises(ConfigError) as err:
+        load_search_config(bomb)
+    assert "aliases (*name) are not allowed" in err.value.reason
+    assert "line 2" in err.value.reason
+    assert len(str(err.value)) < 200
+
+
 def test_latlon_corners_resolve_around_home() -> None:
     ne = [(20.0, -150.0), (20.0, 150.0), (170.0, 150.0), (170.0, -150.0)]
     latlon = [

@@ -74,19 +74,13 @@ class _Job:
 
 
 class Background:
-    """Jobs by name on one worker thread; see the module doc."""
+    """Jobs by name on one worker: a thread when deterministic, else a process (module doc)."""
 
-    def __init__(
-        self,
-        deterministic: bool = True,
-        latency_s: float = LATENCY_S,
-        process: bool | None = None,
-    ) -> None:
-        """``process``: run the jobs in a worker process (default: when not deterministic)."""
+    def __init__(self, deterministic: bool = True, latency_s: float = LATENCY_S) -> None:
         self.deterministic = deterministic
         self.latency_s = latency_s
         self._pool: concurrent.futures.Executor
-        if process if process is not None else not deterministic:
+        if not deterministic:
             self._pool = concurrent.futures.ProcessPoolExecutor(
                 max_workers=1,
                 mp_context=multiprocessing.get_context("spawn"),

@@ -155,8 +155,9 @@ def run_mission(
     ``resume``: a search to continue (its state and its track so far).
     """
     if not lockstep:
-        # The link's threads and a lockstep-style worker thread share the GIL with the loop:
-        # with Python's default 5 ms switch interval one keeps the loop waiting for periods.
+        # The worker process's result thread (and the thread that stands in for a lost worker)
+        # share the GIL with the loop: at Python's default 5 ms switch interval a busy one keeps
+        # the loop waiting for whole control periods.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     # Everything imported and configured so far lives as long as the program: kept out of
     # the collector's full passes, which otherwise scan it all and stop the loop for tens of

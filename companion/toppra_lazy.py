@@ -26,18 +26,15 @@ def _stand_in() -> types.ModuleType:
     return stub
 
 
-if _PYPLOT in sys.modules:
+_stub = None if _PYPLOT in sys.modules else _stand_in()
+if _stub is not None:
+    sys.modules[_PYPLOT] = _stub
+try:
     import toppra
     import toppra.algorithm
     import toppra.constraint
-else:
-    _stub = sys.modules[_PYPLOT] = _stand_in()
-    try:
-        import toppra
-        import toppra.algorithm
-        import toppra.constraint
-    finally:
-        if sys.modules.get(_PYPLOT) is _stub:
-            del sys.modules[_PYPLOT]
+finally:
+    if _stub is not None and sys.modules.get(_PYPLOT) is _stub:
+        del sys.modules[_PYPLOT]
 
 __all__ = ["toppra"]

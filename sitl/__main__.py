@@ -160,8 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(
         f"sitl: stopped at {t:.1f} s sim time ({t / wall if wall > 0 else 0:.1f}× wall), "
-        f"{sim.bad_datagrams} bad datagrams dropped"
-        f"{slowed}",
+        f"{sim.bad_datagrams} bad datagrams dropped{slowed}",
         flush=True,
     )
     return 0

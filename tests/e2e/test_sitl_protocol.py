@@ -329,10 +329,15 @@ def test_timesync_answered_with_the_sim_clock(vehicle: Connected) -> None:
     gs = vehicle.gs
     gs.sim_wait(1.0)
     ts1 = 123_456_789_012
+    before_ms = gs.time_boot_ms
     gs.conn.mav.timesync_send(0, ts1)
     reply = gs.wait_type("TIMESYNC", lambda m: m.ts1 == ts1)
-    # tc1 is the vehicle's time in ns, its boot clock: the time of the last messages.
-    assert reply.tc1 / 1e6 == pytest.approx(gs.time_boot_ms, abs=100.0)
+    gs.sim_wait(0.1)
+    # tc1 is the vehicle's time in ns, its boot clock: no earlier than the messages sent before
+    # the request (less one 20 ms frame) and no later than those sent after the reply. Bounded
+    # by the vehicle's own messages, not by a tolerance that a loaded machine's wall clock
+    # could exceed.
+    assert before_ms - 20.0 <= reply.tc1 / 1e6 <= gs.time_boot_ms
     assert reply.tc1 > 0
 
 

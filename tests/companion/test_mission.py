@@ -301,7 +301,10 @@ def test_the_approach_speed_is_a_fifth_of_the_distance_between_its_limits(
     assert mission.phase is Phase.APPROACH
     sp = after(vehicle.setpoints(), t0)
     speeds = np.array([math.hypot(r.msg.vx, r.msg.vy, r.msg.vz) for r in sp])
-    settled = speeds[np.array([r.t_s for r in sp]) >= t0 + 6.0]
+    # Hovering, the readings do not tell the two sides of the flux axis apart: where the
+    # background fit puts the transmitter (and so whether the sign flips once, near 5 s) is
+    # up to the fit's numerics. The speed is what is checked, once any flip is over.
+    settled = speeds[np.array([r.t_s for r in sp]) >= t0 + 7.0]
     np.testing.assert_allclose(settled, speed_m_s, rtol=1e-3)
     # Along the flux axis (body y = east, the vehicle's nose north), level.
     last = sp[-1].msg

@@ -51,22 +51,27 @@ def run(speedup: float = 10.0, seed: int = 3) -> dict[str, float]:
             capture_output=True,
             timeout=900,
         )
+        # Whole microseconds, as the tlog stores them: in float seconds since the epoch a gap of
+        # exactly 1.5 periods (60 ms: one telemetry frame late at 25 Hz) reads as 1.5000000x.
         sent = np.array(
             [
-                item.timestamp_s
+                round(item.timestamp_s * 1e6)
                 for item in read_tlog(out / "flight.tlog")
                 if item.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
                 and item.msg.get_srcComponent() == 191
-            ]
+            ],
+            dtype=np.int64,
         )
         outcome = json.loads((out / "report.json").read_text())["outcome"]
-    gaps = np.diff(sent) / period
+    period_us = round(period * 1e6)
+    gaps_us = np.diff(sent)
+    gaps = gaps_us / period_us
     return {
         "speedup": speedup,
         "outcome": outcome,
         "setpoints": int(sent.size),
         "max_gap_periods": round(float(gaps.max()), 2),
-        "gaps_over_1_5_periods": int(np.sum(gaps > 1.5)),
+        "gaps_over_1_5_periods": int(np.sum(2 * gaps_us > 3 * period_us)),
         "p99_gap_periods": round(float(np.percentile(gaps, 99)), 2),
     }
 

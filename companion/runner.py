@@ -184,6 +184,8 @@ def run_mission(
             next_tick = math.ceil(t / period - 1e-9) * period
         if t - next_tick > 10 * period:
             # Far behind (a stalled process): resume at the present rather than replaying.
+            # The ticks skipped count as one late tick, as late as the first of them.
+            lateness.tick(next_tick, t)
             next_tick = math.floor(t / period) * period
         while next_tick <= t + 1e-9 and not mission.done:
             lateness.tick(next_tick, t)

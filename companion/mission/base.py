@@ -8,7 +8,6 @@ import logging
 import math
 from collections.abc import Callable
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.background import Background
@@ -289,19 +288,14 @@ class MissionBase:
         if self.site is None or not self.record.track:
             return None
         site = self.site
+        track, listening = self.record.track_arrays()
         return flown_coverage(
-            site.area,
-            site.terrain,
-            site.origin.alt_m,
-            np.asarray(self.record.track, dtype=float),
-            np.asarray(self.record.listening, dtype=bool),
-            self.config.detection,
+            site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection
         )
 
     def _submit_coverage(self, job: str, now_s: float) -> None:
         site, model = self._need_site(), self.config.detection
-        track = np.asarray(self.record.track, dtype=float).reshape(-1, 4)
-        listening = np.asarray(self.record.listening, dtype=bool)
+        track, listening = self.record.track_arrays()
         self.background.submit(
             job,
             now_s,

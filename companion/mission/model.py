@@ -5,6 +5,8 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+import numpy as np
+
 from avalanche import Geodetic, Parallelogram, TerrainPlane
 from companion.coverage import Pattern
 from companion.localise import VictimEstimate
@@ -165,3 +167,29 @@ class MissionRecord:
     flux: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
     """(n, e, flux_n, flux_e, distance, channel) where a signal was tracked."""
     readings: dict[int, list[ArvaReading]] = field(default_factory=dict)
+    _arrays: tuple[np.ndarray, np.ndarray] = field(
+        default_factory=lambda: (np.zeros((0, 4)), np.zeros(0, dtype=bool)),
+        init=False,
+        repr=False,
+        compare=False,
+    )
+
+    def track_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The track (k×4) and its listening flags as arrays, for the coverage.
+
+        Converted a piece at a time: a whole track of 15,000 samples costs 7 ms to convert,
+        two control periods of a paced flight at 10x; the samples since the last call cost a
+        few hundredths of that. The values are those of a conversion of the whole list.
+        """
+        track, listening = self._arrays
+        k = len(self.track)
+        if len(track) > k or len(self.listening) != k:
+            track, listening = self._arrays = (np.zeros((0, 4)), np.zeros(0, dtype=bool))
+        if len(track) < k:
+            new = np.asarray(self.track[len(track) :], dtype=float).reshape(-1, 4)
+            flags = np.asarray(self.listening[len(listening) : k], dtype=bool)
+            track, listening = self._arrays = (
+                np.concatenate([track, new]),
+                np.concatenate([listening, flags]),
+            )
+        return track, listening

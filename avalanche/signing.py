@@ -7,8 +7,11 @@ timestamps are protocol metadata, not simulation state: they count 10 µs units 
 """
 
 import hashlib
+import hmac
 import pathlib
+import struct
 import time
+from typing import Any, Protocol
 
 from avalanche.errors import ConfigError
 
@@ -16,6 +19,10 @@ EPOCH_2015 = 1420070400
 """The MAVLink signing epoch, Unix seconds."""
 RADIO_STATUS = 109
 """The one message ArduPilot accepts unsigned when signing is on (radios inject it)."""
+NEW_STREAM_WINDOW = 6_000_000
+"""A stream not heard before is accepted up to a minute behind our clock (10 µs units), as
+MAVLink's C library and pymavlink do."""
+_STAMP = struct.Struct("<IH")
 
 
 def load_key(path: pathlib.Path, field: str = "--sign-key") -> bytes:
@@ -36,3 +43,71 @@ def load_key(path: pathlib.Path, field: str = "--sign-key") -> bytes:
 def initial_timestamp() -> int:
     """A signing timestamp for a new stream: now, in 10 µs units since 2015."""
     return int((max(time.time(), EPOCH_2015) - EPOCH_2015) * 100_000)
+
+
+class _Signed(Protocol):
+    """A pymavlink ``MAVLink`` object, as far as signing goes."""
+
+    signing: Any
+
+    def check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool: ...
+
+
+class StreamGuard:
+    """Replay protection shared by every link of one program, checked as MAVLink's C library
+    checks it.
+
+    pymavlink (2.4) keeps it otherwise, with two holes that :meth:`install` closes on each of
+    its parsers:
+
+    - ``MAVLink.check_signature`` records a stream's timestamp *before* it checks the
+      signature: one forged frame with a far-future timestamp and any signature locks the
+      real sender out for good ("old timestamp");
+    - each ``MAVLink`` object keeps its own table of streams, so a signed frame captured on
+      one link is new, and accepted, on another.
+
+    Here a stream (link id, system, component) has one timestamp for the whole program, like
+    ArduPilot's single ``mavlink_signing_streams``, and it moves only when a frame's
+    signature has been verified.
+    """
+
+    def __init__(self, key: bytes) -> None:
+        self.key = key
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.timestamp = initial_timestamp()
+        """The newest verified timestamp, or our own clock if later (10 µs units)."""
+        self.refused = 0
+
+    def install(self, mav: _Signed, *, allow_unsigned: Any = None) -> None:
+        """Check ``mav``'s incoming signatures here (and sign with the key)."""
+        mav.signing.secret_key = self.key
+        mav.signing.timestamp = max(mav.signing.timestamp, self.timestamp)
+        if allow_unsigned is not None:
+            mav.signing.allow_unsigned_callback = allow_unsigned
+
+        def check(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+            ok = self.check(msgbuf, src_system, src_component)
+            if ok:
+                # What we next send with is no older than what we heard (as pymavlink does).
+                mav.signing.timestamp = max(mav.signing.timestamp, self.timestamp)
+            return ok
+
+        # An instance attribute: pymavlink's decode() calls self.check_signature(...).
+        mav.check_signature = check  # type: ignore[method-assign]
+
+    def check(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        """A signed frame is accepted if its signature is ours and its timestamp is new."""
+        link_id = msgbuf[-13]
+        low, high = _STAMP.unpack(bytes(msgbuf[-12:-6]))
+        stamp = low + (high << 32)
+        stream = (link_id, src_system, src_component)
+        last = self.streams.get(stream)
+        self.timestamp = max(self.timestamp, initial_timestamp())
+        fresh = stamp > last if last is not None else stamp + NEW_STREAM_WINDOW >= self.timestamp
+        digest = hashlib.sha256(self.key + bytes(msgbuf[:-6])).digest()[:6]
+        if not fresh or not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            self.refused += 1
+            return False
+        self.streams[stream] = stamp
+        self.timestamp = max(self.timestamp, stamp)
+        return True

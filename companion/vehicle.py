@@ -373,6 +373,8 @@ class VehicleLink:
                 initial_timestamp=signing.initial_timestamp(),
                 link_id=0,
             )
+            # pymavlink's own check lets a forged frame lock a stream out (StreamGuard).
+            signing.StreamGuard(signing_key).install(self.conn.mav)
         self.endpoint = endpoint
         self.tlog = tlog
         self.target_system = target_system

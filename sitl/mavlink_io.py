@@ -270,6 +270,8 @@ class Link:
     """With a key, every message sent is signed and every one received must be (as ArduPilot
     with signing on: only RADIO_STATUS may come unsigned)."""
     link_id: int = 0
+    guard: signing.StreamGuard | None = None
+    """Replay protection shared with the program's other links (one is made if not given)."""
     encoders: dict[int, mavlink.MAVLink] = field(default_factory=dict)
     parsers: dict[Peer, mavlink.MAVLink] = field(default_factory=dict)
     intervals: dict[int, int] = field(default_factory=dict)
@@ -296,9 +298,9 @@ class Link:
         if parser is None:
             parser = self.parsers[key] = _fresh_parser()
             if self.signing_key is not None:
-                parser.signing.secret_key = self.signing_key
-                parser.signing.timestamp = signing.initial_timestamp()
-                parser.signing.allow_unsigned_callback = _unsigned_allowed
+                if self.guard is None:
+                    self.guard = signing.StreamGuard(self.signing_key)
+                self.guard.install(parser, allow_unsigned=_unsigned_allowed)
         return parser
 
     def send(self, msg: mavlink.MAVLink_message, component: int = 1) -> None:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import ned_from_geodetic
+from avalanche import ned_from_geodetic, signing
 from avalanche.geodesy import Geodetic
 from sitl.arva import ArvaReceiver
 from sitl.autopilot import guided
@@ -135,10 +135,14 @@ class Simulation:
         self._bad_on_closed_links = 0
         self.pacer: Pacer | None = None
         """Paced runs: the wall-clock schedule (None in lockstep or unpaced)."""
+        key = options.signing_key
+        # One replay state for all links: a frame signed for one is refused when replayed to
+        # another.
+        guard = signing.StreamGuard(key) if key is not None else None
         try:
             for i, spec in enumerate(options.outs):
                 self.links.append(
-                    Link(open_endpoint(spec), options.sysid, options.signing_key, link_id=i)
+                    Link(open_endpoint(spec), options.sysid, key, link_id=i, guard=guard)
                 )
         except Exception:
             self.close()

@@ -4,9 +4,11 @@ Frames, attitude interpolation, ARVA readings turned into NED with the attitude 
 instant, command retries, foreign systems, datagram batching and the flight log.
 """
 
+import hashlib
 import math
 import pathlib
 import socket
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -14,6 +16,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from avalanche import signing
 from companion.tlog import TlogWriter, read_tlog
 from companion.vehicle import (
     ARVA_COMPID,
@@ -435,3 +438,37 @@ def test_every_message_in_and_out_lands_in_the_tlog_on_the_vehicle_clock(
     stamps = [m.timestamp_s for m in logged]
     assert stamps == sorted(stamps)
     assert stamps[-1] - start_s == pytest.approx(7.0, abs=1e-5)
+
+
+# --- signing ---------------------------------------------------------------------------------
+
+
+def _forged(frame: bytes, stamp: int = 2**48 - 10) -> bytes:
+    """``frame`` (signed) with a far-future timestamp and a signature that is not the key's."""
+    out = bytearray(frame)
+    out[-12:-6] = stamp.to_bytes(6, "little")
+    out[-6:] = bytes(6)
+    return bytes(out)
+
+
+def test_a_forged_far_future_frame_does_not_lock_the_vehicle_out() -> None:
+    """pymavlink alone would record the forged timestamp before it checks the signature, and
+    refuse every later frame of the vehicle as old (StreamGuard)."""
+    key = hashlib.sha256(b"avalanche rescue 2026").digest()
+    link = VehicleLink("udpin:127.0.0.1:0", signing_key=key)
+    vehicle = mavlink.MAVLink(None, 1, mavlink.MAV_COMP_ID_AUTOPILOT1)
+    vehicle.signing.secret_key, vehicle.signing.sign_outgoing = key, True
+    vehicle.signing.timestamp = signing.initial_timestamp()
+    heartbeat = mavlink.MAVLink_heartbeat_message(2, 3, 0, GUIDED, 3, 3)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            port = link.conn.port.getsockname()[1]
+            sock.sendto(_forged(heartbeat.pack(vehicle)), ("127.0.0.1", port))
+            sock.sendto(heartbeat.pack(vehicle), ("127.0.0.1", port))
+            deadline = time.monotonic() + 10.0
+            while link.received < 1 and time.monotonic() < deadline:
+                link.poll(0.2)
+        assert link.telemetry.heartbeat_seen and link.telemetry.custom_mode == GUIDED
+        assert link.bad >= 1
+    finally:
+        link.close()

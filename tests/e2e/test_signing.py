@@ -7,6 +7,7 @@ import pathlib
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 
 import pytest
 
@@ -101,6 +102,81 @@ def test_commands_signed_with_another_key_are_dropped(
                 sock.recvfrom(65535)
             out = proc.stop()
     assert _dropped(out) >= 3, out
+
+
+UNSUPPORTED_COMMAND = 31337
+
+
+def _count(seen: list[int]) -> Callable[[GroundStation, mavlink.MAVLink_message], None]:
+    def note(_: GroundStation, msg: mavlink.MAVLink_message) -> None:
+        if msg.get_type() == "COMMAND_ACK" and msg.command == UNSUPPORTED_COMMAND:
+            seen.append(msg.result)
+
+    return note
+
+
+def _drain(station: GroundStation, seen: list[int]) -> None:
+    """Count the answers among what ``station`` has received and not yet read."""
+    while (msg := station.pump(0.0)) is not None:
+        _count(seen)(station, msg)
+
+
+def _command_frame(gs: GroundStation) -> bytes:
+    cmd = mavlink.MAVLink_command_long_message(1, 1, UNSUPPORTED_COMMAND, 0, 0, 0, 0, 0, 0, 0, 0)
+    return bytes(cmd.pack(gs.conn.mav))
+
+
+def test_a_signed_frame_replayed_to_the_other_link_is_refused(
+    tmp_path: pathlib.Path, key_file: pathlib.Path
+) -> None:
+    """Station A's signed command is answered; the same bytes sent again on the SITL's other
+    link are not (pymavlink alone keeps one replay table per link, and takes them as new)."""
+    a, b = ground_station(), ground_station()
+    _signed(a, PASSPHRASE)
+    acks_a: list[int] = []
+    acks_b: list[int] = []
+    try:
+        outs = [f"udpout:127.0.0.1:{a.port}", f"udpout:127.0.0.1:{b.port}"]
+        with sitl(tmp_path, outs, extra=("--sign-key", str(key_file))) as proc:
+            a.vehicle_heartbeat()
+            b.vehicle_heartbeat()
+            frame = _command_frame(a)
+            a.conn.write(frame)
+            ack = a.wait_type("COMMAND_ACK", lambda m: m.command == UNSUPPORTED_COMMAND)
+            assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+            b.sim_wait(1.0, _count(acks_b))
+            _drain(a, acks_a)
+            before = (len(acks_a), len(acks_b))
+            b.conn.write(frame)  # the captured frame, replayed to link 1
+            b.sim_wait(3.0, _count(acks_b))
+            _drain(a, acks_a)
+            out = proc.stop()
+    finally:
+        a.close()
+        b.close()
+    assert (len(acks_a), len(acks_b)) == before, "the replayed command was answered"
+    assert _dropped(out) >= 1, out
+
+
+def test_a_forged_far_future_frame_locks_no_one_out(
+    tmp_path: pathlib.Path, key_file: pathlib.Path
+) -> None:
+    """A frame with station A's stream id, a timestamp of 2^48 - 10 and a wrong signature:
+    pymavlink alone records the timestamp before it checks the signature, and every later
+    frame of A would be refused as old."""
+    gs = ground_station()
+    _signed(gs, PASSPHRASE)
+    try:
+        with sitl(tmp_path, [f"udpout:127.0.0.1:{gs.port}"], extra=("--sign-key", str(key_file))):
+            gs.vehicle_heartbeat()
+            forged = bytearray(_command_frame(gs))
+            forged[-12:-6] = (2**48 - 10).to_bytes(6, "little")
+            forged[-6:] = bytes(6)
+            gs.conn.write(bytes(forged))
+            gs.sim_wait(1.0)
+            assert gs.command(UNSUPPORTED_COMMAND) == mavlink.MAV_RESULT_UNSUPPORTED
+    finally:
+        gs.close()
 
 
 @pytest.mark.parametrize("content", [None, "", "\n"])

@@ -158,9 +158,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if pacer is not None and pacer.slowed
         else ""
     )
+    foreign = sim.foreign_datagrams
+    strangers = f", {foreign} from other addresses ignored" if foreign else ""
     print(
         f"sitl: stopped at {t:.1f} s sim time ({t / wall if wall > 0 else 0:.1f}× wall), "
-        f"{sim.bad_datagrams} bad datagrams dropped{slowed}",
+        f"{sim.bad_datagrams} bad datagrams dropped{strangers}{slowed}",
         flush=True,
     )
     return 0

@@ -84,19 +84,30 @@ class Endpoint:
             s.close()
 
 
+def _local_address_to(peer: tuple[str, int]) -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect(peer)  # sends nothing: asks the kernel which interface routes there
+        return str(probe.getsockname()[0])
+
+
 class UdpEndpoint(Endpoint):
     def __init__(self, spec: EndpointSpec) -> None:
         super().__init__(spec)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         self.peers: list[tuple[str, int]] = []
+        self.foreign = 0
+        """udpout: datagrams from an address other than the peer's, dropped."""
         try:
             if spec.kind == "udpin":
                 self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 self.sock.bind((spec.host, spec.port))
             else:
-                self.sock.bind(("127.0.0.1" if spec.host.startswith("127.") else "0.0.0.0", 0))
-                self.peers = [(socket.gethostbyname(spec.host), spec.port)]
+                peer = (socket.gethostbyname(spec.host), spec.port)
+                # The one interface that leads to the peer (loopback for a loopback peer),
+                # never all of them.
+                self.sock.bind((_local_address_to(peer), 0))
+                self.peers = [peer]
         except OSError as exc:
             self.sock.close()
             raise ConfigError("--out", f"{spec}: {exc.strerror or exc}") from None
@@ -124,9 +135,14 @@ class UdpEndpoint(Endpoint):
                 if exc.errno == errno.ECONNREFUSED:
                     continue
                 return out
-            if self.spec.kind == "udpin" and addr not in self.peers:
-                self.peers.append(addr)
-                del self.peers[:-MAX_UDP_PEERS]
+            if self.spec.kind == "udpin":
+                if addr not in self.peers:
+                    self.peers.append(addr)
+                    del self.peers[:-MAX_UDP_PEERS]
+            elif addr != self.peers[0]:
+                # udpout talks to one address: what comes from elsewhere is not its peer's.
+                self.foreign += 1
+                continue
             out.append((addr, data))
 
 
@@ -258,6 +274,8 @@ class LinkStats:
     received: int = 0
     sent: int = 0
     bad: int = 0
+    forwarded: int = 0
+    """Frames of other links sent on this one (routing)."""
 
 
 @dataclass
@@ -313,6 +331,14 @@ class Link:
         raw = msg.pack(enc)
         enc.seq = (enc.seq + 1) % 256
         self.stats.sent += 1
+        if self._out_len + len(raw) > DATAGRAM_BYTES:
+            self.flush()
+        self._out.append(raw)
+        self._out_len += len(raw)
+
+    def forward(self, raw: bytes) -> None:
+        """Queue a frame as it came in on another link (routing): its bytes, signature and all."""
+        self.stats.forwarded += 1
         if self._out_len + len(raw) > DATAGRAM_BYTES:
             self.flush()
         self._out.append(raw)

@@ -33,6 +33,7 @@ from sitl.mission_protocol import MissionProtocol
 from sitl.param_protocol import ParamProtocol
 from sitl.peripheral import COMPONENT_ID as ARVA_COMPONENT
 from sitl.peripheral import ArvaPeripheral
+from sitl.routing import Router
 from sitl.telemetry import Telemetry
 from sitl.vehicle import NoiseModel, Vehicle
 from sitl.world import World
@@ -133,6 +134,7 @@ class Simulation:
             )
         self.links: list[Link] = []
         self._bad_on_closed_links = 0
+        self._foreign_on_closed_links = 0
         self.pacer: Pacer | None = None
         """Paced runs: the wall-clock schedule (None in lockstep or unpaced)."""
         key = options.signing_key
@@ -149,6 +151,7 @@ class Simulation:
             raise
         for link in self.links:
             self._default_streams(link)
+        self.router = Router(options.sysid, frozenset({AUTOPILOT_COMPONENT, ARVA_COMPONENT}))
         self.selector = selectors.DefaultSelector()
         tm = self.telemetry
         self.builders: dict[int, Callable[[], mavlink.MAVLink_message]] = {
@@ -206,6 +209,7 @@ class Simulation:
     def close(self) -> None:
         # Keep the count: the CLI reports it after closing.
         self._bad_on_closed_links += sum(link.stats.bad for link in self.links)
+        self._foreign_on_closed_links += self._foreign_on_links()
         for link in self.links:
             link.close()
         self.links = []
@@ -213,6 +217,14 @@ class Simulation:
     @property
     def bad_datagrams(self) -> int:
         return self._bad_on_closed_links + sum(link.stats.bad for link in self.links)
+
+    def _foreign_on_links(self) -> int:
+        return sum(getattr(link.endpoint, "foreign", 0) for link in self.links)
+
+    @property
+    def foreign_datagrams(self) -> int:
+        """Datagrams to a udpout link from an address other than its peer's, ignored."""
+        return self._foreign_on_closed_links + self._foreign_on_links()
 
     def run(
         self, duration_s: float = math.inf, should_stop: Callable[[], bool] = lambda: False
@@ -296,8 +308,10 @@ class Simulation:
     # --- per frame ---------------------------------------------------------------------------
 
     def _poll(self) -> None:
-        for link in self.links:
+        for i, link in enumerate(self.links):
             for msg in link.receive():
+                for j in self.router.forward(msg, i, len(self.links)):
+                    self.links[j].forward(bytes(msg.get_msgbuf()))
                 handler = self.handlers.get(msg.get_type())
                 if handler is None:
                     self.unhandled += 1

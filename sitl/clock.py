@@ -56,8 +56,8 @@ class SimClock:
 
 
 MAX_LAG_S = 0.05
-"""How far behind its wall-clock schedule a paced simulation may fall before it gives the
-debt up, wall seconds."""
+"""How far behind its wall-clock schedule a pacer may fall before it gives the debt up, wall
+seconds, unless told otherwise (the simulator allows one frame: :meth:`Pacer.for_frames`)."""
 
 
 @dataclass
@@ -78,6 +78,18 @@ class Pacer:
     max_lag_s: float = MAX_LAG_S
     slowed: int = 0
     """How many times the schedule was given up."""
+
+    @classmethod
+    def for_frames(cls, speedup: float, frame_s: float, wall_s: float, sim_s: float) -> "Pacer":
+        """A pacer that owes at most one frame: a wake-up later than that is given up.
+
+        The debt of a late wake-up goes out as frames back to back, and a peer that needs a
+        wall-clock moment to answer each frame sees simulated time jump by all of them at
+        once. At 10x a frame of 20 ms is 2 ms of wall time, and this machine's idle wake-ups
+        come up to 5-10 ms late now and then: allowed 50 ms of debt, a paced flight's
+        setpoints had 9-25 gaps of more than 1.5 control periods; allowed one frame, 1-3.
+        """
+        return cls(speedup, wall_s, sim_s, max_lag_s=frame_s / speedup)
 
     def delay_s(self, wall_s: float, sim_s: float) -> float:
         """How long to wait before simulating past ``sim_s`` (0 when behind)."""

@@ -242,7 +242,12 @@ class Simulation:
         clock = self.vehicle.clock
         end_tick = math.inf if math.isinf(duration_s) else clock.ticks(duration_s)
         speedup = self.options.speedup
-        pacer = Pacer(speedup, time.monotonic(), clock.time_s) if math.isfinite(speedup) else None
+        frame_s = self.frame_ticks * clock.dt_s
+        pacer = (
+            Pacer.for_frames(speedup, frame_s, time.monotonic(), clock.time_s)
+            if math.isfinite(speedup)
+            else None
+        )
         self.pacer = pacer
         self._should_stop = should_stop
         if self.options.lockstep:

@@ -33,3 +33,14 @@ def test_far_behind_it_gives_the_debt_up_instead_of_bursting() -> None:
     # waits its 10 ms of wall time, as if the stall had never been.
     assert pacer.delay_s(102.1, 1.1) == pytest.approx(0.01)
     assert pacer.delay_s(102.11, 1.1) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_simulators_pacer_owes_at_most_one_frame() -> None:
+    """At 10x a 20 ms frame is 2 ms of wall time: a wake-up 1 ms late is caught up (one frame
+    early), one 3 ms late is given up, so that no frames go out back to back."""
+    pacer = Pacer.for_frames(10.0, 0.02, wall_s=100.0, sim_s=0.0)
+    assert pacer.delay_s(100.003, 0.02) == 0.0  # due 100.002: 1 ms late, runs on at once
+    assert pacer.slowed == 0
+    assert pacer.delay_s(100.007, 0.04) == 0.0  # due 100.004: 3 ms late
+    assert pacer.slowed == 1
+    assert pacer.delay_s(100.007, 0.06) == pytest.approx(0.002)  # the next frame, on time

@@ -50,6 +50,39 @@ def _positive(text: str) -> float:
     return value
 
 
+def _mavlink_id(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"{value} outside 1..255")
+    return value
+
+
+def _companion_compid(text: str) -> int:
+    value = _mavlink_id(text)
+    if value in (1, 158):
+        raise argparse.ArgumentTypeError(f"{value} is the vehicle's (1 autopilot, 158 receiver)")
+    return value
+
+
+def _identity_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--sysid",
+        type=_mavlink_id,
+        metavar="N",
+        help="the companion's MAVLink system id (default: the vehicle's, 1)",
+    )
+    p.add_argument(
+        "--compid",
+        type=_companion_compid,
+        default=191,
+        metavar="N",
+        help="the companion's component id (default 191, MAV_COMP_ID_ONBOARD_COMPUTER)",
+    )
+
+
 class TerminalProgress:
     """A one-line progress bar on a terminal; one line per phase elsewhere."""
 
@@ -175,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds to wait for the vehicle's first heartbeat (default 60)",
     )
 
+    _identity_args(fly)
+
     sim = sub.add_parser("sim", help="fly the search against the bundled SITL, started here")
     sim.add_argument(
         "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
@@ -200,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--sign-key", type=pathlib.Path, metavar="FILE", help="sign MAVLink (passphrase file)"
     )
+
+    _identity_args(sim)
 
     rpt = sub.add_parser("report", help="rebuild a flight's report and plots from its tlog")
     rpt.add_argument("tlog", type=pathlib.Path)
@@ -298,6 +335,8 @@ def _sim(args: argparse.Namespace) -> int:
                 speedup=args.speedup or 1.0,
                 gcs=args.gcs,
                 sign_key_path=args.sign_key,
+                sysid=args.sysid,
+                compid=args.compid,
             ),
             progress=TerminalProgress(),
             stop_check=stops,
@@ -333,7 +372,7 @@ def _fly(args: argparse.Namespace) -> int:
     state = load_state(args.resume) if args.resume is not None else None
     # A bad endpoint fails here, before a run folder and an empty log are left behind.
     try:
-        link = VehicleLink(args.connect, signing_key=key)
+        link = VehicleLink(args.connect, signing_key=key, sysid=args.sysid, compid=args.compid)
     except LinkError as exc:
         print(f"companion: error: --connect: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -21,7 +21,7 @@ from companion.config import SearchConfig
 from companion.resume import STATE_FILE
 from companion.runner import ProgressSink, RunResult, finish, run_mission
 from companion.tlog import TlogWriter
-from companion.vehicle import VehicleLink
+from companion.vehicle import COMPANION_COMPID, VehicleLink
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,9 @@ class SimRequest:
     gcs: str | None = GCS_ENDPOINT
     sign_key_path: pathlib.Path | None = None
     """MAVLink 2 signing between the two programs (the file holds the passphrase)."""
+    sysid: int | None = None
+    """The companion's system id (None: the vehicle's)."""
+    compid: int = COMPANION_COMPID
 
 
 def simulate(
@@ -55,7 +58,9 @@ def simulate(
     # The tlog's clock: the run's start time plus the vehicle's time (never read by models).
     tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
     key = signing.load_key(req.sign_key_path) if req.sign_key_path is not None else None
-    link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog, signing_key=key)
+    link = VehicleLink(
+        "udpin:127.0.0.1:0", tlog=tlog, signing_key=key, sysid=req.sysid, compid=req.compid
+    )
     port = link.conn.port.getsockname()[1]
     cmd = [sys.executable, "-m", "sitl", "--seed", str(req.seed), "--log-dir", str(sitl_dir)]
     cmd += ["--out", f"udpout:127.0.0.1:{port}"]

@@ -33,7 +33,7 @@ from companion.report import (
     with_truth,
 )
 from companion.tlog import read_tlog
-from companion.vehicle import COMPANION_COMPID, COMPANION_SYSID, ArvaReading, TelemetryDecoder
+from companion.vehicle import VEHICLE_COMPONENTS, ArvaReading, TelemetryDecoder
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,9 @@ def _read(path: pathlib.Path) -> _Flight:
     tm = f.decoder.telemetry
     for item in read_tlog(path):
         msg = item.msg
-        if msg.get_srcSystem() == COMPANION_SYSID and msg.get_srcComponent() == COMPANION_COMPID:
+        if msg.get_srcComponent() not in VEHICLE_COMPONENTS:
+            # The companion's tlog holds what it sent and what it took from the vehicle's
+            # autopilot and receiver: anything else is its own (whatever --sysid/--compid).
             _ours(f, msg)
             continue
         if not f.decoder.feed(msg):

@@ -21,15 +21,21 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import Geodetic, geodetic_from_ned, signing
 from companion.errors import CompanionError
+from companion.peer import UdpPeer
 from companion.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
 
-COMPANION_SYSID = 255
-"""ArduPilot's default SYSID_MYGCS: the vehicle's GCS failsafe watches our heartbeat."""
 COMPANION_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+"""The companion is an onboard computer of the vehicle's own system (by default: its system id
+is the target's). Not 255, a ground station's: a ground station on 255 would collide with it,
+and MAVProxy (255 itself) would not show its STATUSTEXTs."""
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 ARVA_COMPID = mavlink.MAV_COMP_ID_PERIPHERAL
+VEHICLE_COMPONENTS = (AUTOPILOT_COMPID, ARVA_COMPID)
+"""Components of the target system the companion listens to; no other may take its ids."""
+ARVA_MESSAGES = frozenset({"HEARTBEAT", "DEBUG_FLOAT_ARRAY", "COMMAND_ACK"})
+"""What the receiver component may tell: its liveness, its readings, its answers."""
 GUIDED = 4
 RTL = 6
 LAND = 9
@@ -232,16 +238,23 @@ class TelemetryDecoder:
         self.bad = 0
 
     def feed(self, msg: mavlink.MAVLink_message) -> bool:
-        """Take one message; False if it is not from the vehicle (and was ignored)."""
+        """Take one message; False if it is not from the vehicle (and was ignored).
+
+        The vehicle is its autopilot (pose, state, clock) and its receiver (heartbeat,
+        readings, answers): another component of the same system, a camera or a gimbal,
+        neither moves the pose nor sets the clock.
+        """
         if msg.get_srcSystem() != self.target_system:
             return False
+        comp = msg.get_srcComponent()
         mtype = msg.get_type()
+        if comp != AUTOPILOT_COMPID and not (comp == ARVA_COMPID and mtype in ARVA_MESSAGES):
+            return False
         self.received += 1
         tm = self.telemetry
         tb = getattr(msg, "time_boot_ms", None)
-        if tb is not None:
+        if tb is not None and comp == AUTOPILOT_COMPID:
             tm.time_s = max(tm.time_s, tb / 1000.0)
-        comp = msg.get_srcComponent()
         if mtype == "HEARTBEAT":
             if comp == ARVA_COMPID:
                 tm.receiver_seen = True
@@ -339,6 +352,14 @@ class PendingCommand:
     result: int | None = None
 
 
+def _reset_parser(mav: mavlink.MAVLink) -> None:
+    """Forget any partial message: a datagram never continues in the next one."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
 class VehicleLink:
     """A MAVLink connection to one vehicle, its telemetry, and the flight's tlog."""
 
@@ -347,16 +368,18 @@ class VehicleLink:
         endpoint: str,
         *,
         tlog: TlogWriter | None = None,
-        sysid: int = COMPANION_SYSID,
+        sysid: int | None = None,
         compid: int = COMPANION_COMPID,
         target_system: int = 1,
         signing_key: bytes | None = None,
     ) -> None:
+        """``sysid``: the companion's own system id (default: the target's, as an onboard
+        computer of the vehicle)."""
         os.environ["MAVLINK20"] = "1"
         try:
             self.conn = mavutil.mavlink_connection(
                 endpoint,
-                source_system=sysid,
+                source_system=target_system if sysid is None else sysid,
                 source_component=compid,
                 dialect="ardupilotmega",
                 autoreconnect=True,
@@ -382,6 +405,12 @@ class VehicleLink:
         self.pending: dict[int, PendingCommand] = {}
         self.on_timesync: Callable[[int], None] | None = None
         self.bad_datagrams = 0
+        self.udp = (
+            UdpPeer(self.conn)
+            if isinstance(self.conn, mavutil.mavudp) and not self.conn.broadcast
+            else None
+        )
+        """UDP: the one address talked to (:mod:`companion.peer`); None for TCP or serial."""
         self._out: list[bytes] = []
         self._out_len = 0
 
@@ -424,19 +453,47 @@ class VehicleLink:
 
     def flush(self) -> None:
         if self._out:
-            self.conn.write(b"".join(self._out))
+            data = b"".join(self._out)
+            if self.udp is not None:
+                self.udp.send(data)
+            else:
+                self.conn.write(data)
             self._out.clear()
             self._out_len = 0
 
     def poll(self, timeout_s: float) -> int:
         """Send what is queued, wait up to ``timeout_s`` (wall) for traffic, handle it all."""
         self.flush()
+        if self.udp is not None:
+            return self._poll_udp(timeout_s)
         n = 0
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
         while msg is not None:
             self._handle(msg)
             n += 1
             msg = self.conn.recv_match(blocking=False)
+        return n
+
+    def _poll_udp(self, timeout_s: float) -> int:
+        """Each datagram of the peer parsed whole, from a clean parser, knowing its sender."""
+        udp = self.udp
+        assert udp is not None
+        n = 0
+        if not udp.wait(timeout_s):
+            return 0
+        mav = self.conn.mav
+        for addr, data in udp.receive():
+            _reset_parser(mav)
+            for msg in mav.parse_buffer(bytearray(data)) or []:
+                if (
+                    udp.peer is None
+                    and msg.get_srcSystem() == self.target_system
+                    and msg.get_srcComponent() == AUTOPILOT_COMPID
+                    and msg.get_type() != "BAD_DATA"
+                ):
+                    udp.lock(addr)
+                self._handle(msg)
+                n += 1
         return n
 
     def close(self) -> None:

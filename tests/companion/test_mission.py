@@ -98,7 +98,9 @@ def test_connect_waits_for_the_autopilot_then_asks_for_streams_and_parameters(
     assert mission.phase is Phase.CONNECT
     assert [r.msg.get_type() for r in got] == ["HEARTBEAT"]  # our own, once a second
     assert got[0].msg.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
-    assert got[0].msg.get_srcSystem() == 255  # ArduPilot's SYSID_MYGCS: its GCS failsafe
+    # An onboard computer of the vehicle's own system, not a ground station (255).
+    assert got[0].msg.get_srcSystem() == 1
+    assert got[0].msg.get_srcComponent() == mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
     vehicle.heartbeat()
     vehicle.step(0.06)

@@ -21,6 +21,7 @@ from companion.tlog import TlogWriter, read_tlog
 from companion.vehicle import (
     ARVA_COMPID,
     COMMAND_ATTEMPTS,
+    COMPANION_COMPID,
     DATAGRAM_BYTES,
     Telemetry,
     VehicleLink,
@@ -240,6 +241,72 @@ def test_messages_from_another_system_are_ignored(
     assert tm.home is not None and tm.gps_fix == 3
 
 
+def test_pose_and_clock_come_only_from_the_autopilot_readings_only_from_the_receiver(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """A gimbal (component 154) of the same system: neither its pose nor its clock count."""
+    gimbal = mavlink.MAV_COMP_ID_GIMBAL
+    vehicle.time_s = 1.0
+    vehicle.pos_ned_m = (3.0, 4.0, -5.0)
+    vehicle.local_position()
+    vehicle.attitude()
+    for msg in (
+        mavlink.MAVLink_local_position_ned_message(900_000, 100.0, 100.0, -1.0, 0, 0, 0),
+        mavlink.MAVLink_attitude_message(900_000, 0.5, 0.5, 1.0, 0, 0, 0),
+        ArvaPeripheral.message(reading(1.0, (1.0, 0.0, 0.0))),
+    ):
+        vehicle.send(msg, gimbal)
+    # The receiver's component sending a pose is not the autopilot either.
+    vehicle.send(
+        mavlink.MAVLink_local_position_ned_message(1500, 9.0, 9.0, -9.0, 0, 0, 0), ARVA_COMPID
+    )
+    vehicle.sent_count -= 4  # what the link is to ignore: not waited for
+    vehicle.local_position()  # the autopilot again, after the others
+    vehicle.deliver()
+    tm = link.telemetry
+    assert tm.pos_ned_m == (3.0, 4.0, -5.0)
+    assert tm.time_s == pytest.approx(1.0)
+    assert len(tm.attitude_history) == 1 and not link.readings
+
+
+def test_in_udpin_the_companion_talks_only_to_where_the_vehicle_spoke_from(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """Before the vehicle is heard nothing is sent; then only to its address. A HEARTBEAT
+    saying RTL from another address is dropped unread and counted; so is a ground station's."""
+    port = link.conn.port.getsockname()[1]
+    gcs = mavlink.MAVLink(None, 255, 190)
+    spoof = mavlink.MAVLink(None, 1, 1)  # the vehicle's ids, from another socket
+    armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as intruder:
+        intruder.bind(("127.0.0.1", 0))
+        intruder.setblocking(False)
+        intruder.sendto(
+            mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs), ("127.0.0.1", port)
+        )
+        link.poll(0.5)
+        link.heartbeat()
+        link.flush()  # no one heard from yet: not sent to the ground station's address
+        vehicle.mode = GUIDED
+        vehicle.heartbeat()
+        vehicle.deliver()
+        assert link.udp is not None and link.udp.peer is not None
+        intruder.sendto(
+            mavlink.MAVLink_heartbeat_message(2, 3, armed, 6, 4, 3).pack(spoof),
+            ("127.0.0.1", port),
+        )
+        vehicle.local_position()
+        vehicle.deliver()  # read after the intruder's datagram, which came first
+        assert link.telemetry.custom_mode == GUIDED and not link.telemetry.armed
+        assert link.udp.foreign == 1
+        link.heartbeat()
+        setpoints(link, 3)
+        got = vehicle.receive(timeout_s=5.0)
+        assert [r.msg.get_type() for r in got][:1] == ["HEARTBEAT"]
+        with pytest.raises(BlockingIOError):  # sent at once with the vehicle's copy
+            intruder.recvfrom(65535)
+
+
 def test_statustexts_and_parameters_are_kept(link: VehicleLink, vehicle: ScriptedVehicle) -> None:
     vehicle.time_s = 4.0
     vehicle.attitude()
@@ -390,7 +457,7 @@ def test_a_pymavlink_peer_receives_every_message_of_a_batch() -> None:
     assert [m.get_type() for m in got] == (
         ["HEARTBEAT"] + ["SET_POSITION_TARGET_LOCAL_NED"] * 40 + ["STATUSTEXT"]
     )
-    assert all(m.get_srcSystem() == 255 for m in got)
+    assert all((m.get_srcSystem(), m.get_srcComponent()) == (1, 191) for m in got)
     assert got[-1].text == "VICTIM 1 47.421000 10.985000 +-0.4m"
 
 
@@ -418,8 +485,8 @@ def test_every_message_in_and_out_lands_in_the_tlog_on_the_vehicle_clock(
         vehicle.close()
         tlog.close()
     logged = list(read_tlog(path))
-    incoming = [m for m in logged if m.msg.get_srcSystem() == 1]
-    outgoing = [m for m in logged if m.msg.get_srcSystem() == 255]
+    outgoing = [m for m in logged if m.msg.get_srcComponent() == COMPANION_COMPID]
+    incoming = [m for m in logged if m.msg.get_srcComponent() != COMPANION_COMPID]
     assert len(incoming) == vehicle.sent_count
     assert [m.msg.get_type() for m in outgoing] == [r.msg.get_type() for r in vehicle.received]
     # Stamps: the run's start plus the vehicle's time when the message went in or out.

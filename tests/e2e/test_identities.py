@@ -1,9 +1,13 @@
-"""Who the SITL listens to: on a udpout link only its peer; and routing between its links."""
+"""Who listens to whom: a SITL udpout link only to its peer, the companion only to the
+vehicle's address; and routing between the SITL's links."""
 
 import pathlib
 import socket
 
+import psutil  # type: ignore[import-untyped]
+
 from tests.e2e.mavclient import ground_station, mavlink, sitl
+from tests.e2e.test_faults import DATA, _report, _searching, _start
 
 UNSUPPORTED_COMMAND = 31337
 
@@ -59,3 +63,53 @@ def test_a_ground_station_hears_the_companion_through_the_vehicle(tmp_path: path
         companion.close()
         station.close()
     assert text == "VICTIM 1 routed"
+
+
+def _udp_ports(pid: int) -> list[int]:
+    return [
+        c.laddr.port
+        for c in psutil.Process(pid).net_connections(kind="udp4")
+        if c.laddr and c.laddr.ip == "127.0.0.1"
+    ]
+
+
+def test_a_spoofed_heartbeat_from_another_process_neither_aborts_nor_hears_the_mission(
+    tmp_path: pathlib.Path,
+) -> None:
+    """Mid-search, another process on the host sends the companion's port HEARTBEATs with the
+    vehicle's ids saying RTL, armed: the companion ignores them (they come from an address
+    that is not the vehicle's), finishes the search, and sends that process nothing."""
+    gs = ground_station()
+    spoof = mavlink.MAVLink(None, 1, 1)
+    armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    rtl = mavlink.MAVLink_heartbeat_message(2, 3, armed, 6, 4, 3)
+    out = tmp_path / "run"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as intruder:
+        intruder.bind(("127.0.0.1", 0))
+        intruder.setblocking(False)
+        proc = _start(
+            *("sim", "--speedup", "10", "--gcs", f"udpout:127.0.0.1:{gs.port}", "--seed", "3"),
+            *("--search", str(DATA / "tiny_search.yaml"), "--world", str(DATA / "tiny_world.yaml")),
+            *("--out-dir", str(out)),
+            out=tmp_path,
+        )
+        try:
+            gs.vehicle_heartbeat(timeout_s=30.0)
+            _searching(gs, sim_s=5.0)
+            (port,) = _udp_ports(proc.pid)
+            for _ in range(20):
+                intruder.sendto(rtl.pack(spoof), ("127.0.0.1", port))
+                gs.sim_wait(0.2)
+            code = proc.wait(timeout=300)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            gs.close()
+        try:
+            heard = intruder.recv(65535)
+        except BlockingIOError:
+            heard = b""
+    report = _report(out)
+    assert (report["outcome"], code) == ("ALL_FOUND", 0), (tmp_path / "stderr.txt").read_text()
+    assert heard == b"", "the intruder was sent the mission's traffic"

@@ -7,6 +7,7 @@ to it and to this test's own pymavlink listener. HOME and the working directory 
 test's tmp_path, where MAVProxy leaves its mav.tlog and mav.parm.
 """
 
+import json
 import os
 import pathlib
 import re
@@ -21,7 +22,9 @@ import psutil  # type: ignore[import-untyped]
 import pytest
 
 from sitl.autopilot.params import PARAMS
-from tests.e2e.mavclient import GroundStation, ground_station, sitl
+from tests.e2e.mavclient import REPO, GroundStation, ground_station, sitl
+
+DATA = pathlib.Path(__file__).parent / "data"
 
 MAVPROXY = shutil.which("mavproxy.py", path=str(pathlib.Path(sys.executable).parent))
 
@@ -29,14 +32,14 @@ MAVPROXY = shutil.which("mavproxy.py", path=str(pathlib.Path(sys.executable).par
 class MavProxy:
     """A MAVProxy process driven through its stdin, its output read from a file."""
 
-    def __init__(self, home: pathlib.Path) -> None:
+    def __init__(self, home: pathlib.Path, extra: tuple[str, ...] = ()) -> None:
         assert MAVPROXY is not None
         self.output = home / "mavproxy.out"
         env = dict(os.environ, HOME=str(home), PYTHONUNBUFFERED="1")
         env.pop("DISPLAY", None)  # no GUI modules
         with self.output.open("wb") as out:
             self.proc = subprocess.Popen(
-                [MAVPROXY, "--master", "udpin:127.0.0.1:0", "--source-system", "255"],
+                [MAVPROXY, "--master", "udpin:127.0.0.1:0", "--source-system", "255", *extra],
                 cwd=home,
                 env=env,
                 stdin=subprocess.PIPE,
@@ -160,3 +163,37 @@ def test_mavproxy_connects_loads_parameters_and_flies(mavproxy) -> None:
     assert (home / "mav.tlog").stat().st_size > 0
     parm = (home / "mav.parm").read_text()
     assert re.search(r"^SYSID_THISMAV\s+1", parm, re.MULTILINE)
+
+
+def test_the_companions_victim_messages_show_in_mavproxy(tmp_path: pathlib.Path) -> None:
+    """MAVProxy on the SITL's ground-station port, the companion on its own: the SITL routes
+    the companion's STATUSTEXTs (system 1, component 191) to MAVProxy, as ArduPilot does.
+
+    MAVProxy shows the STATUSTEXTs of its target component only, the autopilot's unless told
+    to take every component of the vehicle (``--target-system 1 --target-component 0``)."""
+    if MAVPROXY is None:
+        pytest.fail("mavproxy.py is not installed next to this Python (pip install MAVProxy)")
+    mp = MavProxy(tmp_path, ("--target-system", "1", "--target-component", "0"))
+    try:
+        gcs = f"udpout:127.0.0.1:{mp.port()}"
+        res = subprocess.run(
+            [
+                *(sys.executable, "-m", "companion", "sim", "--speedup", "10", "--seed", "1"),
+                *("--gcs", gcs, "--out-dir", str(tmp_path / "run")),
+                *("--search", str(DATA / "tiny_search.yaml")),
+                *("--world", str(DATA / "tiny_world.yaml")),
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=600,
+            check=False,
+        )
+        assert res.returncode == 0, res.stderr
+        m = mp.expect(r"VICTIM 1 (\d+\.\d+) (\d+\.\d+) \+-", timeout_s=30.0, anywhere=True)
+    finally:
+        mp.stop()
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    (victim,) = report["victims"]
+    assert float(m.group(1)) == pytest.approx(victim["lat_deg"], abs=1e-6)
+    assert float(m.group(2)) == pytest.approx(victim["lon_deg"], abs=1e-6)

@@ -1,0 +1,92 @@
+"""The one UDP address the companion talks to: the vehicle's, and no one else's.
+
+pymavlink's ``udpin`` connection answers every address that ever sent it a datagram, and its
+``udpout`` connection reads datagrams from any address. On a network shared with other
+programs (any process on the host, for a loopback port), one datagram to the companion's port
+would then receive a copy of the whole setpoint stream, and a spoofed HEARTBEAT saying RTL
+would be taken as the vehicle's. :class:`UdpPeer` reads the socket itself, so that every
+datagram is known by its sender:
+
+- ``udpout:HOST:PORT``: the peer is that address from the start;
+- ``udpin:HOST:PORT``: the peer is the address of the first datagram that carried a message
+  of the vehicle's autopilot (its heartbeat, or in lockstep its first TIMESYNC); until then
+  nothing is sent (there is no one to send to), afterwards nothing from elsewhere is read.
+
+Datagrams from any other address are dropped unread and counted. With signing on, a spoofed
+first message fails its signature and locks nothing.
+"""
+
+import errno
+import logging
+import select
+import socket
+from collections.abc import Iterator
+
+from pymavlink import mavutil
+
+log = logging.getLogger(__name__)
+
+Address = tuple[str, int]
+MAX_DATAGRAM = 65535
+
+
+def _local_address_to(peer: Address) -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect(peer)  # no datagram is sent: this only asks the kernel for the route
+        return str(probe.getsockname()[0])
+
+
+class UdpPeer:
+    """Reads and writes one pymavlink UDP connection's socket for a single peer (module doc)."""
+
+    def __init__(self, conn: mavutil.mavudp) -> None:
+        self.sock: socket.socket = conn.port
+        self.listening = bool(conn.udp_server)
+        self.peer: Address | None = None
+        if not self.listening:
+            host, port = conn.destination_addr
+            self.peer = (socket.gethostbyname(host), int(port))
+            # Unbound, the socket would take any interface at its first send: bind the one
+            # that leads to the peer (loopback for a loopback peer).
+            self.sock.bind((_local_address_to(self.peer), 0))
+        self.foreign = 0
+        """Datagrams from another address, dropped."""
+
+    def lock(self, addr: Address) -> None:
+        """From now on talk to ``addr`` only (the vehicle has spoken from there)."""
+        if self.peer is None:
+            self.peer = addr
+            log.info("vehicle at %s:%d: datagrams from elsewhere are ignored", *addr)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Whether a datagram is waiting, after up to ``timeout_s`` (wall)."""
+        readable, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        return bool(readable)
+
+    def receive(self) -> Iterator[tuple[Address, bytes]]:
+        """Every datagram waiting from an admissible address, without blocking."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                if exc.errno == errno.ECONNREFUSED:  # an earlier send found no listener
+                    continue
+                return
+            if self.peer is not None and addr != self.peer:
+                if self.foreign == 0:
+                    log.warning("ignoring datagrams from %s:%d (not the vehicle)", *addr)
+                self.foreign += 1
+                continue
+            yield addr, data
+
+    def send(self, data: bytes) -> None:
+        if self.peer is None:
+            return  # udpin, the vehicle not heard yet: no one to talk to
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError as exc:
+            # Nobody listening yet (ICMP port unreachable) or a full buffer: UDP drops.
+            if exc.errno not in (errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN):
+                log.debug("send to %s:%d failed: %s", *self.peer, exc)

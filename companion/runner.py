@@ -11,6 +11,7 @@ import logging
 import math
 import pathlib
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -93,18 +94,65 @@ class Resumed:
     listening: list[bool]
 
 
-def _state_writer(path: pathlib.Path) -> Callable[[MissionState], None]:
-    failed: list[OSError] = []
+class StateWriter:
+    """Saves the mission's state after every change, atomically; a failure never stops the
+    flight (it is logged once).
 
-    def write(state: MissionState) -> None:
+    Threaded (paced and real flights), the file is written beside the control loop, the
+    newest state first: creating, writing and renaming a file took 7-10 ms of a control tick
+    on this machine's file system, more than two control periods at 10x. :meth:`close` writes
+    what is still pending and waits for it. Unthreaded (lockstep), it is written at once.
+    """
+
+    def __init__(self, path: pathlib.Path, threaded: bool) -> None:
+        self.path = path
+        self._failed = False
+        self._pending: object | None = None
+        self._closing = False
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="companion-state", daemon=True)
+            self._thread.start()
+
+    def __call__(self, state: MissionState) -> None:
+        data = state.to_json()  # a snapshot, taken in the loop
+        if self._thread is None:
+            self._write(data)
+            return
+        with self._cond:
+            self._pending = data
+            self._cond.notify()
+
+    def _write(self, data: object) -> None:
         try:
-            write_json(path, state.to_json())
+            write_json(self.path, data)
         except OSError as exc:
-            if not failed:
-                log.error("cannot save the mission state to %s: %s; the flight goes on", path, exc)
-            failed.append(exc)
+            if not self._failed:
+                log.error(
+                    "cannot save the mission state to %s: %s; the flight goes on", self.path, exc
+                )
+            self._failed = True
 
-    return write
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._closing:
+                    self._cond.wait()
+                data, self._pending = self._pending, None
+                if data is None:
+                    return  # closing, nothing left
+            self._write(data)
+
+    def close(self) -> None:
+        """Write what is pending; afterwards every change is written at once."""
+        if self._thread is None:
+            return
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+        self._thread.join()
+        self._thread = None
 
 
 @dataclass(frozen=True)
@@ -163,12 +211,13 @@ def run_mission(
     # the collector's full passes, which otherwise scan it all and stop the loop for tens of
     # milliseconds (129 ms measured in a paced flight: three control periods at 10x).
     gc.freeze()
+    saver = StateWriter(state_path, threaded=not lockstep) if state_path is not None else None
     mission = Mission(
         config,
         link,
         deterministic=lockstep,
         resume=resume.state if resume is not None else None,
-        on_change=_state_writer(state_path) if state_path is not None else None,
+        on_change=saver,
     )
     if resume is not None:
         mission.record.track = list(resume.track)
@@ -250,6 +299,8 @@ def run_mission(
     finally:
         bar.close()
         mission.background.close()
+        if saver is not None:
+            saver.close()
         # Frozen objects are never collected, not even at exit, where extension types (Ruckig's)
         # then report themselves leaked: the flight is over, let the collector have them back.
         gc.unfreeze()

@@ -265,15 +265,22 @@ class Simulation:
                 continue
             self._flush()
             if pacer is not None:
-                delay = pacer.delay_s(time.monotonic(), clock.time_s)
-                if delay > 0:
-                    self._wait_input(delay)
+                self._wait_until_due(pacer)
 
-    def _wait_input(self, timeout_s: float) -> None:
-        if self.selector.get_map():
-            self.selector.select(timeout_s)
-        else:
-            time.sleep(timeout_s)
+    def _wait_until_due(self, pacer: Pacer) -> None:
+        """Wait for the next frame's wall-clock time, reading input as it comes.
+
+        Input is handled at this frame's simulation time, as the next frame's start would
+        handle it, and never brings that frame forward: a peer that talks often (a companion
+        answering every frame, a flood of 20,000 messages a second) must not run the
+        simulation ahead of its pace (the flood ran it at 29x instead of 1x).
+        """
+        clock = self.vehicle.clock
+        while (delay := pacer.delay_s(time.monotonic(), clock.time_s)) > 0:
+            if not self.selector.get_map():
+                time.sleep(delay)
+            elif self.selector.select(delay):
+                self._poll()
 
     # --- lockstep --------------------------------------------------------------------------
 

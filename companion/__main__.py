@@ -18,6 +18,7 @@ import contextlib
 import logging
 import pathlib
 import signal
+import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -306,6 +307,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_USAGE
 
 
+WORLD_CHECK_TIMEOUT_S = 60.0
+
+
+def _world_error(world: pathlib.Path, seed: int) -> str | None:
+    """What the SITL finds wrong with a world file (it is the SITL's to judge), or None.
+
+    Asked before anything starts, so that a bad world is one line and exit 2, not a flight
+    that ends LINK_LOST with a run folder of empty outputs.
+    """
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "sitl", "--check", "--world", str(world), "--seed", str(seed)],
+            capture_output=True,
+            text=True,
+            timeout=WORLD_CHECK_TIMEOUT_S,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        return f"{world}: not checked within {WORLD_CHECK_TIMEOUT_S:.0f} s"
+    if res.returncode == 0:
+        return None
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    text = lines[-1] if lines else f"the SITL refused it (exit {res.returncode})"
+    return f"{world}: {text.removeprefix('sitl: error: ')[:300]}"
+
+
 def _sim(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
 
@@ -313,6 +340,11 @@ def _sim(args: argparse.Namespace) -> int:
     if args.world is not None and not args.world.is_file():
         print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
         return EXIT_USAGE
+    if args.world is not None:
+        why = _world_error(args.world, args.seed)
+        if why is not None:
+            print(f"companion: error: --world: {why}", file=sys.stderr)
+            return EXIT_USAGE
     if args.sign_key is not None:
         signing.load_key(args.sign_key)  # refuse a bad key file before starting anything
     kind, _, rest = args.gcs.partition(":")
@@ -460,6 +492,11 @@ def _campaign(args: argparse.Namespace) -> int:
     if args.world is not None and not args.world.is_file():
         print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
         return EXIT_USAGE
+    if args.world is not None:
+        why = _world_error(args.world, args.seed)
+        if why is not None:
+            print(f"companion: error: --world: {why}", file=sys.stderr)
+            return EXIT_USAGE
     from companion.campaign import run_campaign, table
 
     out = _writable(_run_dir(args.out_dir))

@@ -77,6 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="sign every message and accept only signed ones; FILE holds the passphrase",
     )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="check the world file (and build the world of --seed), then exit: 0 or 2",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log the autopilot's messages")
     p.add_argument("--version", action="version", version=version_text("avalanche-sitl"))
     return p
@@ -104,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         world = build_world(
             config, np.random.default_rng(np.random.SeedSequence(args.seed).spawn(1)[0])
         )
+        if args.check:
+            return 0  # nothing opened, nothing written
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
         log_dir = args.log_dir or pathlib.Path("runs") / f"sitl-{stamp}"
         log_dir.mkdir(parents=True, exist_ok=True)

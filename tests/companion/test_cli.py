@@ -26,6 +26,9 @@ FILES = {
     "not-yaml.yaml": AREA + "sensor: [unclosed\n",
     "empty.yaml": "",
     "notes.tlog": "these are my notes, not a log\n" * 10,
+    "world-no-home.yaml": AREA,
+    "world-not-yaml.yaml": "home: [unclosed\n",
+    "world-bad-key.yaml": AREA + "hoem: {lat_deg: 47.4, lon_deg: 11.0, alt_m: 2600.0}\n",
 }
 
 
@@ -65,6 +68,12 @@ def workdir(tmp_path: pathlib.Path) -> pathlib.Path:
         (["sim", "--search", "not-yaml.yaml"], "not-yaml.yaml: not valid YAML"),
         (["sim", "--search", "empty.yaml"], "empty.yaml: empty"),
         (["sim", "--world", "missing.yaml"], "--world: missing.yaml: no such file"),
+        (["sim", "--world", "world-no-home.yaml"], "--world: world-no-home.yaml: home: missing"),
+        (["sim", "--world", "world-not-yaml.yaml"], "world-not-yaml.yaml: not valid YAML"),
+        (["sim", "--world", "world-bad-key.yaml"], "hoem: unknown key"),
+        (["sim", "--compid", "1"], "--compid: 1 is the vehicle's"),
+        (["sim", "--sysid", "0"], "--sysid: 0 outside 1..255"),
+        (["fly", "--connect", "udpin:127.0.0.1:0", "--compid", "158"], "158 is the vehicle's"),
         (["replay", "missing.tlog"], "missing.tlog: no such file"),
         (["replay", "notes.tlog"], "notes.tlog: no MAVLink messages"),
         (["replay", "--to", "bogus", "notes.tlog"], "--to: 'bogus' is not udpout:HOST:PORT"),

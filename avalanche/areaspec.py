@@ -19,6 +19,20 @@ from avalanche.terrain import TerrainPlane
 
 # The flat-earth lat/lon conversion (avalanche.geodesy) is centimetre-accurate over a few km.
 MAX_LATLON_CORNER_DISTANCE_M = 20_000.0
+MAX_CORNER_DISTANCE_M = MAX_LATLON_CORNER_DISTANCE_M
+"""Local corners are bounded like lat/lon ones: a corner 1e7 m away is a typing error."""
+MAX_AREA_M2 = 10e6
+"""10 km²: twenty times a large avalanche's debris, and more than a battery can search. The
+plan of a larger area (path, TOPPRA timing) would take minutes, before take-off."""
+
+
+def _check_size(area: Parallelogram, name: str) -> None:
+    if area.area_m2 > MAX_AREA_M2:
+        raise ConfigError(
+            name,
+            f"{area.area_m2 / 1e6:.3g} km² is larger than the {MAX_AREA_M2 / 1e6:.0f} km² "
+            "a search can plan",
+        )
 
 
 @dataclass(frozen=True)
@@ -47,6 +61,14 @@ class AreaSpec:
         if ne is not None:
             # Local corners need no home: check the shape and the terrain now, at the edge.
             area = Parallelogram.from_corners(ne, "area.corners_ne_m")
+            for i, (n, e) in enumerate(ne):
+                if math.hypot(n, e) > MAX_CORNER_DISTANCE_M:
+                    raise ConfigError(
+                        f"area.corners_ne_m[{i}]",
+                        f"{math.hypot(n, e) / 1000:.1f} km from home: corners must lie within "
+                        f"{MAX_CORNER_DISTANCE_M / 1000:.0f} km",
+                    )
+            _check_size(area, "area.corners_ne_m")
             if self.corner_alt_m is not None:
                 TerrainPlane.through_corners(area, self.corner_alt_m, "area.corner_alt_m")
         elif latlon is not None:
@@ -89,6 +111,7 @@ class AreaSpec:
                     )
                 corners.append((n, e))
             area = Parallelogram.from_corners(corners, name)
+            _check_size(area, name)
         if self.corner_alt_m is None:
             return area, TerrainPlane.flat(home.alt_m)
         return area, TerrainPlane.through_corners(area, self.corner_alt_m, "area.corner_alt_m")

@@ -113,6 +113,11 @@ class SensorSpec:
         )
 
 
+MIN_STEP_M = 0.5
+"""Finer than this, the plan of a large area has millions of waypoints (1e-300 m: no plan)."""
+MAX_STEP_M = 50.0
+
+
 @dataclass(frozen=True)
 class PatternSpec:
     """The boustrophedon's shape.
@@ -129,7 +134,11 @@ class PatternSpec:
     fence_margin_m: float = 15.0
 
     def __post_init__(self) -> None:
-        _positive(self.step_m, "pattern.step_m")
+        _require(
+            MIN_STEP_M <= self.step_m <= MAX_STEP_M,
+            "pattern.step_m",
+            f"{self.step_m:g} outside {MIN_STEP_M:g}..{MAX_STEP_M:g} m",
+        )
         _positive(self.altitude_m, "pattern.altitude_m")
         _positive(self.turn_radius_m, "pattern.turn_radius_m")
         _positive(self.fence_margin_m, "pattern.fence_margin_m")

@@ -100,22 +100,40 @@ def mapping(
     return value
 
 
+MAX_MAGNITUDE = 1e9
+"""No field of any config means anything beyond this: a larger number is a typing error (and
+would make the messages about it unreadable)."""
+SHOWN_CHARS = 60
+
+
+def shown(value: object) -> str:
+    """``repr(value)``, cut short: an error message never renders a huge value."""
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else text[: SHOWN_CHARS - 3] + "..."
+
+
 def number(
     value: object, name: str, *, minimum: float | None = None, allow_inf: bool = False
 ) -> float:
-    """A finite number (booleans and numeric-looking text refused, with a hint for the latter)."""
+    """A finite number (booleans and numeric-looking text refused, with a hint for the latter)
+    of at most :data:`MAX_MAGNITUDE`."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         hint = ""
         if isinstance(value, str):
             with contextlib.suppress(ValueError):
                 float(value)
                 hint = " (YAML reads 1e-3 as text: write 1.0e-3)"
-        raise ConfigError(name, f"expected a number, got {value!r}{hint}")
-    out = float(value)
+        raise ConfigError(name, f"expected a number, got {shown(value)}{hint}")
+    try:
+        out = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        raise ConfigError(name, f"{shown(value)} is too large") from None
     if math.isnan(out) or (math.isinf(out) and not allow_inf):
-        raise ConfigError(name, f"expected a finite number, got {value!r}")
+        raise ConfigError(name, f"expected a finite number, got {shown(value)}")
+    if math.isfinite(out) and abs(out) > MAX_MAGNITUDE:
+        raise ConfigError(name, f"{out:.3g} is too large (more than {MAX_MAGNITUDE:.0e})")
     if minimum is not None and out < minimum:
-        raise ConfigError(name, f"must be >= {minimum}, got {value!r}")
+        raise ConfigError(name, f"must be >= {minimum}, got {shown(value)}")
     return out
 
 

@@ -57,6 +57,39 @@ def _positive(value: float, field: str) -> None:
     _require(value > 0.0, field, f"must be > 0, got {value:g}")
 
 
+def _at_most(value: float, high: float, field: str, unit: str) -> None:
+    _require(value <= high, field, f"{value:g} {unit} is more than the {high:g} {unit} allowed")
+
+
+MAX_RANGE_M = 200.0
+"""Avalanche transceivers hear 40-80 m: a range beyond this is a typing error."""
+MAX_HEIGHT_M = 120.0
+"""The usual legal ceiling for drones above ground."""
+MAX_LENGTH_M = 500.0
+"""Turn radius, fence margin: beyond this the pattern would leave any avalanche."""
+LIMIT_MAX = {
+    # ArduCopter's own parameter ranges (WPNAV_SPEED 20-2000 cm/s, WPNAV_SPEED_UP 10-1000,
+    # WPNAV_SPEED_DN 10-500, WPNAV_ACCEL 50-500 cm/s², WPNAV_ACCEL_Z 50-500, PSC_JERK_XY 1-20
+    # m/s³, PSC_JERK_Z 5-50): limits a real vehicle cannot be set to are refused.
+    "speed_m_s": 20.0,
+    "climb_m_s": 10.0,
+    "descent_m_s": 5.0,
+    "accel_m_s2": 5.0,
+    "vertical_accel_m_s2": 5.0,
+    "jerk_m_s3": 20.0,
+    "vertical_jerk_m_s3": 50.0,
+}
+APPROACH_MAX = {
+    "offset_to_plane_m": (MAX_HEIGHT_M, "m"),
+    "speed_gain_per_s": (10.0, "/s"),
+    "min_speed_m_s": (LIMIT_MAX["speed_m_s"], "m/s"),
+    "max_speed_m_s": (LIMIT_MAX["speed_m_s"], "m/s"),
+    "signal_hold_s": (60.0, "s"),
+    "fine_search_half_width_m": (20.0, "m"),
+    "fine_search_speed_m_s": (LIMIT_MAX["speed_m_s"], "m/s"),
+}
+
+
 # ---------------------------------------------------------------------------------------------
 # The configuration objects
 
@@ -82,6 +115,7 @@ class SensorSpec:
 
     def __post_init__(self) -> None:
         _positive(self.range_m, "sensor.range_m")
+        _at_most(self.range_m, MAX_RANGE_M, "sensor.range_m", "m")
         if self.overlap_m is not None:
             overlap = self.overlap_m
             _require(overlap >= 0.0, "sensor.overlap_m", f"must be >= 0, got {overlap:g}")
@@ -140,8 +174,11 @@ class PatternSpec:
             f"{self.step_m:g} outside {MIN_STEP_M:g}..{MAX_STEP_M:g} m",
         )
         _positive(self.altitude_m, "pattern.altitude_m")
+        _at_most(self.altitude_m, MAX_HEIGHT_M, "pattern.altitude_m", "m")
         _positive(self.turn_radius_m, "pattern.turn_radius_m")
+        _at_most(self.turn_radius_m, MAX_LENGTH_M, "pattern.turn_radius_m", "m")
         _positive(self.fence_margin_m, "pattern.fence_margin_m")
+        _at_most(self.fence_margin_m, MAX_LENGTH_M, "pattern.fence_margin_m", "m")
 
 
 @dataclass(frozen=True)
@@ -165,6 +202,8 @@ class Limits:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             _positive(getattr(self, f.name), f"limits.{f.name}")
+            unit = f.name.rsplit("_", 2)[-2] + "/" + f.name.rsplit("_", 1)[-1]
+            _at_most(getattr(self, f.name), LIMIT_MAX[f.name], f"limits.{f.name}", unit)
 
 
 @dataclass(frozen=True)
@@ -192,6 +231,8 @@ class ApproachSpec:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             _positive(getattr(self, f.name), f"approach.{f.name}")
+            high, unit = APPROACH_MAX[f.name]
+            _at_most(getattr(self, f.name), high, f"approach.{f.name}", unit)
         hold = 2.0 * MAX_PULSE_PERIOD_S
         _require(
             self.signal_hold_s > hold,
@@ -243,6 +284,7 @@ class SearchConfig:
             f"must be in (0, {MAX_CONTROL_RATE_HZ:g}] Hz, got {self.control_rate_hz:g}",
         )
         _positive(self.takeoff_alt_m, "takeoff.altitude_m")
+        _at_most(self.takeoff_alt_m, MAX_HEIGHT_M, "takeoff.altitude_m", "m")
         _require(
             0.0 <= self.max_depth_m <= MAX_DEPTH_M,
             "victims.max_depth_m",

@@ -70,6 +70,30 @@ _DOWN_TOLERANCE_M = 1e-6
 # Settings: each validates itself, so that code building them directly gets the same checks.
 
 
+def _at_most(value: float, high: float, field_name: str, unit: str) -> None:
+    if value > high:
+        raise ConfigError(field_name, f"{value:g} {unit} is more than the {high:g} {unit} allowed")
+
+
+ARVA_MAX = {
+    # Transceivers hear 40-80 m; the rest are guards against typing errors.
+    "range_m": (200.0, "m"),
+    "kappa_eq": (100.0, ""),
+    "noise_floor_range_m": (1000.0, "m"),
+    "relative_noise": (1.0, ""),
+    "no_signal_period_s": (60.0, "s"),
+}
+MAX_WIND_M_S = 30.0
+"""SIM_WIND_SPD's range, as the autopilot's parameter takes it."""
+MAX_GUST_M_S = 10.0
+"""SIM_WIND_TURB's range."""
+MAX_GPS_ERROR_M = 100.0
+"""Beyond this GPS_RAW_INT's accuracy fields (mm, 32 bits) and any real receiver give up."""
+MAX_TAU_S = 3600.0
+MAX_BURIAL_M = 10.0
+"""As the search config's victims.max_depth_m: deeper is a typing error."""
+
+
 def _require(ok: bool, field_name: str, reason: str) -> None:
     if not ok:
         raise ConfigError(field_name, reason)
@@ -120,6 +144,10 @@ class ArvaSettings:
             "arva.relative_noise",
             f"must be >= 0, got {self.relative_noise}",
         )
+        for name, (high, unit) in ARVA_MAX.items():
+            value = getattr(self, name)
+            if not (name == "noise_floor_range_m" and math.isinf(value)):  # .inf: no floor
+                _at_most(value, high, f"arva.{name}", unit)
 
 
 @dataclass(frozen=True)
@@ -152,6 +180,9 @@ class Wind:
             "wind.gust_tau_s",
             f"must be > 0, got {self.gust_tau_s}",
         )
+        _at_most(self.speed_m_s, MAX_WIND_M_S, "wind.speed_m_s", "m/s")
+        _at_most(self.gust_m_s, MAX_GUST_M_S, "wind.gust_m_s", "m/s")
+        _at_most(self.gust_tau_s, MAX_TAU_S, "wind.gust_tau_s", "s")
 
 
 @dataclass(frozen=True)
@@ -179,6 +210,9 @@ class GpsNoise:
             "gps.tau_s",
             f"must be > 0, got {self.tau_s}",
         )
+        _at_most(self.horizontal_m, MAX_GPS_ERROR_M, "gps.horizontal_m", "m")
+        _at_most(self.vertical_m, MAX_GPS_ERROR_M, "gps.vertical_m", "m")
+        _at_most(self.tau_s, MAX_TAU_S, "gps.tau_s", "s")
 
 
 @dataclass(frozen=True)
@@ -375,6 +409,7 @@ def _parse_depth_range(value: object, name: str) -> tuple[float, float]:
         raise ConfigError(name, f"depths must be >= 0, got {lo}")
     if lo > hi:
         raise ConfigError(name, f"min {lo} m is above max {hi} m")
+    _at_most(hi, MAX_BURIAL_M, name, "m")
     return lo, hi
 
 

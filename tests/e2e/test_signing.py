@@ -104,6 +104,30 @@ def test_commands_signed_with_another_key_are_dropped(
     assert _dropped(out) >= 3, out
 
 
+def test_an_unsigned_arm_is_ignored_and_a_signed_one_obeyed(
+    tmp_path: pathlib.Path, key_file: pathlib.Path
+) -> None:
+    gs = ground_station()
+    _signed(gs, PASSPHRASE)
+    unsigned = mavlink.MAVLink(None, 255, 190)  # the same ids, no key
+    arm = mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    )
+    try:
+        with sitl(tmp_path, [f"udpout:127.0.0.1:{gs.port}"], extra=("--sign-key", str(key_file))):
+            gs.vehicle_heartbeat()
+            gs.wait_gps_fix()
+            assert gs.set_mode(4) == mavlink.MAV_RESULT_ACCEPTED
+            gs.conn.write(arm.pack(unsigned))
+            gs.sim_wait(3.0)
+            assert not gs.armed, "an unsigned arm was obeyed"
+            assert "COMMAND_ACK" not in gs.latest or gs.latest["COMMAND_ACK"].command != 400
+            assert gs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            gs.until(lambda g: g.armed, 5.0)
+    finally:
+        gs.close()
+
+
 UNSUPPORTED_COMMAND = 31337
 
 

@@ -71,22 +71,23 @@ LIMIT_MAX = {
     # ArduCopter's own parameter ranges (WPNAV_SPEED 20-2000 cm/s, WPNAV_SPEED_UP 10-1000,
     # WPNAV_SPEED_DN 10-500, WPNAV_ACCEL 50-500 cm/s², WPNAV_ACCEL_Z 50-500, PSC_JERK_XY 1-20
     # m/s³, PSC_JERK_Z 5-50): limits a real vehicle cannot be set to are refused.
-    "speed_m_s": 20.0,
-    "climb_m_s": 10.0,
-    "descent_m_s": 5.0,
-    "accel_m_s2": 5.0,
-    "vertical_accel_m_s2": 5.0,
-    "jerk_m_s3": 20.0,
-    "vertical_jerk_m_s3": 50.0,
+    "speed_m_s": (20.0, "m/s"),
+    "climb_m_s": (10.0, "m/s"),
+    "descent_m_s": (5.0, "m/s"),
+    "accel_m_s2": (5.0, "m/s²"),
+    "vertical_accel_m_s2": (5.0, "m/s²"),
+    "jerk_m_s3": (20.0, "m/s³"),
+    "vertical_jerk_m_s3": (50.0, "m/s³"),
 }
+MAX_SPEED_M_S = LIMIT_MAX["speed_m_s"][0]
 APPROACH_MAX = {
     "offset_to_plane_m": (MAX_HEIGHT_M, "m"),
     "speed_gain_per_s": (10.0, "/s"),
-    "min_speed_m_s": (LIMIT_MAX["speed_m_s"], "m/s"),
-    "max_speed_m_s": (LIMIT_MAX["speed_m_s"], "m/s"),
+    "min_speed_m_s": (MAX_SPEED_M_S, "m/s"),
+    "max_speed_m_s": (MAX_SPEED_M_S, "m/s"),
     "signal_hold_s": (60.0, "s"),
     "fine_search_half_width_m": (20.0, "m"),
-    "fine_search_speed_m_s": (LIMIT_MAX["speed_m_s"], "m/s"),
+    "fine_search_speed_m_s": (MAX_SPEED_M_S, "m/s"),
 }
 
 
@@ -202,8 +203,8 @@ class Limits:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             _positive(getattr(self, f.name), f"limits.{f.name}")
-            unit = f.name.rsplit("_", 2)[-2] + "/" + f.name.rsplit("_", 1)[-1]
-            _at_most(getattr(self, f.name), LIMIT_MAX[f.name], f"limits.{f.name}", unit)
+            high, unit = LIMIT_MAX[f.name]
+            _at_most(getattr(self, f.name), high, f"limits.{f.name}", unit)
 
 
 @dataclass(frozen=True)

@@ -50,16 +50,37 @@ _UniqueKeyLoader.add_constructor(
 )
 
 
-def load_yaml(path: pathlib.Path) -> object:
-    """The parsed content of a YAML file; a missing, unreadable or malformed file is an error."""
+MAX_FILE_BYTES = 100_000
+"""A config file is a few kB: one larger than this (or a device that never ends) is not one,
+and parsing megabytes of YAML would take minutes."""
+
+
+def _read(path: pathlib.Path) -> str:
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(str(path), "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), f"cannot read it: {exc}") from None
+    except IsADirectoryError:
+        raise ConfigError(str(path), "a directory, not a file") from None
+    except OSError as exc:
+        raise ConfigError(str(path), f"cannot read it: {exc.strerror or exc}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ConfigError(str(path), f"larger than {MAX_FILE_BYTES // 1000} kB: not a config file")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), f"cannot read it: not UTF-8 text ({exc.reason})") from None
+
+
+def load_yaml(path: pathlib.Path) -> object:
+    """The parsed content of a YAML file; a missing, unreadable, oversized or malformed file
+    is an error."""
+    text = _read(path)
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)
+    except RecursionError:
+        raise ConfigError(str(path), "not valid YAML: nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

@@ -18,6 +18,7 @@ import contextlib
 import logging
 import pathlib
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -48,6 +49,17 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+def _seed(text: str) -> int:
+    """A seed: a whole number >= 0 (numpy's SeedSequence takes no negative one)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative: a seed is a whole number >= 0")
     return value
 
 
@@ -218,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--world", type=pathlib.Path, help="world for the SITL (default configs/world.yaml)"
     )
-    sim.add_argument("--seed", type=int, default=1, help="the run's seed (default 1)")
+    sim.add_argument("--seed", type=_seed, default=1, help="the run's seed (default 1)")
     pace = sim.add_mutually_exclusive_group()
     pace.add_argument(
         "--fast", action="store_true", help="deterministic lockstep, as fast as possible (default)"
@@ -258,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     where = camp.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     where.add_argument("--scheduler", metavar="tcp://HOST:8786", help="a Dask scheduler to run on")
-    camp.add_argument("--seed", type=int, default=1, help="seed of the first run (default 1)")
+    camp.add_argument("--seed", type=_seed, default=1, help="seed of the first run (default 1)")
     camp.add_argument(
         "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
     )
@@ -307,6 +319,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_USAGE
 
 
+def _endpoint_error(text: str) -> str | None:
+    """What is wrong with a ``KIND:HOST:PORT`` endpoint for the SITL, or None."""
+    kind, _, rest = text.partition(":")
+    host, _, port_text = rest.rpartition(":")
+    if kind not in ("udpout", "udpin", "tcp", "tcpin") or not host:
+        return f"{text!r} is not udpout:HOST:PORT"
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        return f"{text!r}: port {port_text!r} outside 1..65535"
+    try:
+        socket.gethostbyname(host)
+    except OSError:
+        return f"{text!r}: no such host {host!r}"
+    return None
+
+
 WORLD_CHECK_TIMEOUT_S = 60.0
 
 
@@ -330,7 +357,8 @@ def _world_error(world: pathlib.Path, seed: int) -> str | None:
         return None
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     text = lines[-1] if lines else f"the SITL refused it (exit {res.returncode})"
-    return f"{world}: {text.removeprefix('sitl: error: ')[:300]}"
+    text = text.removeprefix("sitl: error: ")[:300]
+    return text if text.startswith(str(world)) else f"{world}: {text}"
 
 
 def _sim(args: argparse.Namespace) -> int:
@@ -338,7 +366,8 @@ def _sim(args: argparse.Namespace) -> int:
 
     config = load_search_config(args.search)
     if args.world is not None and not args.world.is_file():
-        print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
+        what = "a directory, not a file" if args.world.is_dir() else "no such file"
+        print(f"companion: error: --world: {args.world}: {what}", file=sys.stderr)
         return EXIT_USAGE
     if args.world is not None:
         why = _world_error(args.world, args.seed)
@@ -347,9 +376,9 @@ def _sim(args: argparse.Namespace) -> int:
             return EXIT_USAGE
     if args.sign_key is not None:
         signing.load_key(args.sign_key)  # refuse a bad key file before starting anything
-    kind, _, rest = args.gcs.partition(":")
-    if kind not in ("udpout", "udpin", "tcp", "tcpin") or ":" not in rest:
-        print(f"companion: error: --gcs: {args.gcs!r} is not udpout:HOST:PORT", file=sys.stderr)
+    why = _endpoint_error(args.gcs)
+    if why is not None:
+        print(f"companion: error: --gcs: {why}", file=sys.stderr)
         return EXIT_USAGE
     # The flight's modules (trajectory, plots) take a second to import: only once the input
     # is known good, so that errors are quick.
@@ -490,7 +519,8 @@ def _campaign(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     config = load_search_config(args.search)
     if args.world is not None and not args.world.is_file():
-        print(f"companion: error: --world: {args.world}: no such file", file=sys.stderr)
+        what = "a directory, not a file" if args.world.is_dir() else "no such file"
+        print(f"companion: error: --world: {args.world}: {what}", file=sys.stderr)
         return EXIT_USAGE
     if args.world is not None:
         why = _world_error(args.world, args.seed)

@@ -76,7 +76,11 @@ class UdpPeer:
                 return
             if self.peer is not None and addr != self.peer:
                 if self.foreign == 0:
-                    log.warning("ignoring datagrams from %s:%d (not the vehicle)", *addr)
+                    log.warning(
+                        "ignoring datagrams from %s:%d: the vehicle is at %s:%d",
+                        *addr,
+                        *self.peer,
+                    )
                 self.foreign += 1
                 continue
             yield addr, data

@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from avalanche import AvalancheError
 from companion.config import SearchConfig
 from companion.mission import Mission
 from companion.outcome import Fault, Outcome
@@ -242,8 +243,12 @@ def run_mission(
                 mission.tick(next_tick)
             except Exception as exc:
                 # A fault in the mission logic must not crash the companion in the air: log it,
-                # hand the vehicle to its own RTL, and still write the report.
-                log.exception("mission fault")
+                # hand the vehicle to its own RTL, and still write the report. A config that
+                # only the vehicle's home shows wrong (lat/lon corners too far) is one line.
+                if isinstance(exc, AvalancheError):
+                    log.error("mission fault: %s", exc)
+                else:
+                    log.exception("mission fault")
                 mission.fail(
                     Outcome.ERROR, next_tick, f"mission fault: {exc!r}", Fault.MISSION_FAULT, RTL
                 )

@@ -498,6 +498,11 @@ class VehicleLink:
 
     def close(self) -> None:
         self.flush()
+        if self.udp is not None and self.udp.foreign:
+            log.warning(
+                "%d datagrams from addresses other than the vehicle's were ignored",
+                self.udp.foreign,
+            )
         self.conn.close()
 
     # --- incoming ------------------------------------------------------------------------------

@@ -36,6 +36,17 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
+def _seed(text: str) -> int:
+    """A seed: a whole number >= 0 (numpy's SeedSequence takes no negative one)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative: a seed is a whole number >= 0")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="python -m sitl",
@@ -51,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--speedup", type=float, default=1.0, help="sim seconds per wall second (default 1)"
     )
-    p.add_argument("--seed", type=int, default=1, help="seed of every random draw (default 1)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of every random draw (default 1)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument(
         "--lockstep",

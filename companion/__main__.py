@@ -240,7 +240,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument(
         "--gcs",
-        default="udpout:127.0.0.1:14550",
         metavar="ENDPOINT",
         help="with --speedup: where the SITL streams to a ground station (default UDP 14550)",
     )
@@ -335,6 +334,8 @@ def _endpoint_error(text: str) -> str | None:
 
 
 WORLD_CHECK_TIMEOUT_S = 60.0
+GCS_ENDPOINT = "udpout:127.0.0.1:14550"
+"""Where a paced ``sim`` streams to a ground station unless ``--gcs`` says otherwise."""
 
 
 def _world_error(world: pathlib.Path, seed: int) -> str | None:
@@ -376,7 +377,12 @@ def _sim(args: argparse.Namespace) -> int:
             return EXIT_USAGE
     if args.sign_key is not None:
         signing.load_key(args.sign_key)  # refuse a bad key file before starting anything
-    why = _endpoint_error(args.gcs)
+    if args.gcs is not None and args.speedup is None:
+        # A lockstep run streams to no ground station (nothing could follow it at its pace).
+        print("companion: error: --gcs: only with --speedup K", file=sys.stderr)
+        return EXIT_USAGE
+    gcs = args.gcs or GCS_ENDPOINT
+    why = _endpoint_error(gcs)
     if why is not None:
         print(f"companion: error: --gcs: {why}", file=sys.stderr)
         return EXIT_USAGE
@@ -394,7 +400,7 @@ def _sim(args: argparse.Namespace) -> int:
                 world_path=args.world,
                 fast=args.speedup is None,
                 speedup=args.speedup or 1.0,
-                gcs=args.gcs,
+                gcs=gcs,
                 sign_key_path=args.sign_key,
                 sysid=args.sysid,
                 compid=args.compid,

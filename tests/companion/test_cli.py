@@ -81,9 +81,10 @@ def workdir(tmp_path: pathlib.Path) -> pathlib.Path:
         (["sim", "--world", "."], "--world: .: a directory, not a file"),
         (["sim", "--seed", "-5"], "--seed: -5 is negative"),
         (["campaign", "--runs", "1", "--seed", "-1"], "--seed: -1 is negative"),
-        (["sim", "--gcs", "udpout:127.0.0.1:0"], "--gcs: 'udpout:127.0.0.1:0': port '0' outside"),
+        (["sim", "--speedup", "5", "--gcs", "udpout:127.0.0.1:0"], "port '0' outside 1..65535"),
+        (["sim", "--gcs", "udpout:127.0.0.1:14550"], "--gcs: only with --speedup K"),
         (
-            ["sim", "--gcs", "udpout:nonexistent.invalid:14550"],
+            ["sim", "--speedup", "5", "--gcs", "udpout:nonexistent.invalid:14550"],
             "no such host 'nonexistent.invalid'",
         ),
         (["sim", "--search", "far.yaml"], "corners_ne_m[0]: 10000.0 km from home"),

@@ -80,12 +80,20 @@ def _companion_compid(text: str) -> int:
     return value
 
 
-def _identity_args(p: argparse.ArgumentParser) -> None:
+def _identity_args(p: argparse.ArgumentParser, target: bool = False) -> None:
+    if target:
+        p.add_argument(
+            "--target-system",
+            type=_mavlink_id,
+            default=1,
+            metavar="N",
+            help="the vehicle's MAVLink system id (SYSID_THISMAV, default 1)",
+        )
     p.add_argument(
         "--sysid",
         type=_mavlink_id,
         metavar="N",
-        help="the companion's MAVLink system id (default: the vehicle's, 1)",
+        help="the companion's MAVLink system id (default: the vehicle's)",
     )
     p.add_argument(
         "--compid",
@@ -221,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="seconds to wait for the vehicle's first heartbeat (default 60)",
     )
 
-    _identity_args(fly)
+    _identity_args(fly, target=True)
 
     sim = sub.add_parser("sim", help="fly the search against the bundled SITL, started here")
     sim.add_argument(
@@ -439,7 +447,13 @@ def _fly(args: argparse.Namespace) -> int:
     state = load_state(args.resume) if args.resume is not None else None
     # A bad endpoint fails here, before a run folder and an empty log are left behind.
     try:
-        link = VehicleLink(args.connect, signing_key=key, sysid=args.sysid, compid=args.compid)
+        link = VehicleLink(
+            args.connect,
+            signing_key=key,
+            sysid=args.sysid,
+            compid=args.compid,
+            target_system=args.target_system,
+        )
     except LinkError as exc:
         print(f"companion: error: --connect: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -293,6 +293,10 @@ def run_mission(
             silent = now - last_rx
             if not link.telemetry.heartbeat_seen and now - started > connect_timeout_s:
                 why = f"no heartbeat from the vehicle on {link.endpoint}"
+                others = sorted(link.decoder.other_systems)
+                if others:
+                    heard = ", ".join(map(str, others))
+                    why += f" (system {link.target_system} expected; heard system {heard})"
                 mission.end_now(Outcome.ERROR, 0.0, why, Fault.LINK_LOST)
                 break
             if link.telemetry.heartbeat_seen and silent > link_timeout_s:

@@ -34,6 +34,7 @@ AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 ARVA_COMPID = mavlink.MAV_COMP_ID_PERIPHERAL
 VEHICLE_COMPONENTS = (AUTOPILOT_COMPID, ARVA_COMPID)
 """Components of the target system the companion listens to; no other may take its ids."""
+MAX_OTHER_SYSTEMS = 16
 ARVA_MESSAGES = frozenset({"HEARTBEAT", "DEBUG_FLOAT_ARRAY", "COMMAND_ACK"})
 """What the receiver component may tell: its liveness, its readings, its answers."""
 GUIDED = 4
@@ -236,6 +237,8 @@ class TelemetryDecoder:
         self._raw_readings: deque[tuple[float, mavlink.MAVLink_message]] = deque()
         self.received = 0
         self.bad = 0
+        self.other_systems: set[int] = set()
+        """Autopilots of other systems heard (ignored), for a clearer "no heartbeat"."""
 
     def feed(self, msg: mavlink.MAVLink_message) -> bool:
         """Take one message; False if it is not from the vehicle (and was ignored).
@@ -245,6 +248,12 @@ class TelemetryDecoder:
         neither moves the pose nor sets the clock.
         """
         if msg.get_srcSystem() != self.target_system:
+            if (
+                msg.get_type() == "HEARTBEAT"
+                and msg.get_srcComponent() == AUTOPILOT_COMPID
+                and len(self.other_systems) < MAX_OTHER_SYSTEMS
+            ):
+                self.other_systems.add(msg.get_srcSystem())
             return False
         comp = msg.get_srcComponent()
         mtype = msg.get_type()

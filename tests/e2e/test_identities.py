@@ -113,3 +113,23 @@ def test_a_spoofed_heartbeat_from_another_process_neither_aborts_nor_hears_the_m
     report = _report(out)
     assert (report["outcome"], code) == ("ALL_FOUND", 0), (tmp_path / "stderr.txt").read_text()
     assert heard == b"", "the intruder was sent the mission's traffic"
+
+
+def test_a_vehicle_of_another_system_is_named_when_it_is_not_the_one_expected(
+    tmp_path: pathlib.Path,
+) -> None:
+    """A SITL with SYSID_THISMAV 2: fly waits for system 1, then says it heard system 2."""
+    probe = ground_station()  # reserves a free port for the companion's udpin
+    port = probe.port
+    probe.close()
+    out = tmp_path / "fly"
+    with sitl(tmp_path, [f"udpout:127.0.0.1:{port}"], extra=("--sysid", "2")):
+        proc = _start(
+            *("fly", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "3"),
+            *("--out-dir", str(out)),
+            out=tmp_path,
+        )
+        code = proc.wait(timeout=120)
+    stderr = (tmp_path / "stderr.txt").read_text()
+    assert code != 0
+    assert "(system 1 expected; heard system 2)" in stderr, stderr

@@ -158,6 +158,12 @@ def number(
     return out
 
 
+def at_most(value: float, high: float, name: str, unit: str) -> None:
+    """Refuse ``value`` above ``high`` (a bound of the field, in ``unit``)."""
+    if value > high:
+        raise ConfigError(name, f"{value:g} {unit} is more than the {high:g} {unit} allowed")
+
+
 def numbers(value: object, name: str, what: str, count: int | None = None) -> tuple[float, ...]:
     """A list of finite numbers (``count`` of them when given), described as ``what``."""
     if not isinstance(value, Sequence) or isinstance(value, str):

@@ -26,7 +26,7 @@ from collections.abc import Iterator, Sequence
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, NoReturn
 
-from avalanche import AvalancheError, signing
+from avalanche import AvalancheError, cliargs, signing
 from avalanche.version import version_text
 
 if TYPE_CHECKING:
@@ -52,29 +52,8 @@ def _positive(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
-    """A seed: a whole number >= 0 (numpy's SeedSequence takes no negative one)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative: a seed is a whole number >= 0")
-    return value
-
-
-def _mavlink_id(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if not 1 <= value <= 255:
-        raise argparse.ArgumentTypeError(f"{value} outside 1..255")
-    return value
-
-
 def _companion_compid(text: str) -> int:
-    value = _mavlink_id(text)
+    value = cliargs.mavlink_id(text)
     if value in (1, 158):
         raise argparse.ArgumentTypeError(f"{value} is the vehicle's (1 autopilot, 158 receiver)")
     return value
@@ -84,14 +63,14 @@ def _identity_args(p: argparse.ArgumentParser, target: bool = False) -> None:
     if target:
         p.add_argument(
             "--target-system",
-            type=_mavlink_id,
+            type=cliargs.mavlink_id,
             default=1,
             metavar="N",
             help="the vehicle's MAVLink system id (SYSID_THISMAV, default 1)",
         )
     p.add_argument(
         "--sysid",
-        type=_mavlink_id,
+        type=cliargs.mavlink_id,
         metavar="N",
         help="the companion's MAVLink system id (default: the vehicle's)",
     )
@@ -238,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--world", type=pathlib.Path, help="world for the SITL (default configs/world.yaml)"
     )
-    sim.add_argument("--seed", type=_seed, default=1, help="the run's seed (default 1)")
+    sim.add_argument("--seed", type=cliargs.seed, default=1, help="the run's seed (default 1)")
     pace = sim.add_mutually_exclusive_group()
     pace.add_argument(
         "--fast", action="store_true", help="deterministic lockstep, as fast as possible (default)"
@@ -277,7 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
     where = camp.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     where.add_argument("--scheduler", metavar="tcp://HOST:8786", help="a Dask scheduler to run on")
-    camp.add_argument("--seed", type=_seed, default=1, help="seed of the first run (default 1)")
+    camp.add_argument(
+        "--seed", type=cliargs.seed, default=1, help="seed of the first run (default 1)"
+    )
     camp.add_argument(
         "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
     )

@@ -57,10 +57,6 @@ def _positive(value: float, field: str) -> None:
     _require(value > 0.0, field, f"must be > 0, got {value:g}")
 
 
-def _at_most(value: float, high: float, field: str, unit: str) -> None:
-    _require(value <= high, field, f"{value:g} {unit} is more than the {high:g} {unit} allowed")
-
-
 MAX_RANGE_M = 200.0
 """Avalanche transceivers hear 40-80 m: a range beyond this is a typing error."""
 MAX_HEIGHT_M = 120.0
@@ -116,7 +112,7 @@ class SensorSpec:
 
     def __post_init__(self) -> None:
         _positive(self.range_m, "sensor.range_m")
-        _at_most(self.range_m, MAX_RANGE_M, "sensor.range_m", "m")
+        yamlfile.at_most(self.range_m, MAX_RANGE_M, "sensor.range_m", "m")
         if self.overlap_m is not None:
             overlap = self.overlap_m
             _require(overlap >= 0.0, "sensor.overlap_m", f"must be >= 0, got {overlap:g}")
@@ -175,11 +171,11 @@ class PatternSpec:
             f"{self.step_m:g} outside {MIN_STEP_M:g}..{MAX_STEP_M:g} m",
         )
         _positive(self.altitude_m, "pattern.altitude_m")
-        _at_most(self.altitude_m, MAX_HEIGHT_M, "pattern.altitude_m", "m")
+        yamlfile.at_most(self.altitude_m, MAX_HEIGHT_M, "pattern.altitude_m", "m")
         _positive(self.turn_radius_m, "pattern.turn_radius_m")
-        _at_most(self.turn_radius_m, MAX_LENGTH_M, "pattern.turn_radius_m", "m")
+        yamlfile.at_most(self.turn_radius_m, MAX_LENGTH_M, "pattern.turn_radius_m", "m")
         _positive(self.fence_margin_m, "pattern.fence_margin_m")
-        _at_most(self.fence_margin_m, MAX_LENGTH_M, "pattern.fence_margin_m", "m")
+        yamlfile.at_most(self.fence_margin_m, MAX_LENGTH_M, "pattern.fence_margin_m", "m")
 
 
 @dataclass(frozen=True)
@@ -204,7 +200,7 @@ class Limits:
         for f in dataclasses.fields(self):
             _positive(getattr(self, f.name), f"limits.{f.name}")
             high, unit = LIMIT_MAX[f.name]
-            _at_most(getattr(self, f.name), high, f"limits.{f.name}", unit)
+            yamlfile.at_most(getattr(self, f.name), high, f"limits.{f.name}", unit)
 
 
 @dataclass(frozen=True)
@@ -233,7 +229,7 @@ class ApproachSpec:
         for f in dataclasses.fields(self):
             _positive(getattr(self, f.name), f"approach.{f.name}")
             high, unit = APPROACH_MAX[f.name]
-            _at_most(getattr(self, f.name), high, f"approach.{f.name}", unit)
+            yamlfile.at_most(getattr(self, f.name), high, f"approach.{f.name}", unit)
         hold = 2.0 * MAX_PULSE_PERIOD_S
         _require(
             self.signal_hold_s > hold,
@@ -285,7 +281,7 @@ class SearchConfig:
             f"must be in (0, {MAX_CONTROL_RATE_HZ:g}] Hz, got {self.control_rate_hz:g}",
         )
         _positive(self.takeoff_alt_m, "takeoff.altitude_m")
-        _at_most(self.takeoff_alt_m, MAX_HEIGHT_M, "takeoff.altitude_m", "m")
+        yamlfile.at_most(self.takeoff_alt_m, MAX_HEIGHT_M, "takeoff.altitude_m", "m")
         _require(
             0.0 <= self.max_depth_m <= MAX_DEPTH_M,
             "victims.max_depth_m",

@@ -24,16 +24,12 @@ from collections.abc import Iterator
 
 from pymavlink import mavutil
 
+from avalanche.udplink import local_address_to
+
 log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
-
-
-def _local_address_to(peer: Address) -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.connect(peer)  # no datagram is sent: this only asks the kernel for the route
-        return str(probe.getsockname()[0])
 
 
 class UdpPeer:
@@ -48,7 +44,7 @@ class UdpPeer:
             self.peer = (socket.gethostbyname(host), int(port))
             # Unbound, the socket would take any interface at its first send: bind the one
             # that leads to the peer (loopback for a loopback peer).
-            self.sock.bind((_local_address_to(self.peer), 0))
+            self.sock.bind((local_address_to(self.peer), 0))
         self.foreign = 0
         """Datagrams from another address, dropped."""
 

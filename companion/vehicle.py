@@ -20,6 +20,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import Geodetic, geodetic_from_ned, signing
+from avalanche.udplink import reset_parser
 from companion.errors import CompanionError
 from companion.peer import UdpPeer
 from companion.tlog import TlogWriter
@@ -361,14 +362,6 @@ class PendingCommand:
     result: int | None = None
 
 
-def _reset_parser(mav: mavlink.MAVLink) -> None:
-    """Forget any partial message: a datagram never continues in the next one."""
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
-
-
 class VehicleLink:
     """A MAVLink connection to one vehicle, its telemetry, and the flight's tlog."""
 
@@ -492,7 +485,7 @@ class VehicleLink:
             return 0
         mav = self.conn.mav
         for addr, data in udp.receive():
-            _reset_parser(mav)
+            reset_parser(mav)
             for msg in mav.parse_buffer(bytearray(data)) or []:
                 if (
                     udp.peer is None

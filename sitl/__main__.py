@@ -20,7 +20,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from avalanche import AvalancheError, signing
+from avalanche import AvalancheError, cliargs, signing
 from avalanche.version import version_text
 from sitl.mavlink_io import parse_endpoint
 from sitl.sim import SimOptions, Simulation
@@ -34,17 +34,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         print(f"sitl: error: {message}", file=sys.stderr)
         raise SystemExit(EXIT_USAGE)
-
-
-def _seed(text: str) -> int:
-    """A seed: a whole number >= 0 (numpy's SeedSequence takes no negative one)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative: a seed is a whole number >= 0")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--speedup", type=float, default=1.0, help="sim seconds per wall second (default 1)"
     )
-    p.add_argument("--seed", type=_seed, default=1, help="seed of every random draw (default 1)")
+    p.add_argument(
+        "--seed", type=cliargs.seed, default=1, help="seed of every random draw (default 1)"
+    )
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument(
         "--lockstep",

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import signing
+from avalanche.udplink import local_address_to, reset_parser
 from sitl.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -84,12 +85,6 @@ class Endpoint:
             s.close()
 
 
-def _local_address_to(peer: tuple[str, int]) -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.connect(peer)  # sends nothing: asks the kernel which interface routes there
-        return str(probe.getsockname()[0])
-
-
 class UdpEndpoint(Endpoint):
     def __init__(self, spec: EndpointSpec) -> None:
         super().__init__(spec)
@@ -106,7 +101,7 @@ class UdpEndpoint(Endpoint):
                 peer = (socket.gethostbyname(spec.host), spec.port)
                 # The one interface that leads to the peer (loopback for a loopback peer),
                 # never all of them.
-                self.sock.bind((_local_address_to(peer), 0))
+                self.sock.bind((local_address_to(peer), 0))
                 self.peers = [peer]
         except OSError as exc:
             self.sock.close()
@@ -261,14 +256,6 @@ def _unsigned_allowed(mav: mavlink.MAVLink, msg_id: int) -> bool:
     return msg_id == signing.RADIO_STATUS
 
 
-def _reset(parser: mavlink.MAVLink) -> None:
-    """Forget any partial message: a datagram never continues in the next one."""
-    parser.buf = bytearray()
-    parser.buf_index = 0
-    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-    parser.have_prefix_error = False
-
-
 @dataclass
 class LinkStats:
     received: int = 0
@@ -331,14 +318,14 @@ class Link:
         raw = msg.pack(enc)
         enc.seq = (enc.seq + 1) % 256
         self.stats.sent += 1
-        if self._out_len + len(raw) > DATAGRAM_BYTES:
-            self.flush()
-        self._out.append(raw)
-        self._out_len += len(raw)
+        self._queue(raw)
 
     def forward(self, raw: bytes) -> None:
         """Queue a frame as it came in on another link (routing): its bytes, signature and all."""
         self.stats.forwarded += 1
+        self._queue(raw)
+
+    def _queue(self, raw: bytes) -> None:
         if self._out_len + len(raw) > DATAGRAM_BYTES:
             self.flush()
         self._out.append(raw)
@@ -358,11 +345,11 @@ class Link:
                 msgs = parser.parse_buffer(data) or []
             except Exception:
                 self.stats.bad += 1
-                _reset(parser)
+                reset_parser(parser)
                 continue
             if not self.endpoint.stream and parser.buf_len() > 0:
                 self.stats.bad += 1  # a datagram ending in a partial message
-                _reset(parser)
+                reset_parser(parser)
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     self.stats.bad += 1

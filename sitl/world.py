@@ -70,11 +70,6 @@ _DOWN_TOLERANCE_M = 1e-6
 # Settings: each validates itself, so that code building them directly gets the same checks.
 
 
-def _at_most(value: float, high: float, field_name: str, unit: str) -> None:
-    if value > high:
-        raise ConfigError(field_name, f"{value:g} {unit} is more than the {high:g} {unit} allowed")
-
-
 ARVA_MAX = {
     # Transceivers hear 40-80 m; the rest are guards against typing errors.
     "range_m": (200.0, "m"),
@@ -147,7 +142,7 @@ class ArvaSettings:
         for name, (high, unit) in ARVA_MAX.items():
             value = getattr(self, name)
             if not (name == "noise_floor_range_m" and math.isinf(value)):  # .inf: no floor
-                _at_most(value, high, f"arva.{name}", unit)
+                yamlfile.at_most(value, high, f"arva.{name}", unit)
 
 
 @dataclass(frozen=True)
@@ -180,9 +175,9 @@ class Wind:
             "wind.gust_tau_s",
             f"must be > 0, got {self.gust_tau_s}",
         )
-        _at_most(self.speed_m_s, MAX_WIND_M_S, "wind.speed_m_s", "m/s")
-        _at_most(self.gust_m_s, MAX_GUST_M_S, "wind.gust_m_s", "m/s")
-        _at_most(self.gust_tau_s, MAX_TAU_S, "wind.gust_tau_s", "s")
+        yamlfile.at_most(self.speed_m_s, MAX_WIND_M_S, "wind.speed_m_s", "m/s")
+        yamlfile.at_most(self.gust_m_s, MAX_GUST_M_S, "wind.gust_m_s", "m/s")
+        yamlfile.at_most(self.gust_tau_s, MAX_TAU_S, "wind.gust_tau_s", "s")
 
 
 @dataclass(frozen=True)
@@ -210,9 +205,9 @@ class GpsNoise:
             "gps.tau_s",
             f"must be > 0, got {self.tau_s}",
         )
-        _at_most(self.horizontal_m, MAX_GPS_ERROR_M, "gps.horizontal_m", "m")
-        _at_most(self.vertical_m, MAX_GPS_ERROR_M, "gps.vertical_m", "m")
-        _at_most(self.tau_s, MAX_TAU_S, "gps.tau_s", "s")
+        yamlfile.at_most(self.horizontal_m, MAX_GPS_ERROR_M, "gps.horizontal_m", "m")
+        yamlfile.at_most(self.vertical_m, MAX_GPS_ERROR_M, "gps.vertical_m", "m")
+        yamlfile.at_most(self.tau_s, MAX_TAU_S, "gps.tau_s", "s")
 
 
 @dataclass(frozen=True)
@@ -409,7 +404,7 @@ def _parse_depth_range(value: object, name: str) -> tuple[float, float]:
         raise ConfigError(name, f"depths must be >= 0, got {lo}")
     if lo > hi:
         raise ConfigError(name, f"min {lo} m is above max {hi} m")
-    _at_most(hi, MAX_BURIAL_M, name, "m")
+    yamlfile.at_most(hi, MAX_BURIAL_M, name, "m")
     return lo, hi
 
 

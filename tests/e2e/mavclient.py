@@ -207,6 +207,14 @@ def ground_station() -> GroundStation:
     return GroundStation(conn)
 
 
+def free_udp_port() -> int:
+    """A loopback UDP port free now (for a companion's udpin that the SITL sends to)."""
+    probe = ground_station()
+    port = probe.port
+    probe.close()
+    return port
+
+
 @dataclass
 class SitlProcess:
     proc: subprocess.Popen[bytes]

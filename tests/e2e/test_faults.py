@@ -16,7 +16,7 @@ import time
 import pytest
 
 from companion.tlog import read_tlog
-from tests.e2e.mavclient import REPO, GroundStation, ground_station, mavlink, sitl
+from tests.e2e.mavclient import REPO, GroundStation, free_udp_port, ground_station, mavlink, sitl
 
 DATA = pathlib.Path(__file__).parent / "data"
 SEARCH = DATA / "small_search.yaml"
@@ -118,9 +118,7 @@ def test_ctrl_c_in_fly_returns_the_vehicle_disarms_it_and_reports_interrupted(
     tmp_path: pathlib.Path,
 ) -> None:
     gs = ground_station()
-    probe = ground_station()  # reserves a free port for the companion's udpin
-    port = probe.port
-    probe.close()
+    port = free_udp_port()  # for the companion's udpin
     try:
         with sitl(
             tmp_path,
@@ -211,9 +209,7 @@ def _victims_saved(run_dir: pathlib.Path) -> int:
 def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     tmp_path: pathlib.Path,
 ) -> None:
-    probe = ground_station()  # reserves a free port for the companion's udpin
-    port = probe.port
-    probe.close()
+    port = free_udp_port()  # for the companion's udpin
     out = tmp_path / "fly"
     with sitl(
         tmp_path, [f"udpout:127.0.0.1:{port}"], speedup=10.0, world=WORLD, extra=("--seed", "3")

@@ -6,7 +6,7 @@ import socket
 
 import psutil  # type: ignore[import-untyped]
 
-from tests.e2e.mavclient import ground_station, mavlink, sitl
+from tests.e2e.mavclient import free_udp_port, ground_station, mavlink, sitl
 from tests.e2e.test_faults import DATA, _report, _searching, _start
 
 UNSUPPORTED_COMMAND = 31337
@@ -119,9 +119,7 @@ def test_a_vehicle_of_another_system_is_named_when_it_is_not_the_one_expected(
     tmp_path: pathlib.Path,
 ) -> None:
     """A SITL with SYSID_THISMAV 2: fly waits for system 1, then says it heard system 2."""
-    probe = ground_station()  # reserves a free port for the companion's udpin
-    port = probe.port
-    probe.close()
+    port = free_udp_port()  # for the companion's udpin
     out = tmp_path / "fly"
     with sitl(tmp_path, [f"udpout:127.0.0.1:{port}"], extra=("--sysid", "2")):
         proc = _start(

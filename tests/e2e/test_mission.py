@@ -18,7 +18,7 @@ import pytest
 from avalanche import Geodetic
 from companion.config import load_search_config
 from companion.tlog import read_tlog
-from tests.e2e.mavclient import REPO, ground_station, mavlink, sitl
+from tests.e2e.mavclient import REPO, free_udp_port, mavlink, sitl
 
 DATA = pathlib.Path(__file__).parent / "data"
 SEARCH = DATA / "small_search.yaml"
@@ -238,9 +238,7 @@ def test_the_mission_reads_no_ground_truth(tmp_path: pathlib.Path) -> None:
 
 def test_fly_against_a_separately_started_sitl_at_speedup_10(tmp_path: pathlib.Path) -> None:
     """``python -m sitl`` alone plus ``python -m companion fly --connect udpin:...`` at 10×."""
-    probe = ground_station()  # only to reserve a free port for the companion's udpin
-    port = probe.port
-    probe.close()
+    port = free_udp_port()  # for the companion's udpin
     with sitl(
         tmp_path, [f"udpout:127.0.0.1:{port}"], speedup=10.0, world=WORLD, extra=("--seed", "3")
     ) as proc:
@@ -267,9 +265,7 @@ def test_fly_against_a_separately_started_sitl_at_speedup_10(tmp_path: pathlib.P
 
 def test_a_mission_against_no_vehicle_fails_cleanly(tmp_path: pathlib.Path) -> None:
     """No heartbeat at all: one line, exit code 1, and the (empty) report is still written."""
-    probe = ground_station()
-    port = probe.port
-    probe.close()
+    port = free_udp_port()  # for the companion's udpin
     res = _companion(
         "fly",
         "--connect",

@@ -1,7 +1,8 @@
 """``python -m sitl``: the bundled ArduCopter-like SITL with its ARVA peripheral.
 
     python -m sitl [--world W.yaml] [--out ENDPOINT]... [--speedup K] [--seed N] [--sysid N]
-                   [--sign-key FILE]
+                   [--sign-key FILE] [--link-loss P] [--link-latency S] [--link-outage T0:DUR]
+                   [--link-duplicate P]
 
 It sends to a ground station on UDP 14550 and to a companion on UDP 14540 unless ``--out`` is
 given, and listens for their replies on the same sockets.
@@ -22,6 +23,7 @@ import numpy as np
 
 from avalanche import AvalancheError, cliargs, signing
 from avalanche.version import version_text
+from sitl.linkfaults import LinkFaults, parse_outage
 from sitl.mavlink_io import parse_endpoint
 from sitl.sim import SimOptions, Simulation
 from sitl.world import build_world, load_world_config, write_truth
@@ -79,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="sign every message and accept only signed ones; FILE holds the passphrase",
     )
+    add_link_fault_arguments(p)
     p.add_argument(
         "--check",
         action="store_true",
@@ -87,6 +90,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="log the autopilot's messages")
     p.add_argument("--version", action="version", version=version_text("avalanche-sitl"))
     return p
+
+
+def add_link_fault_arguments(p: argparse.ArgumentParser) -> None:
+    """The link-fault options (``companion sim`` takes the same and passes them on)."""
+    g = p.add_argument_group("link faults, in simulation time (see sitl/linkfaults.py)")
+    g.add_argument(
+        "--link-loss", type=float, default=0.0, metavar="P", help="drop each datagram with P"
+    )
+    g.add_argument(
+        "--link-latency",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="delay each datagram S seconds, +/- S/2, in order",
+    )
+    g.add_argument(
+        "--link-outage", metavar="T0:DUR", help="drop everything from T0 for DUR seconds"
+    )
+    g.add_argument(
+        "--link-duplicate",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="deliver each datagram twice with P",
+    )
+
+
+def link_faults(args: argparse.Namespace) -> LinkFaults:
+    """The faults the options ask for; LinkFaultError (one line) if out of range."""
+    return LinkFaults(
+        loss=args.link_loss,
+        latency_s=args.link_latency,
+        outage=parse_outage(args.link_outage) if args.link_outage is not None else None,
+        duplicate=args.link_duplicate,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -108,6 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = load_world_config(args.world)
         outs = tuple(parse_endpoint(o) for o in (args.out or DEFAULT_OUTS))
         key = signing.load_key(args.sign_key) if args.sign_key is not None else None
+        faults = link_faults(args)
         world = build_world(
             config, np.random.default_rng(np.random.SeedSequence(args.seed).spawn(1)[0])
         )
@@ -127,6 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 lockstep_hz=args.lockstep_rate,
                 sysid=args.sysid,
                 signing_key=key,
+                link_faults=faults,
             ),
         )
     except AvalancheError as exc:
@@ -147,7 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"sitl: vehicle {args.sysid} with {len(world.transmitters)} transmitters, "
         f"links {', '.join(map(str, outs))}, speedup {args.speedup:g}"
-        f"{', lockstep' if args.lockstep else ''}{', signed' if key else ''}; "
+        f"{', lockstep' if args.lockstep else ''}{', signed' if key else ''}"
+        f"{f', link faults: {faults}' if faults.active else ''}; "
         f"truth in {log_dir / 'truth.json'}",
         flush=True,
     )
@@ -169,9 +210,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     foreign = sim.foreign_datagrams
     strangers = f", {foreign} from other addresses ignored" if foreign else ""
+    fs = sim.fault_stats
+    faulted = (
+        f", link faults: {fs.lost} of {fs.sent} datagrams lost, {fs.duplicated} duplicated"
+        if faults.active
+        else ""
+    )
     print(
         f"sitl: stopped at {t:.1f} s sim time ({t / wall if wall > 0 else 0:.1f}× wall), "
-        f"{sim.bad_datagrams} bad datagrams dropped{strangers}{slowed}",
+        f"{sim.bad_datagrams} bad datagrams dropped{strangers}{faulted}{slowed}",
         flush=True,
     )
     return 0

@@ -13,7 +13,7 @@ a corrupt datagram is dropped and counted, and cannot swallow the next one.
 import errno
 import logging
 import socket
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from avalanche import signing
 from avalanche.udplink import local_address_to, reset_parser
 from sitl.errors import ConfigError
+from sitl.linkfaults import FaultyChannel, split_timesync
 
 log = logging.getLogger(__name__)
 
@@ -266,6 +267,18 @@ class LinkStats:
 
 
 @dataclass
+class LinkFaultChannels:
+    """A link's injected faults (:mod:`sitl.linkfaults`): one channel each way, on a clock."""
+
+    tx: FaultyChannel
+    rx: FaultyChannel
+    clock: Callable[[], float]
+    """Simulation seconds now."""
+    exempt_timesync: bool = False
+    """Lockstep: TIMESYNC frames pace the two programs and pass untouched."""
+
+
+@dataclass
 class Link:
     """One endpoint with its encoders (one per component), parsers and stream rates."""
 
@@ -283,6 +296,7 @@ class Link:
     """Message id → interval in ticks (0: off)."""
     next_due: dict[int, int] = field(default_factory=dict)
     stats: LinkStats = field(default_factory=LinkStats)
+    faults: LinkFaultChannels | None = None
     _out: list[bytes] = field(default_factory=list)
     _out_len: int = 0
 
@@ -332,14 +346,46 @@ class Link:
         self._out_len += len(raw)
 
     def flush(self) -> None:
-        if self._out:
-            self.endpoint.send(b"".join(self._out))
-            self._out.clear()
-            self._out_len = 0
+        """Send what is queued (through the link's faults, if any, with what they now deliver)."""
+        data = b"".join(self._out)
+        self._out.clear()
+        self._out_len = 0
+        f = self.faults
+        if f is None:
+            if data:
+                self.endpoint.send(data)
+            return
+        sync, rest = split_timesync(data) if f.exempt_timesync else (b"", data)
+        now = f.clock()
+        if rest:
+            f.tx.put(now, rest)
+        for due in f.tx.due(now):
+            self.endpoint.send(due)
+        if sync:
+            self.endpoint.send(sync)
+
+    def _arrivals(self) -> list[tuple[Peer, bytes]]:
+        arrived = self.endpoint.receive()
+        f = self.faults
+        if f is None:
+            return arrived
+        now = f.clock()
+        out: list[tuple[Peer, bytes]] = []
+        for peer, data in arrived:
+            sync, rest = split_timesync(data) if f.exempt_timesync else (b"", data)
+            if rest:
+                f.rx.put(now, rest)
+            if sync:
+                out.append((peer, sync))
+        # What the faults deliver now, then the exempt frames: a lockstep answer is the last
+        # of what its sender said for the frame, so what came with it is handled first.
+        # (Faults are put on datagram links only: every datagram goes to parser 0.)
+        delivered: list[tuple[Peer, bytes]] = [(0, d) for d in f.rx.due(now)]
+        return delivered + out
 
     def receive(self) -> Iterable[mavlink.MAVLink_message]:
         """Every message that arrived since the last call, in arrival order."""
-        for peer, data in self.endpoint.receive():
+        for peer, data in self._arrivals():
             parser = self._parser(peer if self.endpoint.stream else 0)
             try:
                 msgs = parser.parse_buffer(data) or []

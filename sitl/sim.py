@@ -28,7 +28,8 @@ from sitl.autopilot.core import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC
 from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
 from sitl.clock import Pacer
 from sitl.errors import SitlError
-from sitl.mavlink_io import EndpointSpec, Link, open_endpoint
+from sitl.linkfaults import NO_FAULTS, FaultStats, FaultyChannel, LinkFaults
+from sitl.mavlink_io import EndpointSpec, Link, LinkFaultChannels, open_endpoint
 from sitl.mission_protocol import MissionProtocol
 from sitl.param_protocol import ParamProtocol
 from sitl.peripheral import COMPONENT_ID as ARVA_COMPONENT
@@ -98,6 +99,8 @@ class SimOptions:
     sysid: int = 1
     signing_key: bytes | None = None
     """MAVLink 2 signing on every link (``--sign-key``), or none."""
+    link_faults: LinkFaults = NO_FAULTS
+    """Loss, latency, outage and duplicates on every datagram link (:mod:`sitl.linkfaults`)."""
 
 
 class Simulation:
@@ -133,6 +136,7 @@ class Simulation:
                 f"the {FRAME_RATE_HZ} Hz frame rate"
             )
         self.links: list[Link] = []
+        self._closed_links: list[Link] = []
         self._bad_on_closed_links = 0
         self._foreign_on_closed_links = 0
         self.pacer: Pacer | None = None
@@ -151,6 +155,7 @@ class Simulation:
             raise
         for link in self.links:
             self._default_streams(link)
+        self._inject_faults(options.link_faults, rng.spawn(1)[0])
         self.router = Router(options.sysid, frozenset({AUTOPILOT_COMPONENT, ARVA_COMPONENT}))
         self.selector = selectors.DefaultSelector()
         tm = self.telemetry
@@ -204,6 +209,29 @@ class Simulation:
         """When a rejected setpoint was last announced (sim s): at most one a second."""
         self._last_home_sent: tuple[float, float, float] | None = None
 
+    def _inject_faults(self, faults: LinkFaults, rng: np.random.Generator) -> None:
+        """Put the link faults between the vehicle and every datagram link, both ways."""
+        if not faults.active:
+            return
+        links = [link for link in self.links if not link.endpoint.stream]
+        for link, (tx_rng, rx_rng) in zip(links, (rng.spawn(2) for _ in links), strict=True):
+            link.faults = LinkFaultChannels(
+                FaultyChannel(faults, tx_rng),
+                FaultyChannel(faults, rx_rng),
+                clock=lambda: self.vehicle.time_s,
+                exempt_timesync=self.options.lockstep,
+            )
+
+    @property
+    def fault_stats(self) -> FaultStats:
+        """Datagrams through the injected link faults (both ways, every link), and their fate."""
+        stats = FaultStats()
+        for link in self.links + self._closed_links:
+            if link.faults is not None:
+                stats.add(link.faults.tx)
+                stats.add(link.faults.rx)
+        return stats
+
     # --- lifecycle -------------------------------------------------------------------------
 
     def close(self) -> None:
@@ -212,6 +240,7 @@ class Simulation:
         self._foreign_on_closed_links += self._foreign_on_links()
         for link in self.links:
             link.close()
+        self._closed_links += self.links
         self.links = []
 
     @property

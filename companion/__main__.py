@@ -59,6 +59,20 @@ def _companion_compid(text: str) -> int:
     return value
 
 
+def _link_fault_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "link faults between the two programs, in simulation time (the SITL applies them)"
+    )
+    g.add_argument("--link-loss", metavar="P", help="drop each datagram with probability P")
+    g.add_argument(
+        "--link-latency", metavar="S", help="delay each datagram S seconds (+/- S/2), in order"
+    )
+    g.add_argument("--link-outage", metavar="T0:DUR", help="drop everything from T0 for DUR s")
+    g.add_argument(
+        "--link-duplicate", metavar="P", help="deliver each datagram twice with probability P"
+    )
+
+
 def _identity_args(p: argparse.ArgumentParser, target: bool = False) -> None:
     if target:
         p.add_argument(
@@ -234,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--sign-key", type=pathlib.Path, metavar="FILE", help="sign MAVLink (passphrase file)"
     )
+    _link_fault_options(sim)
 
     _identity_args(sim)
 
@@ -263,6 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
     )
     camp.add_argument("--world", type=pathlib.Path, help="world (default configs/world.yaml)")
+    _link_fault_options(camp)
     camp.add_argument(
         "--out-dir", type=pathlib.Path, help="campaign folder (default runs/<timestamp>)"
     )
@@ -327,19 +343,31 @@ GCS_ENDPOINT = "udpout:127.0.0.1:14550"
 """Where a paced ``sim`` streams to a ground station unless ``--gcs`` says otherwise."""
 
 
-def _world_error(world: pathlib.Path, seed: int) -> str | None:
-    """What the SITL finds wrong with a world file (it is the SITL's to judge), or None.
+LINK_FAULT_OPTIONS = ("--link-loss", "--link-latency", "--link-outage", "--link-duplicate")
+
+
+def _link_fault_args(args: argparse.Namespace) -> tuple[str, ...]:
+    """The link-fault options given, as the SITL takes them."""
+    out: list[str] = []
+    for option in LINK_FAULT_OPTIONS:
+        value = getattr(args, option[2:].replace("-", "_"))
+        if value is not None:
+            out += [option, value]
+    return tuple(out)
+
+
+def _sitl_check_error(world: pathlib.Path | None, seed: int, faults: tuple[str, ...]) -> str | None:
+    """What the SITL finds wrong with a world file or the link faults (the SITL's to judge).
 
     Asked before anything starts, so that a bad world is one line and exit 2, not a flight
     that ends LINK_LOST with a run folder of empty outputs.
     """
+    cmd = [sys.executable, "-m", "sitl", "--check", "--seed", str(seed), *faults]
+    if world is not None:
+        cmd += ["--world", str(world)]
     try:
         res = subprocess.run(
-            [sys.executable, "-m", "sitl", "--check", "--world", str(world), "--seed", str(seed)],
-            capture_output=True,
-            text=True,
-            timeout=WORLD_CHECK_TIMEOUT_S,
-            check=False,
+            cmd, capture_output=True, text=True, timeout=WORLD_CHECK_TIMEOUT_S, check=False
         )
     except subprocess.TimeoutExpired:
         return f"{world}: not checked within {WORLD_CHECK_TIMEOUT_S:.0f} s"
@@ -348,7 +376,21 @@ def _world_error(world: pathlib.Path, seed: int) -> str | None:
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     text = lines[-1] if lines else f"the SITL refused it (exit {res.returncode})"
     text = text.removeprefix("sitl: error: ")[:300]
-    return text if text.startswith(str(world)) else f"{world}: {text}"
+    if world is None or text.startswith(("--link-", "argument --link-", str(world))):
+        return text
+    return f"--world: {world}: {text}"
+
+
+def _sitl_accepts(world: pathlib.Path | None, seed: int, faults: tuple[str, ...]) -> bool:
+    """Whether the SITL takes the world and the link faults; if not, says why (one line)."""
+    if world is None and not faults:
+        return True
+    why = _sitl_check_error(world, seed, faults)
+    if why is None:
+        return True
+    prefix = "" if why.startswith("--") else "--world: "
+    print(f"companion: error: {prefix}{why}", file=sys.stderr)
+    return False
 
 
 def _sim(args: argparse.Namespace) -> int:
@@ -359,11 +401,9 @@ def _sim(args: argparse.Namespace) -> int:
         what = "a directory, not a file" if args.world.is_dir() else "no such file"
         print(f"companion: error: --world: {args.world}: {what}", file=sys.stderr)
         return EXIT_USAGE
-    if args.world is not None:
-        why = _world_error(args.world, args.seed)
-        if why is not None:
-            print(f"companion: error: --world: {why}", file=sys.stderr)
-            return EXIT_USAGE
+    faults = _link_fault_args(args)
+    if not _sitl_accepts(args.world, args.seed, faults):
+        return EXIT_USAGE
     if args.sign_key is not None:
         signing.load_key(args.sign_key)  # refuse a bad key file before starting anything
     if args.gcs is not None and args.speedup is None:
@@ -393,6 +433,7 @@ def _sim(args: argparse.Namespace) -> int:
                 sign_key_path=args.sign_key,
                 sysid=args.sysid,
                 compid=args.compid,
+                link_faults=faults,
             ),
             progress=TerminalProgress(),
             stop_check=stops,
@@ -523,11 +564,9 @@ def _campaign(args: argparse.Namespace) -> int:
         what = "a directory, not a file" if args.world.is_dir() else "no such file"
         print(f"companion: error: --world: {args.world}: {what}", file=sys.stderr)
         return EXIT_USAGE
-    if args.world is not None:
-        why = _world_error(args.world, args.seed)
-        if why is not None:
-            print(f"companion: error: --world: {why}", file=sys.stderr)
-            return EXIT_USAGE
+    faults = _link_fault_args(args)
+    if not _sitl_accepts(args.world, args.seed, faults):
+        return EXIT_USAGE
     from companion.campaign import run_campaign, table
 
     out = _writable(_run_dir(args.out_dir))
@@ -547,6 +586,7 @@ def _campaign(args: argparse.Namespace) -> int:
         seed=args.seed,
         out_dir=out,
         world_path=args.world.resolve() if args.world else None,
+        link_faults=faults,
         workers=args.workers,
         scheduler=args.scheduler,
         on_result=progress,

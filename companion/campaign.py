@@ -43,6 +43,8 @@ class RunSpec:
     config: SearchConfig
     out_dir: pathlib.Path
     world_path: pathlib.Path | None
+    link_faults: tuple[str, ...] = ()
+    """The SITL's link-fault options (``--link-loss P`` ...)."""
 
 
 def run_one(spec: RunSpec) -> dict[str, Any]:
@@ -55,6 +57,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
                 out_dir=spec.out_dir,
                 seed=spec.seed,
                 world_path=spec.world_path,
+                link_faults=spec.link_faults,
             )
         )
         report = result.report.to_json()
@@ -171,6 +174,7 @@ def run_campaign(
     seed: int,
     out_dir: pathlib.Path,
     world_path: pathlib.Path | None = None,
+    link_faults: tuple[str, ...] = (),
     workers: int | None = None,
     scheduler: str | None = None,
     on_result: Callable[[dict[str, Any], int, int], None] = lambda r, done, total: None,
@@ -178,7 +182,13 @@ def run_campaign(
     """Fly ``runs`` missions with seeds ``seed .. seed+runs-1``; write and return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     specs = [
-        RunSpec(seed + i, config, (out_dir / f"seed-{seed + i:05d}").resolve(), world_path)
+        RunSpec(
+            seed + i,
+            config,
+            (out_dir / f"seed-{seed + i:05d}").resolve(),
+            world_path,
+            link_faults,
+        )
         for i in range(runs)
     ]
     started = time.perf_counter()

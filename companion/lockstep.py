@@ -43,6 +43,8 @@ class SimRequest:
     sysid: int | None = None
     """The companion's system id (None: the vehicle's)."""
     compid: int = COMPANION_COMPID
+    link_faults: tuple[str, ...] = ()
+    """The SITL's link-fault options (``--link-loss P`` ...), passed on as they are."""
 
 
 def simulate(
@@ -68,6 +70,7 @@ def simulate(
         cmd += ["--world", str(req.world_path)]
     if req.sign_key_path is not None:
         cmd += ["--sign-key", str(req.sign_key_path.resolve())]
+    cmd += req.link_faults
     if req.fast:
         cmd += ["--lockstep"]
         rate = req.config.control_rate_hz

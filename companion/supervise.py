@@ -17,11 +17,17 @@ VEHICLE_LANDED     EXTENDED_SYS_STATE says ON_GROUND                           L
 TOO_LOW            height above the terrain plane below ``min_height_m``       RTL
 TRACKING           reported position ``pos_h_m`` / ``pos_v_m`` or velocity     RTL
                    ``vel_m_s`` away from the setpoint, for ``sustain_s``
-RECEIVER_SILENT    no reading delivered for ``receiver_timeout_s``             RTL
+RECEIVER_SILENT    no reading delivered for ``receiver_timeout_s`` while the     RTL
+                   vehicle is heard
 RECEIVER_CLOCK     ``clock_strikes`` readings in a row older than              RTL
                    ``reading_max_age_s`` when delivered, or stamped ahead of
                    the vehicle's clock
 =================  ==========================================================  ===========
+
+Positions older than ``position_max_age_s`` (lost on the link) are not compared: a stale
+position measures the link, not the vehicle. A link out altogether is not a departure of the
+vehicle: the mission holds for it (:mod:`companion.mission.linkhold`) and then calls
+:meth:`Supervisor.restart`.
 
 RTL is the default safe action: the autopilot flies it on its own, whatever becomes of the
 companion. LAND is for a vehicle already on the ground, where RTL would take off again.
@@ -47,8 +53,11 @@ class Bounds:
     pos_v_m: float = 3.0
     vel_m_s: float = 3.0
     sustain_s: float = 2.0
+    position_max_age_s: float = 0.75
     min_height_m: float = 0.75
-    receiver_timeout_s: float = 5.0
+    receiver_timeout_s: float = 10.0
+    """A reading a second: over a link losing 30 % of its datagrams, 5 s go unheard about
+    once a mission, 10 s once in a million readings."""
     reading_max_age_s: float = 1.0
     reading_max_lead_s: float = READING_MAX_LEAD_S
     clock_strikes: int = 3
@@ -72,6 +81,13 @@ class Supervisor:
         """Vehicle time of the last reading delivered in time (None: none yet)."""
         self._strikes = 0
         self._off_since: float | None = None
+
+    def restart(self, now_s: float) -> None:
+        """The vehicle is heard again after an outage: judge it afresh from ``now_s``."""
+        if self.last_reading_s is not None:
+            self.last_reading_s = max(self.last_reading_s, now_s)
+        self._strikes = 0
+        self._off_since = None
 
     def start_listening(self, now_s: float) -> None:
         """The receiver is expected from now on (it was heard before take-off)."""
@@ -139,6 +155,8 @@ class Supervisor:
         if commanded is None or pos is None:
             self._off_since = None
             return None
+        if now_s - tm.position_time_s > b.position_max_age_s:
+            return None  # lost on the link: judged again when one comes
         cp, cv, v = commanded.pos_ned_m, commanded.vel_ned_m_s, tm.vel_ned_m_s
         off_h = math.hypot(pos[0] - cp[0], pos[1] - cp[1])
         off_v = abs(pos[2] - cp[2])

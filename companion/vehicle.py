@@ -148,6 +148,8 @@ class Telemetry:
     gps_v_acc_m: float = 0.8
     ekf_flags: int = 0
     pos_ned_m: Vec3 | None = None
+    position_time_s: float = -math.inf
+    """The vehicle's time of ``pos_ned_m`` (its LOCAL_POSITION_NED's time_boot_ms)."""
     vel_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     attitude: Quat = (1.0, 0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
@@ -224,6 +226,10 @@ def _bracket(
     return prev, prev
 
 
+RECENT_READINGS = 32
+"""How many readings back a repeat is recognised (a duplicate comes within a few)."""
+
+
 class TelemetryDecoder:
     """What the vehicle's messages say: its telemetry, and ARVA readings placed in NED.
 
@@ -238,6 +244,9 @@ class TelemetryDecoder:
         self._raw_readings: deque[tuple[float, mavlink.MAVLink_message]] = deque()
         self.received = 0
         self.bad = 0
+        self.repeated = 0
+        """Readings delivered twice (or out of order), dropped."""
+        self._recent_readings: deque[int] = deque(maxlen=RECENT_READINGS)
         self.other_systems: set[int] = set()
         """Autopilots of other systems heard (ignored), for a clearer "no heartbeat"."""
 
@@ -281,6 +290,7 @@ class TelemetryDecoder:
             tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
             self._resolve_readings()
         elif mtype == "LOCAL_POSITION_NED":
+            tm.position_time_s = msg.time_boot_ms / 1000.0
             tm.pos_ned_m = (msg.x, msg.y, msg.z)
             tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
             tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
@@ -318,11 +328,27 @@ class TelemetryDecoder:
                 self.bad += 1
                 log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
                 return True
+            if self._repeated(msg):
+                return True
             tm.receiver_seen = True
             tm.receiver_last_s = tm.time_s
             self._raw_readings.append((msg.time_usec / 1e6, msg))
             self._resolve_readings()
         return True
+
+    def _repeated(self, msg: mavlink.MAVLink_message) -> bool:
+        """Whether this very frame was delivered already (a link that duplicates datagrams).
+
+        Only a repeat of the same bytes (sequence number and all) is dropped: a reading that
+        is merely stamped like an earlier one is the receiver's clock going wrong, for the
+        supervision to judge.
+        """
+        key = hash(bytes(msg.get_msgbuf()))
+        if key in self._recent_readings:
+            self.repeated += 1
+            return True
+        self._recent_readings.append(key)
+        return False
 
     def _resolve_readings(self) -> None:
         """Turn queued readings into NED once the attitude at their time is known."""

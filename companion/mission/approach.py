@@ -131,7 +131,7 @@ class ApproachPhases(MissionBase):
             self._abandon(now_s, f"signal lost for {cfg.signal_hold_s:g} s")
             return
         # Eq. (9–10): never closer to the terrain plane than the offset.
-        vd = min(vd, self._max_descent(n, e, d, vn, ve))
+        vd = self._floor_limited(vd, vn, ve)
         self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
 
     @staticmethod

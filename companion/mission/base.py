@@ -93,6 +93,12 @@ class MissionBase:
         self._progress_s = -math.inf
         self.hole_passes: list[tuple[float, float]] | None = None
         """The points still to fly through the holes (None: the holes are not being flown)."""
+        self.link_out_since_s: float | None = None
+        """When the hold for a silent link began (None: the vehicle is heard)."""
+        self._heard_tick_s = -math.inf
+        """The last tick with a fresh position from the vehicle."""
+        self._heard_position_s = -math.inf
+        """That position's own time."""
 
     def _need_site(self) -> Site:
         if self.site is None:
@@ -223,6 +229,22 @@ class MissionBase:
         floor = self._floor_down(n, e)
         return FLOOR_GAIN_PER_S * (floor - d) + (self._floor_down(n + vn, e + ve) - floor)
 
+    def _floor_limited(self, vd: float, vn: float, ve: float) -> float:
+        """``vd`` (down, m/s) limited so that neither the vehicle nor the setpoint sinks
+        below the floor (eq. 9–10).
+
+        The vehicle lags its setpoints (more so over a link with latency): bounded by the
+        reported height alone, the commanded height would go on down below the floor, and
+        the autopilot follows the command.
+        """
+        n, e, d = self._position()
+        vd = min(vd, self._max_descent(n, e, d, vn, ve))
+        plan = self.plan
+        if plan is not None:
+            cn, ce, cd = plan.gen.state.pos_ned_m
+            vd = min(vd, self._max_descent(cn, ce, cd, vn, ve))
+        return vd
+
     def _heard(self, r: ArvaReading) -> None:
         """Record a reading; keep track of every transmitter heard and not yet found."""
         self.record.readings.setdefault(r.channel, []).append(r)
@@ -334,3 +356,6 @@ class MissionBase:
 
     def _watch_for_signal(self, now_s: float) -> bool:
         raise NotImplementedError  # SearchPhases
+
+    def _link_out(self, now_s: float) -> bool:
+        raise NotImplementedError  # LinkHold

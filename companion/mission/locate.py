@@ -80,7 +80,7 @@ class LocatePhases(MissionBase):
         v = min(speed, math.sqrt(2.0 * 0.5 * dist) + 0.05)
         vn, ve = dn / dist * v, de / dist * v
         # Constant height, but on a slope never below the floor on the uphill side.
-        vd = min(FLOOR_GAIN_PER_S * (a.fine_height_d - d), self._max_descent(n, e, d, vn, ve))
+        vd = self._floor_limited(FLOOR_GAIN_PER_S * (a.fine_height_d - d), vn, ve)
         self._send(self._need_plan().gen.track_velocity((vn, ve, vd)))
 
     def _locate(self, now_s: float) -> None:

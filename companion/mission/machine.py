@@ -7,6 +7,7 @@ import logging
 from companion.flown import LISTEN_S
 from companion.mission.approach import ApproachPhases
 from companion.mission.ending import EndingPhases
+from companion.mission.linkhold import LinkHold
 from companion.mission.locate import LocatePhases
 from companion.mission.model import (
     FLYING_PHASES,
@@ -22,7 +23,7 @@ from companion.vehicle import GUIDED, ArvaReading
 log = logging.getLogger("companion.mission")
 
 
-class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingPhases):
+class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingPhases, LinkHold):
     """The companion's mission logic, driven by ``tick(now_s)`` at the control rate."""
 
     @property
@@ -52,6 +53,8 @@ class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingP
             last = self.supervisor.last_reading_s
             self.record.listening.append(last is not None and now_s - last <= LISTEN_S)
         self._progress(now_s)
+        if self.phase in FLYING_PHASES and self._link_out(now_s):
+            return
         if self.phase in FLYING_PHASES or self.phase is Phase.TAKEOFF:
             departure = self._supervise(now_s)
             if departure is not None:

@@ -19,6 +19,11 @@ HEALTHY_TIMEOUT_S = 60.0
 ARM_TIMEOUT_S = 30.0
 TAKEOFF_TOLERANCE_M = 0.5
 TAKEOFF_TIMEOUT_S = 60.0
+TAKEOFF_EVIDENCE_S = 4.0
+"""A refused take-off retry is believed if the vehicle has not risen this long after arming."""
+TAKEOFF_RISING_M = 0.3
+TAKEOFF_RISING_M_S = 0.2
+"""Higher above home than this, or climbing faster: the vehicle is taking off."""
 STALL_READINGS = 4
 """At the terrain offset, this many readings without getting closer end the approach."""
 STALL_PROGRESS_M = 0.15
@@ -60,6 +65,11 @@ BY_FIT_MAX_UNCERTAINTY_M = 3.0
 BY_FIT_SILENCE_S = 30.0
 """How long, beyond the signal hold, the approach may fly by the fit without a reading."""
 FINE_RANGE_M = 5.0
+LINK_STALE_S = 2.0
+"""No position from the vehicle for this long (vehicle time): the link is out, the mission
+holds. Positions come at 4 Hz: at 30 % loss, eight in a row are lost once in 15,000."""
+LINK_LOST_S = 30.0
+"""No position for this long: the link is lost (LINK_LOST, RTL asked for, ABORTED_LINK)."""
 
 
 class Phase(Enum):
@@ -164,6 +174,8 @@ class MissionRecord:
     """(t, n, e, d) of the vehicle as it reported itself, one per tick in flight."""
     listening: list[bool] = field(default_factory=list)
     """Per track sample: the receiver had delivered a reading in the last LISTEN_S."""
+    link_outages: list[tuple[float, float]] = field(default_factory=list)
+    """(from, to) vehicle seconds the vehicle was not heard (to: NaN while it lasts)."""
     flux: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
     """(n, e, flux_n, flux_e, distance, channel) where a signal was tracked."""
     readings: dict[int, list[ArvaReading]] = field(default_factory=dict)

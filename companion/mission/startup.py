@@ -17,6 +17,9 @@ from companion.mission.base import MissionBase
 from companion.mission.model import (
     ARM_TIMEOUT_S,
     HEALTHY_TIMEOUT_S,
+    TAKEOFF_EVIDENCE_S,
+    TAKEOFF_RISING_M,
+    TAKEOFF_RISING_M_S,
     TAKEOFF_TIMEOUT_S,
     TAKEOFF_TOLERANCE_M,
     TAKEOVER_HEIGHT_M,
@@ -195,9 +198,14 @@ class StartupPhases(MissionBase):
             return
         alt = tm.home_ned_m[2] - tm.pos_ned_m[2]
         result = self.link.command_result(mavlink.MAV_CMD_NAV_TAKEOFF)
-        if result is not None and result != mavlink.MAV_RESULT_ACCEPTED:
-            self._error(now_s, f"take-off refused: {self._last_statustext() or result}")
-            return
+        if result is not None and result != mavlink.MAV_RESULT_ACCEPTED and not self._rising(alt):
+            # Believe the vehicle: a retry whose first copy got through (its answer lost on
+            # the link) is refused ("already flying") by a vehicle on its way up. A refused
+            # retry is final only once the vehicle has had time to show it is not climbing.
+            retried = self.link.pending[mavlink.MAV_CMD_NAV_TAKEOFF].attempts > 1
+            if not retried or now_s - self.phase_since_s > TAKEOFF_EVIDENCE_S:
+                self._error(now_s, f"take-off refused: {self._last_statustext() or result}")
+                return
         if (
             abs(alt - self.config.takeoff_alt_m) <= TAKEOFF_TOLERANCE_M
             and abs(tm.vel_ned_m_s[2]) < 0.3
@@ -205,6 +213,15 @@ class StartupPhases(MissionBase):
             self._plan(now_s)
         elif now_s - self.phase_since_s > TAKEOFF_TIMEOUT_S:
             self._error(now_s, f"take-off did not reach {self.config.takeoff_alt_m} m")
+
+    def _rising(self, alt_m: float) -> bool:
+        """Whether the vehicle shows it is taking off (its land detector, height, climb)."""
+        tm = self.link.telemetry
+        return (
+            tm.landed_state in (mavlink.MAV_LANDED_STATE_TAKEOFF, mavlink.MAV_LANDED_STATE_IN_AIR)
+            or alt_m > TAKEOFF_RISING_M
+            or tm.vel_ned_m_s[2] < -TAKEOFF_RISING_M_S
+        )
 
     def _airborne(self) -> bool:
         tm = self.link.telemetry

@@ -101,6 +101,8 @@ class ScriptedVehicle:
     """Battery remaining in SYS_STATUS (None: no SYS_STATUS sent)."""
     reading_clock_offset_s: float = 0.0
     """Added to the ARVA readings' time stamps (a receiver on a clock of its own)."""
+    mute: bool = False
+    """Nothing the vehicle sends arrives (a downlink outage); it still hears the companion."""
     readings: Readings | None = None
     answers: dict[int, Answer] = field(default_factory=dict)
     """Per command, how to answer it (overrides the default autopilot behaviour)."""
@@ -151,6 +153,8 @@ class ScriptedVehicle:
             )
         raw = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
+        if self.mute:
+            return
         self.conn.write(raw)
         if sysid == self.sysid:
             self.sent_count += 1

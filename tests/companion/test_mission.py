@@ -556,8 +556,8 @@ def test_a_receiver_that_falls_silent_sends_the_vehicle_home(
     fly(mission, vehicle, lambda m: m.done, max_s=300.0)
     assert phases(mission)[-3:] == ["search", "aborted", "done"]
     assert mission.outcome is Outcome.ABORTED_FAILSAFE and mission.fault is Fault.RECEIVER_SILENT
-    assert mission.error is not None and "no ARVA reading for 5 s" in mission.error
-    # Sent home by the autopilot's own RTL, about 5 s after the last reading.
+    assert mission.error is not None and "no ARVA reading for 10 s" in mission.error
+    # Sent home by the autopilot's own RTL, about 10 s after the last reading.
     (rtl,) = [r for r in vehicle.commands(SET_MODE) if r.msg.param2 == RTL]
-    assert 4.0 < rtl.t_s - t_silent < 6.5
+    assert 9.0 < rtl.t_s - t_silent < 11.5
     assert not vehicle.armed

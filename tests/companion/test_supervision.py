@@ -279,3 +279,43 @@ def test_an_abandoned_approach_is_tried_again_before_going_home(
     closest = min(math.dist(p[1:3], last.pos_ned_m[:2]) for p in track)
     assert closest < 1.0
     assert mission.outcome is Outcome.AREA_COVERED  # covered, though not everyone was found
+
+
+def test_a_ten_second_link_outage_is_ridden_out_and_the_pattern_rejoined(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """The vehicle goes unheard for 10 s mid-search: no fault, the search goes on from where
+    the vehicle was last heard, and the outage is on the mission's record."""
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle, s=10.0)
+    assert mission.plan is not None
+    tau0 = mission.plan.gen.path_time_s
+    vehicle.mute = True
+    fly(mission, vehicle, None, max_s=10.0)
+    assert mission.phase is Phase.SEARCH and mission.link_out_since_s is not None
+    held = [r.msg for r in vehicle.setpoints() if r.t_s > t0 + 4.0]
+    assert held and math.hypot(held[-1].vx, held[-1].vy) < 0.05  # braked to a hover
+    vehicle.mute = False
+    t_back = fly(mission, vehicle, in_phase(Phase.REJOIN), max_s=1.0)
+    ((start, end),) = mission.record.link_outages
+    assert start == pytest.approx(t0, abs=0.3) and end == pytest.approx(t_back, abs=0.1)
+    # Rejoined where the vehicle was last heard, not where the unheard setpoints had got to.
+    assert mission.leave_tau_s == pytest.approx(tau0, abs=0.1)
+    fly(mission, vehicle, in_phase(Phase.SEARCH), max_s=60.0)
+    assert mission.fault is None and mission.outcome is None
+    fly(mission, vehicle, None, max_s=20.0)
+    assert mission.fault is None
+
+
+def test_a_link_silent_for_thirty_seconds_is_lost_and_the_vehicle_sent_home(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.mute = True
+    t = fly(mission, vehicle, lambda m: m.done, max_s=40.0)
+    assert 29.5 <= t - t0 <= 31.0
+    assert mission.outcome is Outcome.ABORTED_LINK and mission.fault is Fault.LINK_LOST
+    assert EXIT_CODES[mission.outcome] != 0
+    # The downlink is gone, but the uplink may not be: RTL is asked for all the same.
+    assert modes_sent(vehicle, t0) == [RTL]

@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from avalanche import AvalancheError
 from companion.config import SearchConfig
 from companion.mission import Mission
+from companion.mission.model import LINK_LOST_S
 from companion.outcome import Fault, Outcome
 from companion.report import (
     MissionReport,
@@ -38,8 +39,10 @@ from companion.vehicle import RTL, VehicleLink
 
 log = logging.getLogger(__name__)
 
-LINK_TIMEOUT_S = 10.0
-"""Wall seconds without any message before the mission counts the link as lost."""
+LINK_TIMEOUT_S = LINK_LOST_S
+"""Wall seconds without any message before the mission counts the link as lost: in a paced
+or real flight the vehicle's clock stops with its messages, so the wall clock measures the
+outage (the mission's own LINK_LOST_S bound is in vehicle time); a 10 s outage is ridden out."""
 CONNECT_TIMEOUT_S = 60.0
 DRAIN_S = 0.2
 SWITCH_INTERVAL_S = 0.0005

@@ -304,6 +304,9 @@ def run_mission(
                 break
             if link.telemetry.heartbeat_seen and silent > link_timeout_s:
                 why = f"no message for {silent:.0f} s"
+                # RTL asked for all the same: the uplink may still work where the downlink
+                # does not.
+                mission.fail(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST, RTL)
                 mission.end_now(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST)
                 break
             if not lockstep and link.telemetry.heartbeat_seen:

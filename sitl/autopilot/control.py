@@ -149,6 +149,68 @@ def advance_reference(ref: Reference, dt_s: float) -> Reference:
     )
 
 
+def _sqrt_vec(x: float, y: float, p: float, second_ord_lim: float) -> tuple[float, float]:
+    """The square-root controller of a 2-D error, along it."""
+    n = math.hypot(x, y)
+    if n <= 1e-12:
+        return 0.0, 0.0
+    k = sqrt_controller(n, p, second_ord_lim) / n
+    return x * k, y * k
+
+
+def _limit_length(x: float, y: float, limit: float) -> tuple[float, float]:
+    n = math.hypot(x, y)
+    if n > limit > 0.0:
+        return x * limit / n, y * limit / n
+    return x, y
+
+
+def shape_to_input(
+    ref: Reference, target: Reference, limits: MotionLimits, dt_s: float
+) -> Reference:
+    """Move the reference one step toward a moving position-velocity-acceleration input.
+
+    ArduCopter 4.6's ``AC_PosControl::input_pos_vel_accel_xy`` / ``_z`` for GUIDED's PVA
+    targets (``shape_pos_vel_accel`` and ``shape_vel_accel`` of AP_Math/control.cpp): the
+    reference is not overwritten by the input but chases it. A velocity correction, the
+    square-root controller of the position error (gain PSC_JERK / 2·WPNAV_ACCEL, deceleration
+    WPNAV_ACCEL / 2), within WPNAV_SPEED (WPNAV_SPEED_UP / _DN vertically), is added to the
+    input's velocity; the acceleration that reaches it, the square-root controller of the
+    velocity error within WPNAV_ACCEL(_Z), to the input's acceleration; and the acceleration
+    changes no faster than PSC_JERK_XY(_Z). An input that moves as the reference does is
+    followed exactly; a target kilometres away is flown to at WPNAV_SPEED, the reference never
+    jumping. ``target`` is the input already propagated to this step.
+    """
+    pn, pe, pd, vn, ve, vd, an, ae, ad = ref
+    # The errors at the input's time: the reference carried on as it was moving.
+    free = advance_reference(ref, dt_s)
+    a_max, j_max = limits.accel_xy_m_s2, limits.jerk_xy_m_s3
+    cn, ce = _sqrt_vec(target.pn - free.pn, target.pe - free.pe, 0.5 * j_max / a_max, 0.5 * a_max)
+    cn, ce = _limit_length(cn, ce, limits.speed_xy_m_s)
+    wn, we = _sqrt_vec(target.vn + cn - free.vn, target.ve + ce - free.ve, j_max / a_max, j_max)
+    wn, we = _limit_length(wn, we, a_max)
+    dan, dae = _limit_length(wn + target.an - an, we + target.ae - ae, j_max * dt_s)
+    an, ae = an + dan, ae + dae
+    az_max, jz_max = limits.accel_z_m_s2, limits.jerk_z_m_s3
+    cd = sqrt_controller(target.pd - free.pd, 0.5 * jz_max / az_max, 0.5 * az_max)
+    cd = min(max(cd, -limits.speed_up_m_s), limits.speed_down_m_s)
+    wd = sqrt_controller(target.vd + cd - free.vd, jz_max / az_max, jz_max)
+    wd = min(max(wd, -az_max), az_max)
+    ad = _approach(ad, wd + target.ad, jz_max * dt_s)
+    h = 0.5 * dt_s * dt_s
+    return Reference(
+        pn + vn * dt_s + an * h,
+        pe + ve * dt_s + ae * h,
+        pd + vd * dt_s + ad * h,
+        vn + an * dt_s,
+        ve + ae * dt_s,
+        vd + ad * dt_s,
+        an,
+        ae,
+        ad,
+    )
+
+
 @dataclass(frozen=True)
 class PositionGains:
     pos_xy_p: float
@@ -179,16 +241,34 @@ def position_control(
     state: PositionState,
     gains: PositionGains,
     dt_s: float,
+    limits: MotionLimits | None = None,
 ) -> tuple[tuple[float, float, float], PositionState]:
     """Acceleration command (NED, m/s²) that tracks the reference, with feed-forward.
 
-    Position error → velocity correction (P), velocity error → acceleration (PID); the
+    Position error → velocity correction, velocity error → acceleration (PID); the
     reference's velocity and acceleration are fed forward. Horizontal acceleration is limited
     to the lean angle; the integrators stop winding up at their limits.
+
+    With ``limits``, the horizontal correction is ArduPilot's (``AC_P_2D`` with the limits
+    ``AC_PosControl`` sets from WPNAV_SPEED and WPNAV_ACCEL): the square-root controller of
+    the error, no faster than the speed limit, and the vertical one no faster than the climb
+    and descent limits. A reference far from the vehicle (a target kilometres away) is then
+    flown to at WPNAV_SPEED, not at whatever speed the lean angle reaches. Within an error of
+    WPNAV_ACCEL / P² (2.5 m at the defaults) the correction is the plain P term.
     """
-    vcn = ref.vn + gains.pos_xy_p * (ref.pn - pos_ned[0])
-    vce = ref.ve + gains.pos_xy_p * (ref.pe - pos_ned[1])
-    vcd = ref.vd + gains.pos_z_p * (ref.pd - pos_ned[2])
+    en_pos, ee_pos = ref.pn - pos_ned[0], ref.pe - pos_ned[1]
+    cn, ce = gains.pos_xy_p * en_pos, gains.pos_xy_p * ee_pos
+    cd = gains.pos_z_p * (ref.pd - pos_ned[2])
+    if limits is not None:
+        dist = math.hypot(en_pos, ee_pos)
+        if dist > 1e-9:
+            speed = sqrt_controller(dist, gains.pos_xy_p, limits.accel_xy_m_s2)
+            speed = min(speed, limits.speed_xy_m_s)
+            cn, ce = en_pos / dist * speed, ee_pos / dist * speed
+        cd = min(max(cd, -limits.speed_up_m_s), limits.speed_down_m_s)
+    vcn = ref.vn + cn
+    vce = ref.ve + ce
+    vcd = ref.vd + cd
     en, ee, ed = vcn - vel_ned[0], vce - vel_ned[1], vcd - vel_ned[2]
     imax = gains.vel_xy_imax
     i_n = min(max(state.i_n + gains.vel_xy_i * en * dt_s, -imax), imax)
@@ -207,6 +287,10 @@ def position_control(
     if a_xy > a_xy_max:
         k = a_xy_max / a_xy
         acn, ace = acn * k, ace * k
+        # Anti-windup (AC_PID_2D's limit): an integrator does not grow while the lean angle
+        # limits the output, or the vehicle overshoots the speed it was accelerating to.
+        if math.hypot(i_n, i_e) > math.hypot(state.i_n, state.i_e):
+            i_n, i_e = state.i_n, state.i_e
     return (acn, ace, acd), PositionState(i_n, i_e, i_d, en, ee)
 
 

@@ -105,6 +105,9 @@ class Autopilot:
         self.fence_polygon_ne_m: tuple[tuple[float, float], ...] = ()
 
         self.ref = Reference(0.0, 0.0, 0.0)
+        self.pva_input = Reference(0.0, 0.0, 0.0)
+        """GUIDED's last position-velocity-acceleration target, propagated (the reference
+        chases it: ``ctl.shape_to_input``)."""
         self.pos_target: tuple[float, float, float] | None = None
         self.vel_target: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.acc_target: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -340,7 +343,7 @@ class Autopilot:
             self.acc_target = (0.0, 0.0, 0.0)
         elif t.kind is TargetKind.POS_VEL_ACCEL and t.pos_ned_m is not None:
             self.pos_target = None
-            self.ref = Reference(*t.pos_ned_m, *t.vel_ned_m_s, *t.acc_ned_m_s2)
+            self.pva_input = Reference(*t.pos_ned_m, *t.vel_ned_m_s, *t.acc_ned_m_s2)
         elif t.kind is TargetKind.VELOCITY:
             self.pos_target = None
             self.vel_target = t.vel_ned_m_s
@@ -432,7 +435,13 @@ class Autopilot:
             self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), 0.0)
             return
         acc, self.pos_state = ctl.position_control(
-            self.ref, est.pos_ned_m, est.vel_ned_m_s, self.pos_state, self.pos_gains, dt
+            self.ref,
+            est.pos_ned_m,
+            est.vel_ned_m_s,
+            self.pos_state,
+            self.pos_gains,
+            dt,
+            self.limits(),
         )
         if self.mode is Mode.ALT_HOLD:
             acc = (0.0, 0.0, acc[2])
@@ -473,12 +482,11 @@ class Autopilot:
         limits = self.limits()
         if mode is Mode.GUIDED:
             self._guided_step(now_s)
-            if (
-                self.guided is not None
-                and self.guided.kind is TargetKind.POS_VEL_ACCEL
-                and not self.guided_timed_out
-            ):
-                self.ref = ctl.advance_reference(self.ref, dt)
+            if self.guided is not None and self.guided.kind is TargetKind.POS_VEL_ACCEL:
+                # As ArduCopter's pva_control_run: the input runs on with its velocity and
+                # acceleration (zeroed at the timeout), the reference chases it.
+                self.pva_input = ctl.advance_reference(self.pva_input, dt)
+                self.ref = ctl.shape_to_input(self.ref, self.pva_input, limits, dt)
                 return
             if (
                 self.guided is not None
@@ -516,7 +524,8 @@ class Autopilot:
             self.vel_target = (0.0, 0.0, 0.0)
             self.acc_target = (0.0, 0.0, 0.0)
             self.yaw_rate_target_rad_s = 0.0
-            self.pos_target = self.ref.pos_ned_m if g.kind is TargetKind.POS_VEL_ACCEL else None
+            self.pos_target = None
+            self.pva_input = self.pva_input.at_rest()
             self.say(Severity.WARNING, "Guided: setpoint timeout, braking")
 
     def _rtl_step(self, now_s: float, est: Estimate, limits: ctl.MotionLimits) -> None:

@@ -314,6 +314,24 @@ def test_position_and_velocity_target_times_out_into_a_hold() -> None:
     assert speed(v) < 0.02
 
 
+@pytest.mark.parametrize("wpnav_cm_s", [1000, 500])
+def test_one_setpoint_99999_m_away_is_flown_to_at_wpnav_speed_not_away(wpnav_cm_s: int) -> None:
+    """The fly-away of the old controller (41.6 m/s after 20 s, still accelerating): now, as
+    ArduCopter 4.6.3 (measured: top 10.17 m/s at WPNAV_SPEED 1000 on the same command), the
+    reference chases the far target at WPNAV_SPEED and the vehicle follows it."""
+    v = airborne(vehicle(WPNAV_SPEED=wpnav_cm_s))
+    assert send(v, 3072, pos=(99_999.0, 0.0, -10.0))
+    limit = wpnav_cm_s / 100.0
+    speeds = []
+    for _ in range(v.clock.ticks(60.0)):
+        v.tick()
+        speeds.append(math.hypot(v.state.vel_n_m_s, v.state.vel_e_m_s))
+    top = max(speeds)
+    assert limit * 0.99 <= top <= limit * 1.015  # within 1.5 % (ArduCopter's own: 1.7 %)
+    assert speeds[-1] == pytest.approx(limit, rel=0.01)  # still on its way, at the limit
+    assert abs(v.state.pos_d_m + 10.0) < 0.1  # at the height it was told
+
+
 @pytest.mark.parametrize("goal", [(20.0, 0.0, -10.0), (-15.0, 25.0, -18.0)])
 def test_a_position_target_has_no_timeout(goal: tuple[float, float, float]) -> None:
     v = airborne(vehicle())

@@ -221,6 +221,41 @@ def test_shaped_reference_respects_speed_accel_and_jerk(target, vel) -> None:
         assert ref.vd == pytest.approx(vel[2], abs=1e-6)
 
 
+@pytest.mark.parametrize(
+    "far", [(99_999.0, 0.0, 0.0), (-3_000.0, 4_000.0, 0.0), (0.0, 0.0, -2_000.0)]
+)
+def test_a_far_pva_input_is_chased_within_the_limits_never_jumped_to(far) -> None:
+    """ArduCopter's input_pos_vel_accel: the reference moves toward a far input within
+    WPNAV_SPEED, WPNAV_ACCEL and PSC_JERK (the vertical ones up and down), no jump."""
+    dt = 0.01
+    ref = prev = ctl.Reference(0.0, 0.0, 0.0)
+    target = ctl.Reference(*far)
+    top = 0.0
+    for _ in range(round(60.0 / dt)):
+        ref = ctl.shape_to_input(ref, target, LIMITS, dt)
+        speed = math.hypot(ref.vn, ref.ve)
+        top = max(top, speed, -ref.vd)
+        assert speed <= LIMITS.speed_xy_m_s + 1e-9
+        assert -LIMITS.speed_up_m_s - 1e-9 <= ref.vd <= LIMITS.speed_down_m_s + 1e-9
+        assert math.hypot(ref.an, ref.ae) <= LIMITS.accel_xy_m_s2 + 1e-9
+        assert abs(ref.ad) <= LIMITS.accel_z_m_s2 + 1e-9
+        assert math.hypot(ref.an - prev.an, ref.ae - prev.ae) <= LIMITS.jerk_xy_m_s3 * dt + 1e-9
+        assert abs(ref.ad - prev.ad) <= LIMITS.jerk_z_m_s3 * dt + 1e-9
+        assert math.dist(ref.pos_ned_m, prev.pos_ned_m) <= LIMITS.speed_xy_m_s * dt + 1e-9
+        prev = ref
+    limit = LIMITS.speed_up_m_s if far[2] else LIMITS.speed_xy_m_s
+    assert top == pytest.approx(limit, rel=1e-6)  # it does fly there, at the limit
+
+
+def test_an_input_moving_as_the_reference_does_is_followed_exactly() -> None:
+    dt = 0.01
+    ref = target = ctl.Reference(5.0, -2.0, -10.0, 3.0, 1.0, -0.5, 0.2, -0.1, 0.05)
+    for _ in range(300):
+        target = ctl.advance_reference(target, dt)
+        ref = ctl.shape_to_input(ref, target, LIMITS, dt)
+    assert ref == pytest.approx(target, abs=1e-9)
+
+
 @pytest.mark.parametrize("angle_max_deg", [20.0, 30.0, 45.0])
 def test_position_control_never_asks_for_more_than_the_lean_angle(angle_max_deg: float) -> None:
     gains = ctl.PositionGains(1.0, 2.0, 1.0, 0.25, 10.0, 1.0, 5.0, 1.0, math.radians(angle_max_deg))

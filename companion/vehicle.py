@@ -39,6 +39,8 @@ MAX_OTHER_SYSTEMS = 16
 ARVA_MESSAGES = frozenset({"HEARTBEAT", "DEBUG_FLOAT_ARRAY", "COMMAND_ACK"})
 """What the receiver component may tell: its liveness, its readings, its answers."""
 GUIDED = 4
+EKF_NEEDED = mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_POS_HORIZ_ABS
+"""EKF_STATUS_REPORT flags a search needs: attitude, horizontal velocity, absolute position."""
 RTL = 6
 LAND = 9
 
@@ -178,6 +180,16 @@ class Telemetry:
     @property
     def position_ok(self) -> bool:
         return self.gps_fix >= 3 and self.pos_ned_m is not None and self.home is not None
+
+    @property
+    def ekf_ok(self) -> bool:
+        """The EKF estimates an absolute position (and is not holding a constant one).
+
+        ArduCopter sends LOCAL_POSITION_NED only once its EKF uses GPS, about 40 s after boot
+        on its own SITL; EKF_STATUS_REPORT says when (831 then; 167, CONST_POS_MODE, before).
+        """
+        flags = self.ekf_flags
+        return flags & EKF_NEEDED == EKF_NEEDED and not flags & mavlink.EKF_CONST_POS_MODE
 
     def attitude_at(self, t: float) -> Quat | None:
         """The attitude at time ``t`` (slerp between samples); None if not bracketed yet."""

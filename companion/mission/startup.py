@@ -62,7 +62,7 @@ class StartupPhases(MissionBase):
     def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
         origin = tm.origin
-        if tm.position_ok and origin is not None and tm.receiver_seen:
+        if tm.position_ok and tm.ekf_ok and origin is not None and tm.receiver_seen:
             area, terrain = self.config.area.resolve(origin)
             self.site = Site(origin, area, terrain)
             # The whole plan, made and checked on the ground: nothing to compute in the air. A
@@ -103,7 +103,7 @@ class StartupPhases(MissionBase):
                 if tm.custom_mode == GUIDED:
                     self._take_over(now_s)
                     return
-            self._goto(Phase.SET_GUIDED, now_s, "GPS fix, home known, receiver present")
+            self._goto(Phase.SET_GUIDED, now_s, "EKF on GPS, home known, receiver present")
             self.link.set_mode(GUIDED)
         elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
             # A search without a working transceiver would only pretend to search.
@@ -111,6 +111,8 @@ class StartupPhases(MissionBase):
                 what
                 for what, ok in (
                     ("GPS fix", tm.gps_fix >= 3),
+                    ("EKF position (EKF_STATUS_REPORT)", tm.ekf_ok),
+                    ("position (LOCAL_POSITION_NED)", tm.pos_ned_m is not None),
                     ("home position", origin is not None),
                     ("ARVA receiver (component 158) heard", tm.receiver_seen),
                 )

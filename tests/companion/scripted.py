@@ -101,6 +101,8 @@ class ScriptedVehicle:
     """Battery remaining in SYS_STATUS (None: no SYS_STATUS sent)."""
     reading_clock_offset_s: float = 0.0
     """Added to the ARVA readings' time stamps (a receiver on a clock of its own)."""
+    ekf_flags: int | None = None
+    """EKF_STATUS_REPORT's flags (None: ArduCopter's, 831 with a GPS fix, 167 without)."""
     mute: bool = False
     """Nothing the vehicle sends arrives (a downlink outage); it still hears the companion."""
     readings: Readings | None = None
@@ -203,6 +205,8 @@ class ScriptedVehicle:
         )
         if self.home is not None:
             self.home_position()
+        flags = self.ekf_flags if self.ekf_flags is not None else 831 if self.gps_fix >= 3 else 167
+        self.send(mavlink.MAVLink_ekf_status_report_message(flags, 0.02, 0.02, 0.02, 0.01, 0.0))
         self.send(
             mavlink.MAVLink_extended_sys_state_message(
                 mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state

@@ -157,6 +157,25 @@ def test_a_vehicle_that_never_gets_healthy_is_an_error_without_arming(
     assert vehicle.commands(ARM) == [] and vehicle.setpoints() == []
 
 
+def test_take_off_waits_for_the_ekf_to_use_gps(link: VehicleLink, vehicle: ScriptedVehicle) -> None:
+    """As ArduCopter before "EKF3 IMU0 is using GPS": a fix, but CONST_POS_MODE (167)."""
+    vehicle.ekf_flags = 167
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, None, max_s=10.0)
+    assert mission.phase is Phase.WAIT_HEALTHY and vehicle.commands(SET_MODE) == []
+    vehicle.ekf_flags = 831
+    fly(mission, vehicle, in_phase(Phase.SET_GUIDED), max_s=2.0)
+
+
+def test_an_ekf_that_never_uses_gps_is_named(link: VehicleLink, vehicle: ScriptedVehicle) -> None:
+    vehicle.ekf_flags = 167
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, lambda m: m.done, max_s=90.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error == "not taking off: no EKF position (EKF_STATUS_REPORT)"
+    assert vehicle.commands(ARM) == []
+
+
 def test_no_search_without_a_transceiver_on_board(
     link: VehicleLink, vehicle: ScriptedVehicle
 ) -> None:

@@ -2,7 +2,7 @@
 
 Ground stations download all three on connecting (QGroundControl does); an upload is a
 MISSION_COUNT answered by MISSION_REQUEST_INT for each item in turn, then MISSION_ACK. The
-vehicle flies no AUTO missions, but it keeps what it is given; a fence list of inclusion
+mission list is what AUTO flies (:mod:`sitl.autopilot.auto`); a fence list of inclusion
 vertices becomes the autopilot's polygon fence.
 """
 
@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import Geodetic, ned_from_geodetic
+from sitl.autopilot.auto import mission_items
 from sitl.autopilot.core import Autopilot
 from sitl.autopilot.modes import Severity
 from sitl.mavlink_io import Link
@@ -165,5 +166,7 @@ class MissionProtocol:
                 return int(mavlink.MAV_MISSION_UNSUPPORTED)
             self.autopilot.fence_polygon_ne_m = tuple(polygon)
             self.autopilot.say(Severity.INFO, f"Fence: polygon of {len(polygon)} vertices")
+        if mtype == mavlink.MAV_MISSION_TYPE_MISSION:
+            self.autopilot.set_mission(mission_items(items, self.home), self.home.alt_m)
         self.lists[mtype] = items
         return int(mavlink.MAV_MISSION_ACCEPTED)

@@ -402,6 +402,14 @@ class Simulation:
         for severity, text in self.autopilot.messages:
             self._broadcast(mavlink.MAVLink_statustext_message(int(severity), text.encode()))
         self.autopilot.messages.clear()
+        auto = self.autopilot.auto
+        if auto is not None and auto.events:
+            for kind, seq in auto.events:
+                if kind == "current":
+                    self._broadcast(mavlink.MAVLink_mission_current_message(seq))
+                else:
+                    self._broadcast(mavlink.MAVLink_mission_item_reached_message(seq))
+            auto.events.clear()
 
     def _broadcast(
         self, msg: mavlink.MAVLink_message, component: int = AUTOPILOT_COMPONENT

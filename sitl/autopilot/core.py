@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from sitl.airframe import Airframe
 from sitl.autopilot import control as ctl
+from sitl.autopilot.auto import AutoMission, MissionItem
 from sitl.autopilot.control import AttitudeTarget, PositionState, RateState, Reference
 from sitl.autopilot.fence import FenceLimits, breach
 from sitl.autopilot.guided import GuidedTarget, TargetKind
@@ -103,6 +104,12 @@ class Autopilot:
         self.home_changed = True
         self.messages: list[tuple[Severity, str]] = []
         self.fence_polygon_ne_m: tuple[tuple[float, float], ...] = ()
+        self.mission_items: list[MissionItem] = []
+        """The uploaded mission (item 0 is home), for AUTO."""
+        self.origin_alt_m = 0.0
+        """The EKF origin's altitude above mean sea level (global-frame mission altitudes)."""
+        self.auto: AutoMission | None = None
+        """AUTO's progress through the mission (None outside AUTO)."""
 
         self.ref = Reference(0.0, 0.0, 0.0)
         self.pva_input = Reference(0.0, 0.0, 0.0)
@@ -222,12 +229,24 @@ class Autopilot:
             return self.refuse(f"Mode change failed: {mode.name} requires position")
         if mode is self.mode:
             return ACCEPTED
+        if mode is Mode.AUTO:
+            why = AutoMission(self.mission_items, self.origin_alt_m).refusal(
+                self.armed, self.landed
+            )
+            if why is not None:
+                return self.refuse(why)
         self._enter(mode, now_s)
         return ACCEPTED
+
+    def set_mission(self, items: list[MissionItem], origin_alt_m: float) -> None:
+        """A mission uploaded (or cleared): what AUTO flies from its next start."""
+        self.mission_items = items
+        self.origin_alt_m = origin_alt_m
 
     def _enter(self, mode: Mode, now_s: float) -> None:
         self.mode = mode
         self.guided = None
+        self.auto = None
         self.taking_off = False
         self.speed_override_m_s = {}
         self._limits = None
@@ -238,11 +257,14 @@ class Autopilot:
         if mode in {Mode.GUIDED, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}:
             self._hold_here()
         elif mode is Mode.RTL:
-            self.rtl_phase = RtlPhase.CLIMB
-            self.rtl_phase_time_s = now_s
+            self.start_rtl(now_s)
         elif mode is Mode.LAND:
             self.pos_target = None
         self.say(Severity.INFO, f"Mode {mode.name}")
+        if mode is Mode.AUTO:
+            self._hold_here()
+            self.auto = AutoMission(self.mission_items, self.origin_alt_m)
+            self.auto.start(self, now_s)
 
     def _hold_here(self) -> None:
         """Brake and hold: the reference stops where its motion can stop."""
@@ -298,6 +320,19 @@ class Autopilot:
         self.say(Severity.INFO, f"Disarming motors{': ' + reason if reason else ''}")
         return ACCEPTED
 
+    def start_takeoff(self, target_ned_m: tuple[float, float, float]) -> None:
+        """Leave the ground for ``target_ned_m`` (GUIDED's NAV_TAKEOFF, AUTO's take-off)."""
+        self.taking_off = True
+        self.landed = False
+        self.landed_state = LandedState.TAKEOFF
+        self.pos_target = target_ned_m
+        self.vel_target = (0.0, 0.0, 0.0)
+
+    def start_rtl(self, now_s: float) -> None:
+        """RTL's climb, return, loiter and land from the start (the mode, or AUTO's item)."""
+        self.rtl_phase = RtlPhase.CLIMB
+        self.rtl_phase_time_s = now_s
+
     def takeoff(self, alt_m: float, now_s: float) -> Outcome:
         """MAV_CMD_NAV_TAKEOFF in GUIDED: climb to ``alt_m`` above home."""
         if self.mode is not Mode.GUIDED:
@@ -311,12 +346,8 @@ class Autopilot:
         est = self.last_est
         if est is None:
             return self.refuse("Takeoff: no position estimate")
-        self.taking_off = True
-        self.landed = False
-        self.landed_state = LandedState.TAKEOFF
         self.guided = None
-        self.pos_target = (est.pos_ned_m[0], est.pos_ned_m[1], self.home_ned_m[2] - alt_m)
-        self.vel_target = (0.0, 0.0, 0.0)
+        self.start_takeoff((est.pos_ned_m[0], est.pos_ned_m[1], self.home_ned_m[2] - alt_m))
         self.say(Severity.INFO, f"Takeoff to {alt_m:.1f} m")
         return ACCEPTED
 
@@ -455,7 +486,9 @@ class Autopilot:
             if not self.landed and now_s - self.ground_since_s >= LANDED_CONFIRM_S:
                 self.landed = True
                 self.landed_state = LandedState.ON_GROUND
-                if self.mode in {Mode.LAND, Mode.RTL}:
+                if self.mode in {Mode.LAND, Mode.RTL} or (
+                    self.auto is not None and self.auto.landing
+                ):
                     self.say(Severity.INFO, "Land complete")
                     self.disarm(now_s, reason="landed")
                     return
@@ -505,9 +538,11 @@ class Autopilot:
                 self.ref, None, (0.0, 0.0, 0.0), limits, self.pos_gains.pos_xy_p, dt
             )
         elif mode is Mode.RTL:
-            self._rtl_step(now_s, est, limits)
+            self.rtl_step(now_s, est, limits)
         elif mode is Mode.LAND:
-            self._land_step(est, limits)
+            self.land_step(est, limits)
+        elif mode is Mode.AUTO and self.auto is not None:
+            self.auto.step(self, now_s, est, limits)
 
     def _guided_step(self, now_s: float) -> None:
         g = self.guided
@@ -528,7 +563,7 @@ class Autopilot:
             self.pva_input = self.pva_input.at_rest()
             self.say(Severity.WARNING, "Guided: setpoint timeout, braking")
 
-    def _rtl_step(self, now_s: float, est: Estimate, limits: ctl.MotionLimits) -> None:
+    def rtl_step(self, now_s: float, est: Estimate, limits: ctl.MotionLimits) -> None:
         p = self.params
         dt = self.outer_dt_s
         home = self.home_ned_m
@@ -555,7 +590,7 @@ class Autopilot:
             if final > 0:
                 self.pos_target = (home[0], home[1], home[2] - final)
         if self.rtl_phase is RtlPhase.LAND:
-            self._land_step(est, limits)
+            self.land_step(est, limits)
             return
         self.ref = ctl.shape_reference(
             self.ref, self.pos_target, (0.0, 0.0, 0.0), lim, self.pos_gains.pos_xy_p, dt
@@ -568,7 +603,7 @@ class Autopilot:
             self.pos_target = None
             self.landed_state = LandedState.LANDING
 
-    def _land_step(self, est: Estimate, limits: ctl.MotionLimits) -> None:
+    def land_step(self, est: Estimate, limits: ctl.MotionLimits) -> None:
         p = self.params
         height = self.terrain_down_m(est.pos_ned_m[0], est.pos_ned_m[1]) - est.pos_ned_m[2]
         fast = p["LAND_SPEED_HIGH"] / 100.0 or p["WPNAV_SPEED_DN"] / 100.0

@@ -37,10 +37,12 @@ class Mode(IntEnum):
 
 FLYABLE = frozenset(
     {Mode.STABILIZE, Mode.ALT_HOLD, Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.LAND, Mode.POSHOLD}
-    | {Mode.BRAKE}
+    | {Mode.BRAKE, Mode.AUTO}
 )
 """Modes this autopilot implements (the others are refused with a reason)."""
-NEEDS_POSITION = frozenset({Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.POSHOLD, Mode.BRAKE})
+NEEDS_POSITION = frozenset(
+    {Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.POSHOLD, Mode.BRAKE, Mode.AUTO}
+)
 ARMABLE = frozenset({Mode.STABILIZE, Mode.ALT_HOLD, Mode.GUIDED, Mode.LOITER, Mode.POSHOLD})
 AUTOPILOT_MODES = frozenset({Mode.GUIDED, Mode.RTL, Mode.LAND, Mode.AUTO, Mode.BRAKE})
 """Modes where the autopilot, not a pilot, steers (MAV_MODE_FLAG_GUIDED_ENABLED)."""

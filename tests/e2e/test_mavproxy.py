@@ -8,6 +8,7 @@ test's tmp_path, where MAVProxy leaves its mav.tlog and mav.parm.
 """
 
 import json
+import math
 import os
 import pathlib
 import re
@@ -163,6 +164,42 @@ def test_mavproxy_connects_loads_parameters_and_flies(mavproxy) -> None:
     assert (home / "mav.tlog").stat().st_size > 0
     parm = (home / "mav.parm").read_text()
     assert re.search(r"^SYSID_THISMAV\s+1", parm, re.MULTILINE)
+
+
+MISSION = """QGC WPL 110
+0\t1\t0\t16\t0\t0\t0\t0\t47.4210000\t10.9850000\t2600.0\t1
+1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t10.0\t1
+2\t0\t3\t16\t0\t0\t0\t0\t47.4212695\t10.9850000\t10.0\t1
+3\t0\t3\t16\t0\t0\t0\t0\t47.4212695\t10.9853980\t15.0\t1
+4\t0\t3\t20\t0\t0\t0\t0\t0\t0\t0\t1
+"""
+"""A take-off to 10 m, a waypoint 30 m north, one 30 m east of it at 15 m, RTL."""
+
+
+def test_a_mission_loaded_in_mavproxy_is_flown_in_auto_and_lands_at_home(mavproxy) -> None:
+    mp, listener, home = mavproxy
+    (home / "mission.txt").write_text(MISSION)
+    mp.expect(r"GPS lock at 2600 meters", anywhere=True)
+    mp.send(f"wp load {home / 'mission.txt'}")
+    mp.expect(r"Sent all 5 waypoints|Loaded 5 waypoints", anywhere=True)
+    mp.send("mode GUIDED")
+    mp.expect(r"GUIDED>")
+    mp.send("arm throttle")
+    mp.expect(r"ARMED")
+    mp.send("mode AUTO")
+    mp.expect(r"AUTO>")
+    listener.wait_type("LOCAL_POSITION_NED")
+    # Over both waypoints (seen by our own listener), then home and disarmed.
+    for n, e, d in ((30.0, 0.0, -10.0), (30.0, 30.0, -15.0)):
+        listener.until(lambda g, p=(n, e, d): math.dist(g.local_ned(), p) < 2.5, 90.0)
+    listener.until(lambda g: not g.armed, 120.0)
+    assert math.hypot(*listener.local_ned()[:2]) < 1.5
+    mp.expect(r"DISARMED")
+    text = mp.text()
+    # MAVProxy announces each MISSION_CURRENT: every item in turn, RTL last.
+    shown = [int(m) for m in re.findall(r"^waypoint (\d+)$", text, re.MULTILINE)]
+    assert shown == [1, 2, 3, 4], text[-3000:]
+    assert "Traceback" not in text
 
 
 def test_the_companions_victim_messages_show_in_mavproxy(tmp_path: pathlib.Path) -> None:

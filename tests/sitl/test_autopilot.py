@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from avalanche import TerrainPlane
-from sitl.autopilot import guided
+from sitl.autopilot import auto, guided
+from sitl.autopilot.auto import MissionItem
 from sitl.autopilot.modes import CommandResult, LandedState, Mode, Severity
 from sitl.autopilot.params import PARAMS, ParamError, ParamStore, ParamType
 from sitl.vehicle import GPS_FIX_AFTER_S, Vehicle
@@ -211,7 +212,7 @@ def test_takeoff_reaches_the_altitude_and_holds(alt_m: float) -> None:
     [
         (99, CommandResult.UNSUPPORTED, "Mode change failed: unknown mode 99"),
         (-1, CommandResult.UNSUPPORTED, "Mode change failed: unknown mode -1"),
-        (Mode.AUTO, CommandResult.DENIED, "Mode change failed: AUTO not available"),
+        (Mode.CIRCLE, CommandResult.DENIED, "Mode change failed: CIRCLE not available"),
         (Mode.ACRO, CommandResult.DENIED, "Mode change failed: ACRO not available"),
     ],
 )
@@ -688,3 +689,74 @@ def test_gain_change_in_flight_takes_effect() -> None:
         s = v.state
         tilt = max(tilt, math.acos(1.0 - 2.0 * (s.qx * s.qx + s.qy * s.qy)))
     assert math.degrees(tilt) < 10.5
+
+
+# --- AUTO ------------------------------------------------------------------------------------
+
+
+def _item(seq: int, command: int, ne=None, alt=None, p1: float = 0.0, p2: float = 0.0):
+    return MissionItem(seq, command, (p1, p2, 0.0, 0.0), ne, alt)
+
+
+def _mission():
+    return [
+        _item(0, auto.NAV_WAYPOINT, (0.0, 0.0), 0.0),  # home
+        _item(1, auto.NAV_TAKEOFF, alt=10.0),
+        _item(2, auto.DO_CHANGE_SPEED, p1=1.0, p2=4.0),
+        _item(3, auto.NAV_WAYPOINT, (30.0, 0.0), 10.0),
+        _item(4, auto.NAV_WAYPOINT, (30.0, 30.0), 15.0, p1=3.0),
+        _item(5, auto.NAV_RETURN_TO_LAUNCH),
+    ]
+
+
+def test_auto_flies_the_uploaded_mission_and_lands_at_home() -> None:
+    v = ready(vehicle())
+    ap = v.autopilot
+    ap.set_mission(_mission(), HOME_ALT_M)
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok and ap.arm(v.time_s).ok
+    assert ap.set_mode(Mode.AUTO, v.time_s).ok
+    reached: list[int] = []
+    top = 0.0
+    passed_first = passed_second = False
+    for _ in range(v.clock.ticks(120.0)):
+        v.tick()
+        assert ap.auto is not None
+        reached += [seq for kind, seq in ap.auto.events if kind == "reached"]
+        ap.auto.events.clear()
+        n, e, d = v.state.pos_ned_m
+        passed_first |= math.dist((n, e, d), (30.0, 0.0, -10.0)) < 2.0
+        passed_second |= math.dist((n, e, d), (30.0, 30.0, -15.0)) < 2.0
+        top = max(top, math.hypot(v.state.vel_n_m_s, v.state.vel_e_m_s))
+        if not ap.armed:
+            break
+    assert passed_first and passed_second
+    assert reached == [1, 3, 4]  # navigation items, as ArduPilot (not DO_CHANGE_SPEED)
+    assert top < 4.0 * 1.05  # DO_CHANGE_SPEED 4 m/s, not WPNAV_SPEED's 10
+    assert not ap.armed and math.hypot(*v.state.pos_ned_m[:2]) < 1.0  # landed home, disarmed
+    assert "Land complete" in texts(v)
+
+
+def test_auto_refuses_what_arducopter_refuses() -> None:
+    v = ready(vehicle())
+    ap = v.autopilot
+    assert not ap.set_mode(Mode.AUTO, v.time_s).ok  # no mission
+    assert "Auto: Missing mission" in texts(v)
+    ap.set_mission([_item(0, auto.NAV_WAYPOINT), _item(1, auto.NAV_WAYPOINT, (5.0, 0.0), 10.0)], 0)
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok and ap.arm(v.time_s).ok
+    assert not ap.set_mode(Mode.AUTO, v.time_s).ok  # armed on the ground: no take-off first
+    assert "Auto: Missing Takeoff Cmd" in texts(v)
+    assert ap.disarm(v.time_s).ok
+    assert ap.set_mode(Mode.AUTO, v.time_s).ok  # disarmed, it may be selected...
+    assert not ap.arm(v.time_s).ok  # ...but not armed in
+    assert "Arm: Mode not armable" in texts(v)
+
+
+def test_auto_holds_at_the_end_of_a_mission_that_does_not_land() -> None:
+    v = airborne(vehicle())
+    ap = v.autopilot
+    ap.set_mission([_item(0, auto.NAV_WAYPOINT), _item(1, auto.NAV_WAYPOINT, (10.0, 5.0), 12.0)], 0)
+    assert ap.set_mode(Mode.AUTO, v.time_s).ok
+    v.run_for(25.0)
+    assert "Mission complete" in texts(v)
+    assert math.dist(v.state.pos_ned_m, (10.0, 5.0, -12.0)) < 0.3 and speed(v) < 0.05
+    assert ap.armed and ap.mode is Mode.AUTO

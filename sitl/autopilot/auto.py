@@ -1,0 +1,228 @@
+"""AUTO: the mission a ground station uploaded, flown as ArduCopter's ModeAuto flies it.
+
+The commands a search team's ground station sends (QGroundControl, MAVProxy ``wp load``):
+
+===========================  ==============================================================
+command                      flown as
+===========================  ==============================================================
+NAV_TAKEOFF (22)             climb to its altitude (on the ground: take off; item 0 is home)
+NAV_WAYPOINT (16)            fly to it at WPNAV_SPEED, reached within WAYPOINT_RADIUS_M,
+                             then hold for param1 s; lat/lon 0 is here, altitude 0 the
+                             current one
+NAV_LOITER_TIME (19)         fly to it, then hold for param1 s
+NAV_RETURN_TO_LAUNCH (20)    RTL's climb, return, loiter and land, as the RTL mode
+NAV_LAND (21)                fly to it (lat/lon 0: here) at the current altitude, then land
+DO_CHANGE_SPEED (178)        the speed its type names (as MAV_CMD_DO_CHANGE_SPEED), at once
+anything else                skipped, with a STATUSTEXT
+===========================  ==============================================================
+
+As ArduCopter: AUTO is refused while armed on the ground unless the first navigation command
+is a take-off ("Auto: Missing Takeoff Cmd"), arming in AUTO is refused (the autopilot's
+ARMABLE modes), a landing ends disarmed, and at the end of the mission the vehicle holds where
+it is ("Mission complete"). MISSION_CURRENT is announced at every change of item and
+MISSION_ITEM_REACHED at every item reached (the Simulation sends both). Altitudes are above
+home in the relative frames (3, 6) and above mean sea level in the global ones (0, 5); the
+terrain frames (10, 11) are taken as relative (there is no terrain database here).
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import TYPE_CHECKING, Any
+
+from avalanche import Geodetic, ned_from_geodetic
+from sitl.autopilot import control as ctl
+from sitl.autopilot.modes import Severity
+
+if TYPE_CHECKING:
+    from sitl.autopilot.core import Autopilot, Estimate
+
+NAV_WAYPOINT = 16
+NAV_LOITER_TIME = 19
+NAV_RETURN_TO_LAUNCH = 20
+NAV_LAND = 21
+NAV_TAKEOFF = 22
+DO_CHANGE_SPEED = 178
+NAV_COMMANDS = {NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF}
+ABSOLUTE_FRAMES = {0, 5}
+TERRAIN_FRAMES = {10, 11}
+WAYPOINT_RADIUS_M = 2.0
+"""ArduCopter's WPNAV_RADIUS default (200 cm)."""
+TAKEOFF_REACHED_M = 0.5
+MAX_DO_COMMANDS_PER_STEP = 50
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One uploaded item, placed in the local frame."""
+
+    seq: int
+    command: int
+    params: tuple[float, float, float, float]
+    ne_m: tuple[float, float] | None
+    """North/east of the EKF origin; None: where the vehicle is when the item starts."""
+    alt_m: float | None
+    """Altitude (above home if ``relative``, else above mean sea level); None: the current."""
+    relative: bool = True
+
+
+def mission_items(msgs: Sequence[Any], origin: Geodetic) -> list[MissionItem]:
+    """MISSION_ITEM_INT messages (as stored by the mission protocol) as local items."""
+    items = []
+    for m in msgs:
+        ne = None
+        if m.x or m.y:
+            n, e, _ = ned_from_geodetic(origin, Geodetic(m.x * 1e-7, m.y * 1e-7, origin.alt_m))
+            ne = (n, e)
+        alt = float(m.z)
+        keep_alt = alt == 0.0 and m.command in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LAND)
+        items.append(
+            MissionItem(
+                seq=int(m.seq),
+                command=int(m.command),
+                params=(float(m.param1), float(m.param2), float(m.param3), float(m.param4)),
+                ne_m=ne,
+                alt_m=None if keep_alt else alt,
+                relative=int(m.frame) not in ABSOLUTE_FRAMES,
+            )
+        )
+    return items
+
+
+class Stage(Enum):
+    GO = "go"
+    HOLD = "hold"
+    LAND = "land"
+    RTL = "rtl"
+    DONE = "done"
+
+
+class AutoMission:
+    """The mission and where the vehicle is in it (see the module doc)."""
+
+    def __init__(self, items: list[MissionItem], origin_alt_m: float) -> None:
+        self.items = items
+        self.origin_alt_m = origin_alt_m
+        self.index = 1
+        self.stage = Stage.DONE
+        self.target: tuple[float, float, float] | None = None
+        self.hold_until_s = 0.0
+        self.events: list[tuple[str, int]] = []
+        """("current", seq) and ("reached", seq), for the Simulation to send."""
+
+    @property
+    def current_seq(self) -> int:
+        return self.items[self.index].seq if self.index < len(self.items) else len(self.items)
+
+    def _first_nav(self) -> MissionItem | None:
+        return next((it for it in self.items[1:] if it.command in NAV_COMMANDS), None)
+
+    def refusal(self, armed: bool, landed: bool) -> str | None:
+        """Why AUTO cannot start now, or None."""
+        first = self._first_nav()
+        if first is None:
+            return "Auto: Missing mission"
+        if armed and landed and first.command != NAV_TAKEOFF:
+            return "Auto: Missing Takeoff Cmd"
+        return None
+
+    def start(self, ap: "Autopilot", now_s: float) -> None:
+        self.index = 1
+        self._begin(ap, now_s)
+
+    # --- items -----------------------------------------------------------------------------
+
+    def _down(self, ap: "Autopilot", it: MissionItem, est: "Estimate") -> float:
+        if it.alt_m is None:
+            return est.pos_ned_m[2]
+        if it.relative:
+            return ap.home_ned_m[2] - it.alt_m
+        return self.origin_alt_m - it.alt_m
+
+    def _begin(self, ap: "Autopilot", now_s: float) -> None:
+        """Start the item at ``index``, running DO commands at once."""
+        est = ap.last_est
+        assert est is not None
+        for _ in range(MAX_DO_COMMANDS_PER_STEP):
+            if self.index >= len(self.items):
+                self.stage = Stage.DONE
+                self.target = None
+                ap.say(Severity.INFO, "Mission complete")
+                self.events.append(("current", self.current_seq))
+                return
+            it = self.items[self.index]
+            self.events.append(("current", it.seq))
+            if it.command in NAV_COMMANDS:
+                self._begin_nav(ap, it, est, now_s)
+                return
+            if it.command == DO_CHANGE_SPEED:
+                ap.change_speed(it.params[0], it.params[1])
+            else:
+                ap.say(Severity.WARNING, f"Auto: skipping unsupported command {it.command}")
+            self.index += 1
+
+    def _begin_nav(self, ap: "Autopilot", it: MissionItem, est: "Estimate", now_s: float) -> None:
+        n, e, _ = ap.ref.pos_ned_m
+        if it.ne_m is not None:
+            n, e = it.ne_m
+        if it.command == NAV_TAKEOFF:
+            d = self._down(ap, it, est)
+            here = est.pos_ned_m
+            self.target = (here[0], here[1], min(d, here[2]))
+            if ap.landed:
+                ap.start_takeoff(self.target)
+            self.stage = Stage.GO
+        elif it.command == NAV_RETURN_TO_LAUNCH:
+            ap.start_rtl(now_s)
+            self.stage = Stage.RTL
+        elif it.command == NAV_LAND and it.ne_m is None:
+            self.stage = Stage.LAND
+        else:
+            self.target = (n, e, self._down(ap, it, est))
+            self.stage = Stage.GO
+
+    def _next(self, ap: "Autopilot", now_s: float) -> None:
+        self.events.append(("reached", self.items[self.index].seq))
+        self.index += 1
+        self._begin(ap, now_s)
+
+    # --- the outer loop --------------------------------------------------------------------
+
+    def step(
+        self, ap: "Autopilot", now_s: float, est: "Estimate", limits: ctl.MotionLimits
+    ) -> None:
+        """One outer-loop step of AUTO: move the reference, move on when an item is done."""
+        if self.stage is Stage.RTL:
+            ap.rtl_step(now_s, est, limits)
+            return
+        if self.stage is Stage.LAND:
+            ap.land_step(est, limits)
+            return
+        it = self.items[self.index] if self.index < len(self.items) else None
+        if self.stage is Stage.GO and it is not None and self.target is not None:
+            if self._reached(it, est):
+                if it.command == NAV_LAND:
+                    self.stage = Stage.LAND
+                elif it.command in (NAV_WAYPOINT, NAV_LOITER_TIME) and it.params[0] > 0:
+                    self.stage = Stage.HOLD
+                    self.hold_until_s = now_s + it.params[0]
+                else:
+                    self._next(ap, now_s)
+        elif self.stage is Stage.HOLD and now_s >= self.hold_until_s:
+            self._next(ap, now_s)
+        ap.ref = ctl.shape_reference(
+            ap.ref, self.target, (0.0, 0.0, 0.0), limits, ap.pos_gains.pos_xy_p, ap.outer_dt_s
+        )
+
+    def _reached(self, it: MissionItem, est: "Estimate") -> bool:
+        target = self.target
+        assert target is not None
+        if it.command == NAV_TAKEOFF:
+            return abs(est.pos_ned_m[2] - target[2]) < TAKEOFF_REACHED_M
+        return math.dist(est.pos_ned_m, target) < WAYPOINT_RADIUS_M
+
+    @property
+    def landing(self) -> bool:
+        """Whether the vehicle is landing (a landing that touches down ends disarmed)."""
+        return self.stage in (Stage.LAND, Stage.RTL)

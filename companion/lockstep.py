@@ -45,6 +45,8 @@ class SimRequest:
     compid: int = COMPANION_COMPID
     link_faults: tuple[str, ...] = ()
     """The SITL's link-fault options (``--link-loss P`` ...), passed on as they are."""
+    sitl_python_args: tuple[str, ...] = ()
+    """Python's own options before ``-m sitl`` (a profiler: ``-m cProfile -o FILE``)."""
 
 
 def simulate(
@@ -64,7 +66,8 @@ def simulate(
         "udpin:127.0.0.1:0", tlog=tlog, signing_key=key, sysid=req.sysid, compid=req.compid
     )
     port = link.conn.port.getsockname()[1]
-    cmd = [sys.executable, "-m", "sitl", "--seed", str(req.seed), "--log-dir", str(sitl_dir)]
+    cmd = [sys.executable, *req.sitl_python_args, "-m", "sitl", "--seed", str(req.seed)]
+    cmd += ["--log-dir", str(sitl_dir)]
     cmd += ["--out", f"udpout:127.0.0.1:{port}"]
     if req.world_path is not None:
         cmd += ["--world", str(req.world_path)]

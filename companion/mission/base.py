@@ -276,11 +276,16 @@ class MissionBase:
         """Stream one setpoint, none whose feed-forward could carry the vehicle into the snow.
 
         Should the stream stall, ArduCopter flies on along the last target's velocity and
-        acceleration until GUID_TIMEOUT (the vehicle's parameter; 3 s by default). So the
+        acceleration until GUID_TIMEOUT (the vehicle's parameter; 3 s by default), and then
+        brakes to the target where it got to, overshooting it by the braking distance of its
+        descent (at most the descent limit, braked at half the vertical acceleration limit, as
+        AC_PosControl's shaping does). So the
         downward velocity and acceleration sent are scaled, where needed, so that flown for
-        that long they stay :data:`SNOW_CLEARANCE_M` above the snow; and within
+        that long and braked they stay :data:`SNOW_CLEARANCE_M` above the snow; and within
         :data:`NEAR_FLOOR_M` above the floor they taper to zero at it. The position target
         itself is Ruckig's, unchanged; both scalings are continuous, so the stream never jumps.
+        (A 10 s outage in a descent at 1 m/s, 6.7 m up, put the vehicle on the snow when the
+        braking was left out.)
         """
         self.last_sent = s
         self._sent_s = self.now_s
@@ -291,15 +296,35 @@ class MissionBase:
             floor = self._floor_down(n, e)
             k = min(max((floor - d) / NEAR_FLOOR_M, 0.0), 1.0)
             timeout = self.link.telemetry.params.get("GUID_TIMEOUT", DEFAULT_GUID_TIMEOUT_S)
-            reach = k * (vz * timeout + 0.5 * az * timeout**2)
             ahead = self._terrain_down(n + vel[0] * timeout, e + vel[1] * timeout)
             ground = min(self._terrain_down(n, e), ahead)  # uphill, the snow comes closer
             room = max(ground - SNOW_CLEARANCE_M - d, 0.0)
-            if reach > room:
-                k *= room / reach
-            vel = (vel[0], vel[1], vel[2] * k if vel[2] > 0.0 else vel[2])
-            acc = (acc[0], acc[1], acc[2] * k if acc[2] > 0.0 else acc[2])
+            kv, ka = self._stall_shares(k, vz, az, timeout, room)
+            vel = (vel[0], vel[1], vel[2] * kv if vel[2] > 0.0 else vel[2])
+            acc = (acc[0], acc[1], acc[2] * ka if acc[2] > 0.0 else acc[2])
         self.link.setpoint(s.pos_ned_m, vel, acc, self.yaw_rad)
+
+    def _stall_shares(
+        self, k: float, vz: float, az: float, timeout: float, room: float
+    ) -> tuple[float, float]:
+        """The shares (at most ``k``) of the downward velocity and acceleration feed-forward
+        that, should the stream stall, stop the vehicle within ``room``: flown on for
+        GUID_TIMEOUT, then braked from as fast as the descent limit at half the vertical
+        acceleration limit, as ArduCopter's position shaping closes the gap.
+
+        The acceleration goes first, the velocity only when it alone would not stop in time:
+        the velocity's share then depends only on the room left, which changes no faster than
+        the vehicle descends, so the stream never jumps. The braking is taken at its longest.
+        """
+        lim = self.config.limits
+        room = max(room - lim.descent_m_s**2 / lim.vertical_accel_m_s2, 0.0)
+        by_vel = k * vz * timeout
+        if by_vel >= room:
+            return (k * room / by_vel if by_vel > 0.0 else k), 0.0
+        by_acc = k * 0.5 * az * timeout**2
+        if by_acc > room - by_vel:
+            return k, k * (room - by_vel) / by_acc
+        return k, k
 
     def _hold(self) -> None:
         """Brake to a hover (while a result is awaited)."""

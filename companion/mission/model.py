@@ -38,8 +38,10 @@ TAKEOVER_HEIGHT_M = 1.0
 """Armed and this high above home (or IN_AIR): a vehicle already flying, to take over."""
 DEFAULT_GUID_TIMEOUT_S = 3.0
 """ArduCopter's GUID_TIMEOUT, until the vehicle's own parameter is known."""
-SNOW_CLEARANCE_M = 0.5
-"""A stalled stream's feed-forward, flown for GUID_TIMEOUT, stays this far above the snow."""
+SNOW_CLEARANCE_M = 1.0
+"""A stalled stream's feed-forward, flown for GUID_TIMEOUT and braked, stays this far above
+the snow: above the supervision's TOO_LOW bound (0.75 m), so that the flight can go on when
+the stream comes back."""
 NEAR_FLOOR_M = 2.0
 """Within this above the floor, the downward feed-forward of the setpoints tapers to zero."""
 MARK_TIMEOUT_S = 5.0

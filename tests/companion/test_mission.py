@@ -473,18 +473,20 @@ def test_the_approach_never_goes_below_the_terrain_offset(
     assert clearance.min() > -0.02, clearance.min()
     assert clearance.min() < 0.2  # it did go down to the offset: the test means something
     # A stalled stream: ArduCopter flies on along the last target (its velocity and
-    # acceleration) until GUID_TIMEOUT, 3 s. From no setpoint may that reach the snow.
+    # acceleration) until GUID_TIMEOUT, 3 s, then brakes at half WPNAV_ACCEL_Z (1 m/s²) from
+    # at most the descent limit (1.5 m/s). From no setpoint may that come closer to the snow
+    # than the supervision's TOO_LOW bound (0.75 m), so that the flight can go on after it.
     stall = GUID_TIMEOUT_S
-    reach = np.array(
-        [
-            r.msg.z
-            + r.msg.vz * stall
-            + 0.5 * max(r.msg.afz, 0.0) * stall**2
-            - ground(r.msg.x + r.msg.vx * stall, r.msg.y + r.msg.vy * stall)
-            for r in f.vehicle.setpoints()
-        ]
-    )
-    assert reach.max() < 0.0, f"a stalled stream reaches {reach.max():.2f} m into the snow"
+
+    def stops_at(r: Any) -> float:
+        vz = max(r.msg.vz, 0.0)
+        v = cfg.limits.descent_m_s  # braked from as fast as it may descend
+        drift = vz * stall + 0.5 * max(r.msg.afz, 0.0) * stall**2
+        below = ground(r.msg.x + r.msg.vx * stall, r.msg.y + r.msg.vy * stall)
+        return r.msg.z + drift + v * v / cfg.limits.vertical_accel_m_s2 - below
+
+    reach = np.array([stops_at(r) for r in f.vehicle.setpoints() if r.msg.vz > 0.0])
+    assert reach.max() < -0.75, f"a stalled stream stops {-reach.max():.2f} m above the snow"
     assert f.mission.outcome is Outcome.ALL_FOUND
     (victim,) = f.mission.victims
     assert math.dist(victim.estimate.pos_ned_m, f.transmitters[0].pos_ned_m) < 0.3

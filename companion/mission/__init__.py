@@ -1,6 +1,6 @@
 """The search mission as an explicit state machine, one step per control tick.
 
-    CONNECT → WAIT_HEALTHY (GPS fix, home, the ARVA receiver heard) → SET_GUIDED → ARM
+    CONNECT → WAIT_HEALTHY (GPS fix, EKF on GPS, home, ARVA receiver heard) → SET_GUIDED → ARM
       → TAKEOFF → TRANSIT → SEARCH
     TRANSIT / SEARCH / REJOIN ──(a signal ≤ 35 m, or a tracked one being passed by)──▶ APPROACH
     APPROACH: flux following (eq. 8-10); flown by the dipole fit where the flux cannot lead
@@ -9,6 +9,8 @@
     pattern flown (it ends at home) → coverage of the reported track → HOLES (a pass through
       each hole, battery allowing) → RETURN → LAND → DONE: AREA_COVERED if no hole is left,
       else INCOMPLETE
+    in flight, the vehicle unheard for 2 s → hold (brake), then on from where it is heard
+      again (a search rejoins the pattern); 30 s unheard → LINK_LOST, RTL asked, ABORTED_LINK
     in flight, a departure the Supervisor names (disarmed, landed, mode changed, off the
       setpoints, too low, the receiver silent or on a foreign clock) → its safe action
       (RTL, or LAND on the ground) → ABORTED, waiting for the vehicle to disarm → DONE;

@@ -35,6 +35,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
+from companion import realtime
 from companion.child import die_with_parent
 
 log = logging.getLogger(__name__)
@@ -63,7 +64,9 @@ def _warm_up() -> None:
 
 
 def _thread_pool() -> concurrent.futures.Executor:
-    return concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="companion-fit")
+    return concurrent.futures.ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="companion-fit", initializer=realtime.normal
+    )
 
 
 @dataclass

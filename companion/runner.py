@@ -21,6 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import AvalancheError
+from companion import realtime
 from companion.config import SearchConfig
 from companion.mission import Mission
 from companion.mission.model import LINK_LOST_S
@@ -139,6 +140,7 @@ class StateWriter:
             self._failed = True
 
     def _run(self) -> None:
+        realtime.normal()  # file writes wait their turn; the control loop does not
         while True:
             with self._cond:
                 while self._pending is None and not self._closing:
@@ -211,6 +213,7 @@ def run_mission(
         # share the GIL with the loop: at Python's default 5 ms switch interval a busy one keeps
         # the loop waiting for whole control periods.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        realtime.raise_loop()
     # Everything imported and configured so far lives as long as the program: kept out of
     # the collector's full passes, which otherwise scan it all and stop the loop for tens of
     # milliseconds (129 ms measured in a paced flight: three control periods at 10x).
@@ -312,6 +315,7 @@ def run_mission(
             if not lockstep and link.telemetry.heartbeat_seen:
                 tick_until(link.telemetry.time_s)
     finally:
+        realtime.normal()  # the report and the plots are no control loop
         bar.close()
         mission.background.close()
         if saver is not None:

@@ -375,10 +375,7 @@ def _sitl_check_error(world: pathlib.Path | None, seed: int, faults: tuple[str, 
         return None
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
     text = lines[-1] if lines else f"the SITL refused it (exit {res.returncode})"
-    text = text.removeprefix("sitl: error: ")[:300]
-    if world is None or text.startswith(("--link-", "argument --link-", str(world))):
-        return text
-    return f"--world: {world}: {text}"
+    return text.removeprefix("sitl: error: ")[:300]
 
 
 def _sitl_accepts(world: pathlib.Path | None, seed: int, faults: tuple[str, ...]) -> bool:
@@ -388,8 +385,9 @@ def _sitl_accepts(world: pathlib.Path | None, seed: int, faults: tuple[str, ...]
     why = _sitl_check_error(world, seed, faults)
     if why is None:
         return True
-    prefix = "" if why.startswith("--") else "--world: "
-    print(f"companion: error: {prefix}{why}", file=sys.stderr)
+    if world is not None and not why.startswith(("--link-", "argument --link-")):
+        why = f"--world: {why if why.startswith(str(world)) else f'{world}: {why}'}"
+    print(f"companion: error: {why}", file=sys.stderr)
     return False
 
 

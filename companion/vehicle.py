@@ -257,7 +257,7 @@ class TelemetryDecoder:
         self.received = 0
         self.bad = 0
         self.repeated = 0
-        """Readings delivered twice (or out of order), dropped."""
+        """Readings delivered twice (the same bytes), dropped."""
         self._recent_readings: deque[int] = deque(maxlen=RECENT_READINGS)
         self.other_systems: set[int] = set()
         """Autopilots of other systems heard (ignored), for a clearer "no heartbeat"."""

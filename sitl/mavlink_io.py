@@ -277,6 +277,10 @@ class LinkFaultChannels:
     exempt_timesync: bool = False
     """Lockstep: TIMESYNC frames pace the two programs and pass untouched."""
 
+    def split(self, data: bytes) -> tuple[bytes, bytes]:
+        """(the frames that pass untouched, the rest, for the faults) of a datagram."""
+        return split_timesync(data) if self.exempt_timesync else (b"", data)
+
 
 @dataclass
 class Link:
@@ -355,7 +359,7 @@ class Link:
             if data:
                 self.endpoint.send(data)
             return
-        sync, rest = split_timesync(data) if f.exempt_timesync else (b"", data)
+        sync, rest = f.split(data)
         now = f.clock()
         if rest:
             f.tx.put(now, rest)
@@ -372,7 +376,7 @@ class Link:
         now = f.clock()
         out: list[tuple[Peer, bytes]] = []
         for peer, data in arrived:
-            sync, rest = split_timesync(data) if f.exempt_timesync else (b"", data)
+            sync, rest = f.split(data)
             if rest:
                 f.rx.put(now, rest)
             if sync:

@@ -137,8 +137,7 @@ class Simulation:
             )
         self.links: list[Link] = []
         self._closed_links: list[Link] = []
-        self._bad_on_closed_links = 0
-        self._foreign_on_closed_links = 0
+        """Kept after closing: the CLI reports their counts then."""
         self.pacer: Pacer | None = None
         """Paced runs: the wall-clock schedule (None in lockstep or unpaced)."""
         key = options.signing_key
@@ -235,9 +234,6 @@ class Simulation:
     # --- lifecycle -------------------------------------------------------------------------
 
     def close(self) -> None:
-        # Keep the count: the CLI reports it after closing.
-        self._bad_on_closed_links += sum(link.stats.bad for link in self.links)
-        self._foreign_on_closed_links += self._foreign_on_links()
         for link in self.links:
             link.close()
         self._closed_links += self.links
@@ -245,15 +241,13 @@ class Simulation:
 
     @property
     def bad_datagrams(self) -> int:
-        return self._bad_on_closed_links + sum(link.stats.bad for link in self.links)
-
-    def _foreign_on_links(self) -> int:
-        return sum(getattr(link.endpoint, "foreign", 0) for link in self.links)
+        return sum(link.stats.bad for link in self.links + self._closed_links)
 
     @property
     def foreign_datagrams(self) -> int:
         """Datagrams to a udpout link from an address other than its peer's, ignored."""
-        return self._foreign_on_closed_links + self._foreign_on_links()
+        links = self.links + self._closed_links
+        return sum(getattr(link.endpoint, "foreign", 0) for link in links)
 
     def run(
         self, duration_s: float = math.inf, should_stop: Callable[[], bool] = lambda: False

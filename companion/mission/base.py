@@ -33,7 +33,7 @@ from companion.mission.model import (
 from companion.outcome import Fault, Outcome
 from companion.resume import MissionState
 from companion.supervise import Departure, Supervisor
-from companion.trajectory import PathTrajectory, State
+from companion.trajectory import PathTrajectory, SetpointGenerator, State
 from companion.vehicle import RTL, ArvaReading, VehicleLink
 from companion.victim import FoundVictim
 
@@ -99,6 +99,12 @@ class MissionBase:
         """The last tick with a fresh position from the vehicle."""
         self._heard_position_s = -math.inf
         """That position's own time."""
+
+    def _generator(self, start: State, trajectory: PathTrajectory) -> SetpointGenerator:
+        """A setpoint generator from ``start``, in the frame of the pattern's lines."""
+        return SetpointGenerator(
+            self.config.limits, self.period_s, start, frame_yaw_rad=trajectory.frame_yaw_rad
+        )
 
     def _need_site(self) -> Site:
         if self.site is None:

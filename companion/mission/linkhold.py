@@ -13,6 +13,7 @@ shows the gap and the holes can fill it). After :data:`LINK_LOST_S` without a po
 link is lost: LINK_LOST, RTL commanded in case the uplink still works, ABORTED_LINK.
 """
 
+import dataclasses
 import logging
 import math
 
@@ -21,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.mission.base import MissionBase
 from companion.mission.model import LINK_LOST_S, LINK_STALE_S, Phase
 from companion.outcome import Fault, Outcome
-from companion.trajectory import SetpointGenerator, State
+from companion.trajectory import State
 from companion.vehicle import RTL
 
 log = logging.getLogger("companion.mission")
@@ -84,10 +85,7 @@ class LinkHold(MissionBase):
             return
         tm = self.link.telemetry
         start = State(self._position(), tm.vel_ned_m_s, (0.0, 0.0, 0.0))
-        gen = SetpointGenerator(
-            self.config.limits, self.period_s, start, frame_yaw_rad=plan.trajectory.frame_yaw_rad
-        )
-        self.plan = type(plan)(plan.pattern, plan.trajectory, gen)
+        self.plan = dataclasses.replace(plan, gen=self._generator(start, plan.trajectory))
         self.last_sent = None
         if self.phase is Phase.SEARCH:
             self._start_rejoin(now_s, f"link back after {silent_s:.0f} s")

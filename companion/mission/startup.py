@@ -28,7 +28,7 @@ from companion.mission.model import (
     Site,
 )
 from companion.outcome import Fault, Outcome
-from companion.trajectory import SetpointGenerator, State, plan_trajectory
+from companion.trajectory import State, plan_trajectory
 from companion.vehicle import GUIDED, LAND, RTL, ArvaReading
 
 log = logging.getLogger("companion.mission")
@@ -272,10 +272,7 @@ class StartupPhases(MissionBase):
         self._restore(now_s)
         vel = self.link.telemetry.vel_ned_m_s if took_over else (0.0, 0.0, 0.0)
         start = State((n, e, d), vel, (0.0, 0.0, 0.0))
-        gen = SetpointGenerator(
-            self.config.limits, self.period_s, start, frame_yaw_rad=trajectory.frame_yaw_rad
-        )
-        self.plan = Plan(pattern, trajectory, gen)
+        self.plan = Plan(pattern, trajectory, self._generator(start, trajectory))
         r = self.resume
         if r is not None and r.pattern_done:
             self._pattern_flown(now_s)

@@ -197,18 +197,7 @@ def shape_to_input(
     wd = sqrt_controller(target.vd + cd - free.vd, jz_max / az_max, jz_max)
     wd = min(max(wd, -az_max), az_max)
     ad = _approach(ad, wd + target.ad, jz_max * dt_s)
-    h = 0.5 * dt_s * dt_s
-    return Reference(
-        pn + vn * dt_s + an * h,
-        pe + ve * dt_s + ae * h,
-        pd + vd * dt_s + ad * h,
-        vn + an * dt_s,
-        ve + ae * dt_s,
-        vd + ad * dt_s,
-        an,
-        ae,
-        ad,
-    )
+    return advance_reference(Reference(pn, pe, pd, vn, ve, vd, an, ae, ad), dt_s)
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,8 @@ class Fault(Enum):
     """The vehicle left GUIDED: a pilot or the autopilot's own failsafe has it."""
     TRACKING = "TRACKING"
     """The vehicle is not where (or not as fast as) it was told to be."""
+    BATTERY_LOW = "BATTERY_LOW"
+    """The battery fell to the reserve kept for the way home."""
     TOO_LOW = "TOO_LOW"
     """The vehicle came closer to the snow than the terrain offset allows."""
     RECEIVER_SILENT = "RECEIVER_SILENT"

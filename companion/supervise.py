@@ -15,6 +15,8 @@ MODE_CHANGED       HEARTBEAT's custom_mode is not the one the phase flies in   n
                                                                                it
 VEHICLE_LANDED     EXTENDED_SYS_STATE says ON_GROUND                           LAND
 TOO_LOW            height above the terrain plane below ``min_height_m``       RTL
+BATTERY_LOW        SYS_STATUS's battery_remaining below ``battery_reserve_pct``     RTL
+                   (not on the way home already)
 TRACKING           reported position ``pos_h_m`` / ``pos_v_m`` or velocity     RTL
                    ``vel_m_s`` away from the setpoint, for ``sustain_s``
 RECEIVER_SILENT    no reading delivered for ``receiver_timeout_s`` while the     RTL
@@ -61,6 +63,9 @@ class Bounds:
     reading_max_age_s: float = 1.0
     reading_max_lead_s: float = READING_MAX_LEAD_S
     clock_strikes: int = 3
+    battery_reserve_pct: int = 20
+    """Kept to bring the vehicle home: ArduCopter's own battery failsafe does nothing by
+    default (BATT_FS_LOW_ACT 0), so the companion is the one that turns back."""
 
 
 @dataclass(frozen=True)
@@ -117,12 +122,14 @@ class Supervisor:
         mode: int,
         commanded: State | None,
         terrain_down_m: float | None,
+        homeward: bool = False,
     ) -> Departure | None:
         """The first departure from the expected flight at ``now_s``, or None.
 
         ``mode``: the custom_mode the phase flies in; ``commanded``: the setpoint last sent
         (None: none to track); ``terrain_down_m``: the terrain plane's down coordinate below
-        the vehicle (None: not checked).
+        the vehicle (None: not checked); ``homeward``: the mission is already bringing the
+        vehicle home (the battery reserve is for that).
         """
         b = self.bounds
         if not tm.armed:
@@ -144,6 +151,13 @@ class Supervisor:
                     f"{height:.2f} m above the snow (at least {b.min_height_m:g})",
                     RTL,
                 )
+        battery = tm.battery_remaining_pct
+        if not homeward and 0 <= battery < b.battery_reserve_pct:
+            return Departure(
+                Fault.BATTERY_LOW,
+                f"battery at {battery} % (reserve {b.battery_reserve_pct} %): going home",
+                RTL,
+            )
         departure = self._tracking(now_s, tm, commanded)
         if departure is not None:
             return departure

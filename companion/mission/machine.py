@@ -87,4 +87,5 @@ class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingP
             return self.supervisor.check(now_s, tm, GUIDED, None, None)
         pos = tm.pos_ned_m
         ground = self._terrain_down(pos[0], pos[1]) if pos is not None else None
-        return self.supervisor.check(now_s, tm, GUIDED, self.last_sent, ground)
+        homeward = self.phase is Phase.RETURN
+        return self.supervisor.check(now_s, tm, GUIDED, self.last_sent, ground, homeward)

@@ -60,6 +60,8 @@ ABORT_WAIT_S = 600.0
 """After a fault, how long the mission waits for the vehicle to disarm (an RTL from afar)."""
 HOLES_MIN_BATTERY_PCT = 30
 """Holes are flown only with at least this much battery left (or none reported)."""
+TAKEOFF_MIN_BATTERY_PCT = 40
+"""A search does not start with less: the reserve (20 %) and a search's worth above it."""
 HOLE_PASS_EXTENSION_M = 10.0
 """A pass through a hole starts and ends this far beyond it."""
 BY_FIT_MAX_UNCERTAINTY_M = 3.0

@@ -18,6 +18,7 @@ from companion.mission.model import (
     ARM_TIMEOUT_S,
     HEALTHY_TIMEOUT_S,
     TAKEOFF_EVIDENCE_S,
+    TAKEOFF_MIN_BATTERY_PCT,
     TAKEOFF_RISING_M,
     TAKEOFF_RISING_M_S,
     TAKEOFF_TIMEOUT_S,
@@ -95,6 +96,14 @@ class StartupPhases(MissionBase):
                 # it down or home: that is not ours to undo.
                 why = f"the vehicle is flying its own {'RTL' if tm.custom_mode == RTL else 'LAND'}"
                 self.fail(Outcome.ERROR, now_s, f"not taking over: {why}", Fault.MODE_CHANGED)
+                return
+            battery = tm.battery_remaining_pct
+            if not self._airborne() and 0 <= battery < TAKEOFF_MIN_BATTERY_PCT:
+                self._error(
+                    now_s,
+                    f"not taking off: battery at {battery} % "
+                    f"(at least {TAKEOFF_MIN_BATTERY_PCT} % to search)",
+                )
                 return
             if self._airborne():
                 # A vehicle already flying (a companion restarted mid-search): take it over,

@@ -141,6 +141,8 @@ class Autopilot:
         self.last_gcs_heartbeat_s: float | None = None
         self.gcs_failsafe = False
         self.battery_failsafe = 0  # 0 none, 1 low, 2 critical
+        self.battery_low_since_s: dict[int, float] = {}
+        """Since when the voltage has been below each level's threshold (2 critical, 1 low)."""
         self.fence_breached: str | None = None
 
         self._gains_dirty = True
@@ -646,23 +648,7 @@ class Autopilot:
             elif not lost and self.gcs_failsafe:
                 self.gcs_failsafe = False
                 self.say(Severity.INFO, "GCS Failsafe Cleared")
-        # Battery.
-        cap = p["BATT_CAPACITY"]
-        remaining_mah = cap - self.battery.consumed_mah
-        level = 0
-        if self.battery.voltage_v < p["BATT_CRT_VOLT"] or remaining_mah < p["BATT_CRT_MAH"]:
-            level = 2
-        elif self.battery.voltage_v < p["BATT_LOW_VOLT"] or remaining_mah < p["BATT_LOW_MAH"]:
-            level = 1
-        if level > self.battery_failsafe:
-            self.battery_failsafe = level
-            act = p["BATT_FS_CRT_ACT"] if level == 2 else p["BATT_FS_LOW_ACT"]
-            name = "Critical" if level == 2 else "Low"
-            self.say(
-                Severity.CRITICAL, f"Battery 1 is {name.lower()} {self.battery.voltage_v:.2f}V"
-            )
-            if act:
-                self._failsafe_mode(Mode.LAND if act == 1 else Mode.RTL, now_s)
+        self._battery_failsafe(now_s)
         # Geofence.
         if p["FENCE_ENABLE"]:
             where = breach(self.fence_limits(), est.pos_ned_m, self.home_ned_m)
@@ -679,6 +665,38 @@ class Autopilot:
             elif not where and self.fence_breached is not None:
                 self.fence_breached = None
                 self.say(Severity.INFO, "Fence breach cleared")
+
+    def _battery_failsafe(self, now_s: float) -> None:
+        """ArduPilot's AP_BattMonitor: a voltage below a threshold for BATT_LOW_TIMER seconds,
+        or remaining capacity below one (0 disables either), raises the level; it never falls."""
+        p = self.params
+        volts = self.battery.voltage_v
+        remaining_mah = p["BATT_CAPACITY"] - self.battery.consumed_mah
+        level = 0
+        for lvl, volt_name, mah_name in (
+            (2, "BATT_CRT_VOLT", "BATT_CRT_MAH"),
+            (1, "BATT_LOW_VOLT", "BATT_LOW_MAH"),
+        ):
+            low_since = self.battery_low_since_s.get(lvl)
+            if 0 < volts < p[volt_name]:
+                low_since = now_s if low_since is None else low_since
+                self.battery_low_since_s[lvl] = low_since
+            else:
+                self.battery_low_since_s.pop(lvl, None)
+            by_volts = low_since is not None and now_s - low_since >= p["BATT_LOW_TIMER"]
+            if by_volts or (p[mah_name] > 0 and remaining_mah < p[mah_name]):
+                level = max(level, lvl)
+        if level <= self.battery_failsafe:
+            return
+        self.battery_failsafe = level
+        act = p["BATT_FS_CRT_ACT"] if level == 2 else p["BATT_FS_LOW_ACT"]
+        name = "critical" if level == 2 else "low"
+        self.say(
+            Severity.WARNING,
+            f"Battery 1 is {name} {volts:.2f}V used {self.battery.consumed_mah:.0f} mAh",
+        )
+        if act:
+            self._failsafe_mode(Mode.LAND if act == 1 else Mode.RTL, now_s)
 
     def _failsafe_mode(self, mode: Mode, now_s: float) -> None:
         if self.mode is Mode.LAND or (self.mode is Mode.RTL and mode is Mode.RTL):

@@ -81,7 +81,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("RTL_ALT", 1500, I32, 200, 300000, "cm, return altitude above home"),
     ParamSpec("RTL_ALT_FINAL", 0, I32, 0, 1000, "cm, final altitude (0: land)"),
     ParamSpec("RTL_SPEED", 0, I16, 0, 2000, "cm/s, return speed (0: WPNAV_SPEED)"),
-    ParamSpec("RTL_LOIT_TIME", 2000, I32, 0, 60000, "ms hovering above home before descending"),
+    ParamSpec("RTL_LOIT_TIME", 5000, I32, 0, 60000, "ms hovering above home before descending"),
     ParamSpec(
         "GUID_TIMEOUT", 3.0, R, 0.1, 5.0, "s without a velocity/accel setpoint before braking"
     ),
@@ -90,17 +90,21 @@ PARAMS: tuple[ParamSpec, ...] = (
         "FS_GCS_TIMEOUT", 5.0, R, 2.0, 120.0, "s without a GCS heartbeat before the failsafe"
     ),
     ParamSpec("BATT_CAPACITY", 10000, I32, 100, 100000, "mAh, battery capacity"),
+    # A 4S pack's thresholds (ArduCopter's 10.5 V default is a 3S pack's). The actions, the
+    # capacity thresholds and the timer are ArduCopter 4.6.3's defaults: it warns and does
+    # nothing else until the user sets an action (docs/arducopter-4.6.3-probe.md).
     ParamSpec("BATT_LOW_VOLT", 14.0, R, 0.0, 30.0, "V, low-battery failsafe voltage"),
     ParamSpec("BATT_CRT_VOLT", 13.4, R, 0.0, 30.0, "V, critical-battery failsafe voltage"),
-    ParamSpec("BATT_LOW_MAH", 2000, R, 0, 100000, "mAh remaining for the low failsafe"),
-    ParamSpec("BATT_CRT_MAH", 800, R, 0, 100000, "mAh remaining for the critical failsafe"),
-    ParamSpec("BATT_FS_LOW_ACT", 2, I8, 0, 2, "low-battery action: 0 none, 1 LAND, 2 RTL"),
-    ParamSpec("BATT_FS_CRT_ACT", 1, I8, 0, 2, "critical-battery action: 0 none, 1 LAND, 2 RTL"),
+    ParamSpec("BATT_LOW_TIMER", 10, I8, 0, 120, "s a low voltage must last before the failsafe"),
+    ParamSpec("BATT_LOW_MAH", 0, R, 0, 100000, "mAh remaining for the low failsafe (0: off)"),
+    ParamSpec("BATT_CRT_MAH", 0, R, 0, 100000, "mAh remaining for the critical failsafe (0: off)"),
+    ParamSpec("BATT_FS_LOW_ACT", 0, I8, 0, 2, "low-battery action: 0 none, 1 LAND, 2 RTL"),
+    ParamSpec("BATT_FS_CRT_ACT", 0, I8, 0, 2, "critical-battery action: 0 none, 1 LAND, 2 RTL"),
     ParamSpec("FENCE_ENABLE", 0, I8, 0, 1, "geofence on"),
     ParamSpec("FENCE_TYPE", 7, I8, 0, 7, "bitmask: 1 max altitude, 2 circle, 4 polygon"),
     ParamSpec("FENCE_ACTION", 1, I8, 0, 4, "breach: 0 report, 1 RTL, 2 LAND, 3 RTL, 4 BRAKE"),
     ParamSpec("FENCE_ALT_MAX", 100.0, R, 10.0, 1000.0, "m above home, altitude fence"),
-    ParamSpec("FENCE_RADIUS", 500.0, R, 30.0, 10000.0, "m from home, circular fence"),
+    ParamSpec("FENCE_RADIUS", 150.0, R, 30.0, 10000.0, "m from home, circular fence"),
     ParamSpec("FENCE_MARGIN", 2.0, R, 1.0, 10.0, "m, distance kept from the fence"),
     ParamSpec("SIM_WIND_SPD", 0.0, R, 0.0, 30.0, "m/s, simulated mean wind"),
     ParamSpec("SIM_WIND_DIR", 0.0, R, 0.0, 360.0, "deg, direction the simulated wind blows from"),

@@ -169,9 +169,11 @@ def test_holes_the_pattern_left_are_flown_before_going_home(
 def test_holes_left_for_want_of_battery_make_the_search_incomplete(
     link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
 ) -> None:
-    vehicle.battery_pct = 20
+    vehicle.battery_pct = 60
     cfg = search_config(SMALL_AREA, expected=0, **wide_spaced())
     mission = Mission(cfg, link)
+    fly(mission, vehicle, in_phase(Phase.SEARCH), max_s=200.0)
+    vehicle.battery_pct = 25  # above the reserve, below what the holes need
     fly(mission, vehicle, lambda m: m.done, max_s=600.0)
     assert "holes" not in phases(mission)
     assert mission.outcome is Outcome.INCOMPLETE
@@ -183,6 +185,36 @@ def test_holes_left_for_want_of_battery_make_the_search_incomplete(
     # cover the south edge).
     (hole,) = report["holes"]
     assert hole["centre_ne_m"][0] > 50.0 and hole["area_m2"] > 100.0
+
+
+def test_a_battery_at_its_reserve_ends_the_search_and_sends_the_vehicle_home(
+    link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
+) -> None:
+    """ArduCopter's battery failsafe only warns by default: the companion turns back."""
+    vehicle.battery_pct = 80
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.battery_pct = 19
+    vehicle.slow_telemetry()
+    aborted(mission, vehicle, max_s=1.0)
+    assert mission.fault is Fault.BATTERY_LOW
+    assert modes_sent(vehicle, t0) == [RTL]
+    fly(mission, vehicle, lambda m: m.done, max_s=120.0)
+    result = finish(mission, tmp_path, seed=None, truth_path=None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert (report["outcome"], report["fault"]) == ("ABORTED_FAILSAFE", "BATTERY_LOW")
+    assert result.exit_code != 0 and report["holes"]
+
+
+def test_a_search_does_not_start_on_a_battery_too_low_for_it(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    vehicle.battery_pct = 35
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, lambda m: m.done, max_s=60.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error == "not taking off: battery at 35 % (at least 40 % to search)"
+    assert not vehicle.commands(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
 
 
 def test_the_default_spacing_covers_the_area_without_holes(

@@ -535,9 +535,9 @@ def test_gcs_failsafe_off_or_other_systems_do_not_trigger_it() -> None:
 @pytest.mark.parametrize(
     ("param", "action_param", "action", "text"),
     [
-        ("BATT_LOW_MAH", {}, Mode.RTL, "Battery 1 is low"),
+        ("BATT_LOW_MAH", {"BATT_FS_LOW_ACT": 2}, Mode.RTL, "Battery 1 is low"),
         ("BATT_LOW_MAH", {"BATT_FS_LOW_ACT": 1}, Mode.LAND, "Battery 1 is low"),
-        ("BATT_CRT_MAH", {}, Mode.LAND, "Battery 1 is critical"),
+        ("BATT_CRT_MAH", {"BATT_FS_CRT_ACT": 1}, Mode.LAND, "Battery 1 is critical"),
         ("BATT_CRT_MAH", {"BATT_FS_CRT_ACT": 2}, Mode.RTL, "Battery 1 is critical"),
     ],
 )
@@ -556,18 +556,37 @@ def test_low_battery_failsafe(param: str, action_param: dict, action: Mode, text
     run_until(v, landed_disarmed, 120.0)
 
 
-def test_low_battery_voltage_failsafe() -> None:
-    v = airborne(vehicle())
+def test_low_battery_voltage_failsafe_waits_for_the_timer() -> None:
+    """As ArduPilot's AP_BattMonitor: the voltage must stay low for BATT_LOW_TIMER seconds."""
+    v = airborne(vehicle(BATT_FS_LOW_ACT=2))
     v.params.set("BATT_LOW_VOLT", round(v.battery.voltage_v - 0.005, 3))
+    start = v.time_s
     run_until(v, lambda v: v.autopilot.mode is Mode.RTL, 30.0)
-    assert any(m.startswith("Battery 1 is low") for m in texts(v))
+    # The voltage goes below within a second (it sags as charge is drawn), then 10 s more.
+    assert 10.0 <= v.time_s - start <= 12.0
+    assert any(m.startswith("Battery 1 is low") and "mAh" in m for m in texts(v))
 
 
-def test_low_battery_with_no_action_only_warns() -> None:
-    v = airborne(vehicle(BATT_LOW_MAH=9990.0, BATT_FS_LOW_ACT=0))
+def test_a_voltage_dip_shorter_than_the_timer_is_not_a_failsafe() -> None:
+    v = airborne(vehicle(BATT_FS_LOW_ACT=2, BATT_LOW_TIMER=10))
+    v.params.set("BATT_LOW_VOLT", round(v.battery.voltage_v - 0.005, 3))
+    v.run_for(8.0)
+    v.params.set("BATT_LOW_VOLT", 0.0)  # the voltage "recovers": the timer starts over
+    v.run_for(1.0)
+    v.params.set("BATT_LOW_VOLT", round(v.battery.voltage_v - 0.005, 3))
+    v.run_for(8.0)
+    assert v.autopilot.mode is Mode.GUIDED
+    assert not any(m.startswith("Battery 1 is") for m in texts(v))
+
+
+def test_low_battery_with_arducopters_defaults_only_warns() -> None:
+    """BATT_FS_LOW_ACT and BATT_FS_CRT_ACT are 0 by default in ArduCopter 4.6.3: a warning,
+    no mode change (the companion, which watches the battery, brings the vehicle home)."""
+    v = airborne(vehicle(BATT_LOW_MAH=9990.0, BATT_CRT_MAH=9980.0))
     v.run_for(5.0)
     assert v.autopilot.mode is Mode.GUIDED
     assert any(t.startswith("Battery 1 is low") for t in texts(v))
+    assert any(t.startswith("Battery 1 is critical") for t in texts(v))
 
 
 @pytest.mark.parametrize(

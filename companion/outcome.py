@@ -49,6 +49,8 @@ class Fault(Enum):
 
     VEHICLE_DISARMED = "VEHICLE_DISARMED"
     """The vehicle disarmed in flight (a force-disarm, a crash, an autopilot's own decision)."""
+    VEHICLE_CRASHED = "VEHICLE_CRASHED"
+    """The autopilot's crash check disarmed it ("Crash: Disarming: ...")."""
     VEHICLE_LANDED = "VEHICLE_LANDED"
     """The vehicle reported itself on the ground in the middle of the search."""
     MODE_CHANGED = "MODE_CHANGED"

@@ -7,7 +7,9 @@ below as a :class:`~companion.outcome.Fault` with the safe action to take:
 =================  ==========================================================  ===========
 fault              when                                                        action
 =================  ==========================================================  ===========
-VEHICLE_DISARMED   HEARTBEAT says disarmed                                     none left
+VEHICLE_CRASHED    HEARTBEAT says disarmed after the autopilot's "Crash:"       none left
+                   STATUSTEXT (its crash check)
+VEHICLE_DISARMED   HEARTBEAT says disarmed (for any other reason)               none left
 MODE_CHANGED       HEARTBEAT's custom_mode is not the one the phase flies in   none: the
                                                                                pilot or the
                                                                                autopilot's
@@ -44,6 +46,8 @@ from companion.vehicle import GUIDED, LAND, READING_MAX_LEAD_S, RTL, ArvaReading
 
 ON_GROUND = 1
 """MAV_LANDED_STATE_ON_GROUND."""
+CRASH_TEXT_WITHIN_S = 5.0
+"""A "Crash:" STATUSTEXT this recent explains a disarm (ArduCopter sends it just before)."""
 MODE_NAMES = {GUIDED: "GUIDED", RTL: "RTL", LAND: "LAND"}
 
 
@@ -133,6 +137,9 @@ class Supervisor:
         """
         b = self.bounds
         if not tm.armed:
+            crash = crash_text(tm, now_s)
+            if crash is not None:
+                return Departure(Fault.VEHICLE_CRASHED, f"the vehicle crashed ({crash})", None)
             return Departure(Fault.VEHICLE_DISARMED, "the vehicle disarmed in flight", None)
         if tm.custom_mode != mode:
             name = MODE_NAMES.get(mode, str(mode))
@@ -203,3 +210,13 @@ class Supervisor:
                 RTL,
             )
         return None
+
+
+def crash_text(tm: Telemetry, now_s: float) -> str | None:
+    """The autopilot's latest crash message, if it is recent."""
+    for t, _, text in reversed(tm.statustexts):
+        if now_s - t > CRASH_TEXT_WITHIN_S:
+            return None
+        if text.startswith("Crash:"):
+            return text
+    return None

@@ -13,6 +13,7 @@ import numpy as np
 from avalanche import TerrainPlane
 from sitl.airframe import Airframe
 from sitl.autopilot.core import Autopilot, Estimate
+from sitl.autopilot.modes import Severity
 from sitl.autopilot.params import ParamStore
 from sitl.battery import BatteryState, battery_step
 from sitl.clock import SimClock
@@ -25,6 +26,12 @@ SENSOR_RATE_HZ = 10
 GPS_FIX_AFTER_S = 2.0
 """Sim time from boot until GPS fix and EKF position, as on a real vehicle's start."""
 ON_GROUND_TOLERANCE_M = 0.02
+CRASH_IMPACT_M_S = 3.0
+"""Meeting the snow faster than this, downwards or along it, breaks the landing gear or a
+propeller and tips the vehicle onto its side: a wreck that no motor moves again. (ArduPilot's
+own SITL stops any impact dead; a 2 kg quadrotor's skids take a few m/s, its LAND 0.5.)"""
+HIT_GROUND_TEXT_EVERY_S = 1.0
+"""ArduPilot's SITL says "SIM Hit ground" at most once a second of contacts."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +93,9 @@ class Vehicle:
             p.set(name, value)
         self.wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._update_wind(0.0)
+        self.wrecked = False
+        """The vehicle hit the snow too hard (``CRASH_IMPACT_M_S``): it lies on its side."""
+        self._last_contact_s = -math.inf
         self.estimate = self._estimate()
 
     def ground_down_m(self, north_m: float, east_m: float) -> float:
@@ -116,6 +126,7 @@ class Vehicle:
             yaw_rad=yaw,
             on_ground=on_ground and abs(s.vel_d_m_s) < 0.1,
             position_ok=self.clock.time_s >= GPS_FIX_AFTER_S,
+            quat=(s.qw, s.qx, s.qy, s.qz),
         )
 
     def tick(self) -> None:
@@ -145,9 +156,53 @@ class Vehicle:
         s = self.state
         ap = self.autopilot
         cmd, ap.rate_state = ap.inner(s, ap.att_target, ap.rate_state, ap.armed)
+        if self.wrecked:
+            clock.tick = k + 1
+            return
         ground = self._ground_c0 - self._ground_gn * s[0] - self._ground_ge * s[1]
-        self.state = self._step(s, cmd, self.wind_ned_m_s, ground)
+        new = self._step(s, cmd, self.wind_ned_m_s, ground)
+        if new[2] >= ground > s[2]:
+            new = self._contact(s, new)
+        self.state = new
         clock.tick = k + 1
+
+    def _contact(self, before: RigidBodyState, after: RigidBodyState) -> RigidBodyState:
+        """The vehicle meets the snow: announced as ArduPilot's SITL does; too fast, a wreck."""
+        now = self.clock.time_s
+        down = before.vel_d_m_s
+        if now - self._last_contact_s > HIT_GROUND_TEXT_EVERY_S:
+            self.autopilot.say(Severity.INFO, f"SIM Hit ground at {down:.4f} m/s")
+        self._last_contact_s = now
+        along = math.hypot(before.vel_n_m_s, before.vel_e_m_s)
+        if down <= CRASH_IMPACT_M_S and along <= CRASH_IMPACT_M_S:
+            return after
+        self.wrecked = True
+        yaw = math.atan2(
+            2.0 * (after.qw * after.qz + after.qx * after.qy),
+            1.0 - 2.0 * (after.qy * after.qy + after.qz * after.qz),
+        )
+        # On its side: rolled 90° about its own forward axis, heading kept; rotors stopped.
+        cy, sy, c45 = math.cos(0.5 * yaw), math.sin(0.5 * yaw), math.sqrt(0.5)
+        n, e, d = after.pos_ned_m
+        return RigidBodyState(
+            n,
+            e,
+            d,
+            0.0,
+            0.0,
+            0.0,
+            cy * c45,
+            cy * c45,
+            sy * c45,
+            sy * c45,
+            0.0,
+            0.0,
+            0.0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def run_for(self, seconds: float) -> None:
         for _ in range(self.clock.ticks(seconds)):

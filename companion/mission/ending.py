@@ -18,6 +18,7 @@ from companion.mission.model import (
     Phase,
 )
 from companion.outcome import Fault, Outcome
+from companion.supervise import crash_text
 from companion.trajectory import State
 from companion.vehicle import GUIDED, LAND, ArvaReading
 
@@ -166,7 +167,11 @@ class EndingPhases(MissionBase):
             and now_s - self.link.pending[mavlink.MAV_CMD_DO_SET_MODE].sent_s > 2.0
         ):
             self.link.set_mode(LAND)
-        if not tm.armed and tm.landed_state in (0, mavlink.MAV_LANDED_STATE_ON_GROUND):
+        crash = crash_text(tm, now_s) if not tm.armed else None
+        if crash is not None:
+            why = f"the vehicle crashed landing ({crash})"
+            self.fail(Outcome.ABORTED_FAILSAFE, now_s, why, Fault.VEHICLE_CRASHED, None)
+        elif not tm.armed and tm.landed_state in (0, mavlink.MAV_LANDED_STATE_ON_GROUND):
             self.mission_end_s = now_s
             self._goto(Phase.DONE, now_s, "landed and disarmed")
 
@@ -177,6 +182,10 @@ class EndingPhases(MissionBase):
         """The vehicle flies its safe action; wait (bounded) until it has disarmed."""
         tm = self.link.telemetry
         if not tm.armed:
+            crash = crash_text(tm, now_s)
+            if crash is not None and self.fault is not Fault.VEHICLE_CRASHED:
+                # The cause stays the fault; the team must know how it ended, too.
+                self.error = f"{self.error}; then the vehicle crashed ({crash})"
             self.mission_end_s = now_s
             self._goto(Phase.DONE, now_s, "vehicle disarmed after the abort")
         elif now_s - self.phase_since_s > ABORT_WAIT_S:

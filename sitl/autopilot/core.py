@@ -41,6 +41,13 @@ FORCE_ARM_MAGIC = 2989.0
 FORCE_DISARM_MAGIC = 21196.0
 """param2 that disarms even in flight."""
 LANDED_CONFIRM_S = 0.5
+# ArduCopter's crash_check (crash_check.cpp): leaning more than 15°, more than 30° from the
+# attitude asked for, slower than 10 m/s, for 2 s: disarm.
+CRASH_CHECK_TRIGGER_S = 2.0
+CRASH_CHECK_ANGLE_DEVIATION_DEG = 30.0
+CRASH_CHECK_ANGLE_MIN_DEG = 15.0
+CRASH_CHECK_SPEED_MAX_M_S = 10.0
+CRASH_CHECK_ACCEL_MAX_M_S2 = 3.0
 TAKEOFF_DONE_M = 0.5
 
 
@@ -54,6 +61,8 @@ class Estimate(NamedTuple):
     """Ground contact as the land detector sees it."""
     position_ok: bool
     """GPS fix and EKF position estimate available."""
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    """Attitude body→NED (the AHRS's), scalar first."""
 
 
 class SpeedType(Enum):
@@ -144,6 +153,10 @@ class Autopilot:
         self.battery_low_since_s: dict[int, float] = {}
         """Since when the voltage has been below each level's threshold (2 critical, 1 low)."""
         self.fence_breached: str | None = None
+        self._crash_since_s: float | None = None
+        self._crash_last_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._crash_accel = 0.0
+        """Low-passed acceleration magnitude, m/s² (reported in the crash message)."""
 
         self._gains_dirty = True
         self._limits: ctl.MotionLimits | None = None
@@ -283,6 +296,9 @@ class Autopilot:
             failure = self._prearm_failure()
             if failure:
                 return self.refuse(f"PreArm: {failure}")
+            est = self.last_est
+            if est is not None and _lean_deg(est.quat) > self.params["ANGLE_MAX"] / 100.0:
+                return self.refuse("Arm: Leaning")
         self.armed = True
         self.armed_time_s = now_s
         self.landed = True
@@ -450,6 +466,7 @@ class Autopilot:
             self.att_target = AttitudeTarget(1.0, 0.0, 0.0, 0.0, 0.0)
             return
         self._land_detector(now_s, est)
+        self._crash_check(now_s, est)
         if not self.armed:
             return
         self._failsafes(now_s, est)
@@ -481,8 +498,44 @@ class Autopilot:
         q, thrust = ctl.thrust_vector_to_attitude(acc, self.yaw_target_rad, self.af.mass_kg)
         self.att_target = AttitudeTarget(*q, thrust, self.yaw_rate_target_rad_s)
 
+    def _crash_check(self, now_s: float, est: Estimate) -> None:
+        v = est.vel_ned_m_s
+        accel = math.dist(v, self._crash_last_vel) / self.outer_dt_s
+        self._crash_last_vel = v
+        self._crash_accel = 0.95 * self._crash_accel + 0.05 * accel
+        error = self.attitude_error_deg(est)
+        if (
+            not self.armed
+            or self.landed
+            or _lean_deg(est.quat) <= CRASH_CHECK_ANGLE_MIN_DEG
+            or error <= CRASH_CHECK_ANGLE_DEVIATION_DEG
+            or math.hypot(*v) >= CRASH_CHECK_SPEED_MAX_M_S
+        ):
+            self._crash_since_s = None
+            return
+        if self._crash_since_s is None:
+            self._crash_since_s = now_s
+        if now_s - self._crash_since_s >= CRASH_CHECK_TRIGGER_S:
+            self.say(
+                Severity.EMERGENCY,
+                f"Crash: Disarming: AngErr={error:.0f}>{CRASH_CHECK_ANGLE_DEVIATION_DEG:.0f}, "
+                f"Accel={self._crash_accel:.1f}<{CRASH_CHECK_ACCEL_MAX_M_S2:.1f}",
+            )
+            self.disarm(now_s, force=True)
+
+    def attitude_error_deg(self, est: Estimate) -> float:
+        """The angle between the thrust axis asked for and the actual one (ArduCopter's
+        get_att_error_angle_deg)."""
+        t = self.att_target
+        ax, ay, az = _thrust_axis((t.qw, t.qx, t.qy, t.qz))
+        bx, by, bz = _thrust_axis(est.quat)
+        return math.degrees(math.acos(max(-1.0, min(1.0, ax * bx + ay * by + az * bz))))
+
     def _land_detector(self, now_s: float, est: Estimate) -> None:
-        if est.on_ground and not self.taking_off:
+        # A vehicle on its side is not landed: its attitude controller is saturated, so the
+        # throttle never reaches the minimum ArduCopter's land detector waits for.
+        upright = self.attitude_error_deg(est) <= CRASH_CHECK_ANGLE_DEVIATION_DEG
+        if est.on_ground and upright and not self.taking_off:
             if self.ground_since_s is None:
                 self.ground_since_s = now_s
             if not self.landed and now_s - self.ground_since_s >= LANDED_CONFIRM_S:
@@ -723,6 +776,16 @@ class Autopilot:
 
 def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+
+
+def _thrust_axis(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """The body's down axis in NED (where the rotors push from)."""
+    qw, qx, qy, qz = q
+    return 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
+def _lean_deg(q: tuple[float, float, float, float]) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, _thrust_axis(q)[2]))))
 
 
 def _wrap_pi(a: float) -> float:

@@ -71,6 +71,45 @@ def test_a_force_disarm_in_flight_is_named_and_nothing_more_is_commanded(
     assert 0.0 < report["coverage_fraction"] < 0.7 and report["holes"]
 
 
+def test_a_crash_the_autopilot_detects_is_named_a_crash(
+    link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
+) -> None:
+    mission = Mission(search_config(), link)
+    searching(mission, vehicle)
+    # ArduCopter's crash check: its message, then the disarm.
+    vehicle.statustext(
+        "Crash: Disarming: AngErr=90>30, Accel=0.0<3.0", mavlink.MAV_SEVERITY_EMERGENCY
+    )
+    vehicle.armed = False
+    vehicle.heartbeat()
+    aborted(mission, vehicle, max_s=1.0)
+    assert mission.fault is Fault.VEHICLE_CRASHED
+    assert mission.error is not None and "AngErr=90>30" in mission.error
+    fly(mission, vehicle, lambda m: m.done, max_s=1.0)
+    finish(mission, tmp_path, seed=None, truth_path=None)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert (report["outcome"], report["fault"]) == ("ABORTED_FAILSAFE", "VEHICLE_CRASHED")
+
+
+def test_a_crash_after_a_fault_is_told_in_the_report_too(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    searching(mission, vehicle)
+    vehicle.mode = LOITER  # a pilot takes it, then loses it
+    vehicle.heartbeat()
+    aborted(mission, vehicle, max_s=1.0)
+    assert mission.fault is Fault.MODE_CHANGED
+    vehicle.statustext("Crash: Disarming: AngErr=171>30, Accel=0.0<3.0")
+    vehicle.armed = False
+    vehicle.heartbeat()
+    fly(mission, vehicle, lambda m: m.done, max_s=2.0)
+    assert mission.fault is Fault.MODE_CHANGED
+    assert mission.error is not None and mission.error.endswith(
+        "; then the vehicle crashed (Crash: Disarming: AngErr=171>30, Accel=0.0<3.0)"
+    )
+
+
 def test_a_vehicle_that_lands_in_the_middle_of_the_search_is_told_to_land_and_disarm(
     link: VehicleLink, vehicle: ScriptedVehicle
 ) -> None:

@@ -417,6 +417,9 @@ def test_land_ends_disarmed_on_the_ground(alt_m: float, slope: tuple[float, floa
     assert height(v) == pytest.approx(0.0, abs=1e-9)
     assert ap.landed_state is LandedState.ON_GROUND
     assert texts(v)[-2:] == ["Land complete", "Disarming motors: landed"]
+    (hit,) = [t for t in texts(v) if t.startswith("SIM Hit ground at ")]
+    assert 0.3 < float(hit.split()[-2]) < 0.6  # LAND_SPEED: no crash
+    assert not v.wrecked
     assert math.dist(v.state.pos_ned_m[:2], start[:2]) < 0.1
     # Above LAND_ALT_LOW (10 m) at WPNAV_SPEED_DN, below at LAND_SPEED.
     high = [vd for h, vd in descent if h > 11.0]
@@ -424,6 +427,47 @@ def test_land_ends_disarmed_on_the_ground(alt_m: float, slope: tuple[float, floa
     if high:
         assert max(high) == pytest.approx(1.5, abs=0.05)
     assert np.median(low) == pytest.approx(0.5, abs=0.03)
+
+
+# --- crashes ----------------------------------------------------------------------------------
+
+
+def test_a_fall_onto_the_snow_is_a_crash_and_the_autopilot_disarms() -> None:
+    """STABILIZE with no pilot is throttle at zero: from 10 m it falls at about 13 m/s. The
+    wreck lies on its side; ArduCopter's crash check disarms 2 s later, with its message."""
+    v = airborne(vehicle())
+    ap = v.autopilot
+    assert ap.set_mode(Mode.STABILIZE, v.time_s).ok
+    run_until(v, lambda v: v.wrecked, 5.0)
+    (hit,) = [t for t in texts(v) if t.startswith("SIM Hit ground at ")]
+    assert float(hit.split()[-2]) > 8.0
+    impact_s = v.time_s
+    run_until(v, lambda v: not ap.armed, 5.0)
+    assert 2.0 <= v.time_s - impact_s <= 2.2
+    crash = [t for t in texts(v) if t.startswith("Crash: Disarming: AngErr=")]
+    assert crash and ">30, Accel=" in crash[0]
+    assert (Severity.EMERGENCY, crash[0]) in ap.messages
+    # Never "landed": on its side it is not, and a wreck does not get up again.
+    assert "Land complete" not in texts(v)
+    v.run_for(0.1)
+    assert ap.landed_state is LandedState.ON_GROUND
+    before = v.state
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    out = ap.arm(v.time_s)
+    assert (out.result, out.text) == (CommandResult.DENIED, "Arm: Leaning")
+    v.run_for(3.0)
+    assert v.state.pos_ned_m == before.pos_ned_m
+
+
+@pytest.mark.parametrize("speed_m_s", [2.0, 5.0])
+def test_flying_into_the_snow_wrecks_the_vehicle_above_the_impact_limit(speed_m_s: float) -> None:
+    v = airborne(vehicle(WPNAV_SPEED_DN=500), 20.0)
+    while height(v) > 1e-9:
+        assert v.time_s < 200.0
+        stream(v, 0.16, 3527, vel=(0.0, 0.0, speed_m_s))
+    stream(v, 3.0, 3527, vel=(0.0, 0.0, speed_m_s))
+    assert v.wrecked is (speed_m_s > 3.0)
+    assert v.autopilot.armed is (speed_m_s <= 3.0)
 
 
 @pytest.mark.parametrize(

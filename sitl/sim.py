@@ -28,6 +28,7 @@ from sitl.autopilot.core import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC
 from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
 from sitl.clock import Pacer
 from sitl.errors import SitlError
+from sitl.estimator import NavErrors
 from sitl.linkfaults import NO_FAULTS, FaultStats, FaultyChannel, LinkFaults
 from sitl.mavlink_io import EndpointSpec, Link, LinkFaultChannels, open_endpoint
 from sitl.mission_protocol import MissionProtocol
@@ -112,9 +113,11 @@ class Simulation:
         rng = np.random.default_rng(options.seed)
         vehicle_rng, arva_rng = rng.spawn(2)
         noise = NoiseModel(
-            gps_horizontal_m=world.gps.horizontal_m,
-            gps_vertical_m=world.gps.vertical_m,
-            gps_tau_s=world.gps.tau_s,
+            nav=NavErrors(
+                gps_horizontal_m=world.gps.horizontal_m,
+                gps_vertical_m=world.gps.vertical_m,
+                gps_tau_s=world.gps.tau_s,
+            ),
             wind_speed_m_s=world.wind.speed_m_s,
             wind_from_deg=world.wind.from_deg,
             gust_m_s=world.wind.gust_m_s,

@@ -49,8 +49,9 @@ class Telemetry:
         self.home = home
         self.boot_unix_us = boot_unix_us
         # The receiver's accuracy estimate (1-σ), as a GNSS module reports it.
-        self.h_acc_m = max(vehicle.noise.gps_horizontal_m, 0.01)
-        self.v_acc_m = max(vehicle.noise.gps_vertical_m, 0.01)
+        nav = vehicle.noise.nav
+        self.h_acc_m = max(nav.gps_horizontal_m, 0.01)
+        self.v_acc_m = max(nav.gps_vertical_m, 0.01)
 
     @property
     def time_boot_ms(self) -> int:
@@ -136,7 +137,8 @@ class Telemetry:
     def gps_raw_int(self) -> mavlink.MAVLink_message:
         v = self.vehicle
         ok = v.estimate.position_ok
-        g = self._geodetic()
+        fix = v.estimator.gnss_fix_ned_m() or v.estimate.pos_ned_m
+        g = geodetic_from_ned(self.home, *fix)
         vn, ve, _ = v.estimate.vel_ned_m_s
         cog = math.degrees(math.atan2(ve, vn)) % 360.0
         return mavlink.MAVLink_gps_raw_int_message(
@@ -183,7 +185,7 @@ class Telemetry:
 
     def attitude(self) -> mavlink.MAVLink_message:
         s = self.vehicle.state
-        roll, pitch, yaw = euler_from_quat(s.quat)
+        roll, pitch, yaw = euler_from_quat(self.vehicle.estimator.attitude(s))
         return mavlink.MAVLink_attitude_message(
             self.time_boot_ms, roll, pitch, yaw, s.rate_p_rad_s, s.rate_q_rad_s, s.rate_r_rad_s
         )

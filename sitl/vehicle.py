@@ -6,7 +6,7 @@ on the integer tick clock; every random draw comes from the generators handed in
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,6 +17,7 @@ from sitl.autopilot.modes import Severity
 from sitl.autopilot.params import ParamStore
 from sitl.battery import BatteryState, battery_step
 from sitl.clock import SimClock
+from sitl.estimator import Estimator, NavErrors
 from sitl.physics import RigidBodyState, make_step
 from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
 
@@ -38,9 +39,7 @@ HIT_GROUND_TEXT_EVERY_S = 1.0
 class NoiseModel:
     """Estimation errors and weather (SI; sigmas are 1-σ)."""
 
-    gps_horizontal_m: float = 0.0
-    gps_vertical_m: float = 0.0
-    gps_tau_s: float = 60.0
+    nav: NavErrors = field(default_factory=NavErrors)
     wind_speed_m_s: float = 0.0
     wind_from_deg: float = 0.0
     gust_m_s: float = 0.0
@@ -81,8 +80,9 @@ class Vehicle:
             terrain_down_m=self.ground_down_m,
         )
         self.battery = BatteryState()
-        self._rng_gps, self._rng_wind = rng.spawn(2)
-        self.gps_error = GaussMarkov3()
+        rng_gps, self._rng_wind, rng_nav = rng.spawn(3)
+        self.estimator = Estimator(self.noise.nav, rng_gps, rng_nav)
+        self._inner_target = self.autopilot.att_target
         self.gust = GaussMarkov3()
         p = self.params
         for name, value in (
@@ -117,16 +117,18 @@ class Vehicle:
 
     def _estimate(self) -> Estimate:
         s = self.state
-        err = self.gps_error
-        yaw = math.atan2(2.0 * (s.qw * s.qz + s.qx * s.qy), 1.0 - 2.0 * (s.qy * s.qy + s.qz * s.qz))
+        est = self.estimator
+        qw, qx, qy, qz = q = est.attitude(s)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        # Ground contact is what the land detector feels (motors, accelerometers): the truth.
         on_ground = s.pos_d_m >= self.ground_down_m(s.pos_n_m, s.pos_e_m) - ON_GROUND_TOLERANCE_M
         return Estimate(
-            pos_ned_m=(s.pos_n_m + err.x, s.pos_e_m + err.y, s.pos_d_m + err.z),
-            vel_ned_m_s=(s.vel_n_m_s, s.vel_e_m_s, s.vel_d_m_s),
+            pos_ned_m=est.position(s),
+            vel_ned_m_s=est.velocity_of(s),
             yaw_rad=yaw,
             on_ground=on_ground and abs(s.vel_d_m_s) < 0.1,
             position_ok=self.clock.time_s >= GPS_FIX_AFTER_S,
-            quat=(s.qw, s.qx, s.qy, s.qz),
+            quat=q,
         )
 
     def tick(self) -> None:
@@ -136,14 +138,7 @@ class Vehicle:
         if k % self.outer_every == 0:
             if k % self.sensor_every == 0:
                 dt = clock.dt_s * self.sensor_every
-                nz = self.noise
-                self.gps_error = gauss_markov_step(
-                    self.gps_error,
-                    (nz.gps_horizontal_m, nz.gps_horizontal_m, nz.gps_vertical_m),
-                    nz.gps_tau_s,
-                    dt,
-                    self._rng_gps,
-                )
+                self.estimator.step(dt, clock.time_s, self.state.pos_ned_m)
                 self._update_wind(dt)
                 self.battery = battery_step(
                     self.battery,
@@ -153,9 +148,10 @@ class Vehicle:
                 )
             self.estimate = self._estimate()
             self.autopilot.update(clock.time_s, self.estimate, self.battery)
+            self._inner_target = self.estimator.to_true(self.autopilot.att_target)
         s = self.state
         ap = self.autopilot
-        cmd, ap.rate_state = ap.inner(s, ap.att_target, ap.rate_state, ap.armed)
+        cmd, ap.rate_state = ap.inner(s, self._inner_target, ap.rate_state, ap.armed)
         if self.wrecked:
             clock.tick = k + 1
             return

@@ -24,3 +24,14 @@ def mavlink_id(text: str) -> int:
     if not 1 <= value <= 255:
         raise argparse.ArgumentTypeError(f"{value} outside 1..255")
     return value
+
+
+def positive_seconds(text: str) -> float:
+    """A duration in seconds: a finite number > 0 (at most a day)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0.0 < value <= 86_400.0:
+        raise argparse.ArgumentTypeError(f"{text} outside (0, 86400] s")
+    return value

@@ -19,7 +19,7 @@ from avalanche import signing
 from companion.child import die_with_parent
 from companion.config import SearchConfig
 from companion.resume import STATE_FILE
-from companion.runner import ProgressSink, RunResult, finish, run_mission
+from companion.runner import LINK_TIMEOUT_S, ProgressSink, RunResult, finish, run_mission
 from companion.tlog import TlogWriter
 from companion.vehicle import COMPANION_COMPID, VehicleLink
 
@@ -27,6 +27,9 @@ log = logging.getLogger(__name__)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 GCS_ENDPOINT = "udpout:127.0.0.1:14550"
+LOCKSTEP_WALL_PATIENCE_S = 600.0
+"""How long `companion sim --fast` and its SITL wait for each other (wall s): only a peer alive
+but wedged is waited out; a dead one is seen at once."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,10 @@ def simulate(
         cmd += ["--sign-key", str(req.sign_key_path.resolve())]
     cmd += req.link_faults
     if req.fast:
-        cmd += ["--lockstep"]
+        # Both programs die together (the SITL with its parent, the companion sees the child
+        # exit): a wall-clock patience would only measure how busy the machine is, and make
+        # one seed two results. A bound remains against a live but wedged peer.
+        cmd += ["--lockstep", "--lockstep-patience", f"{LOCKSTEP_WALL_PATIENCE_S:g}"]
         rate = req.config.control_rate_hz
         if (50.0 / rate).is_integer():
             cmd += ["--lockstep-rate", f"{rate:g}"]
@@ -109,6 +115,7 @@ def simulate(
             lockstep=req.fast,
             progress=progress,
             abort_check=sitl_died,
+            link_timeout_s=LOCKSTEP_WALL_PATIENCE_S if req.fast else LINK_TIMEOUT_S,
             stop_check=stop_check,
             state_path=out / STATE_FILE,
         )

@@ -25,7 +25,7 @@ from avalanche import AvalancheError, cliargs, signing
 from avalanche.version import version_text
 from sitl.linkfaults import LinkFaults, parse_outage
 from sitl.mavlink_io import parse_endpoint
-from sitl.sim import SimOptions, Simulation
+from sitl.sim import LOCKSTEP_PATIENCE_S, SimOptions, Simulation
 from sitl.world import build_world, load_world_config, write_truth
 
 DEFAULT_OUTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
@@ -68,6 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=50.0,
         metavar="HZ",
         help="with --lockstep: wait for the companion this often (its control rate; divides 50)",
+    )
+    p.add_argument(
+        "--lockstep-patience",
+        type=cliargs.positive_seconds,
+        default=LOCKSTEP_PATIENCE_S,
+        metavar="S",
+        help="with --lockstep: give up after S wall seconds without an answer (default "
+        f"{LOCKSTEP_PATIENCE_S:g}; a busy machine can starve a live companion that long)",
     )
     p.add_argument(
         "--duration", type=float, default=math.inf, help="stop after this much sim time, s"
@@ -164,6 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 speedup=args.speedup,
                 lockstep=args.lockstep,
                 lockstep_hz=args.lockstep_rate,
+                lockstep_patience_s=args.lockstep_patience,
                 sysid=args.sysid,
                 signing_key=key,
                 link_faults=faults,

@@ -96,6 +96,8 @@ class SimOptions:
     """Simulation seconds per wall second; ``math.inf`` runs as fast as the CPU allows."""
     lockstep: bool = False
     lockstep_hz: float = FRAME_RATE_HZ
+    lockstep_patience_s: float = LOCKSTEP_PATIENCE_S
+    """Wall seconds without a TIMESYNC answer before a lockstep SITL gives up."""
     """How often the lockstep peer is waited for (the companion's control rate)."""
     sysid: int = 1
     signing_key: bytes | None = None
@@ -340,8 +342,9 @@ class Simulation:
             if first and now - last_sent >= LOCKSTEP_RESEND_S:
                 self._timesync_request(ts_ns)
                 last_sent = now
-            if now - started > LOCKSTEP_PATIENCE_S and not first:
-                raise SitlError(f"lockstep: no TIMESYNC answer for {LOCKSTEP_PATIENCE_S:.0f} s")
+            patience = self.options.lockstep_patience_s
+            if now - started > patience and not first:
+                raise SitlError(f"lockstep: no TIMESYNC answer for {patience:.0f} s")
 
     # --- per frame ---------------------------------------------------------------------------
 

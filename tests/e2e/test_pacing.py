@@ -31,3 +31,35 @@ def test_a_peer_that_talks_all_the_time_does_not_run_the_simulation_ahead(
         gs.close()
     assert sim > 1.0  # it did run
     assert sim <= 2.0 * wall * 1.15 + 0.1, f"{sim:.2f} s simulated in {wall:.2f} s at 2x"
+
+
+def test_a_lockstep_sitl_gives_up_on_a_silent_companion_after_its_patience(
+    tmp_path: pathlib.Path,
+) -> None:
+    """A companion that answers a few frames, then falls silent: the SITL waits
+    ``--lockstep-patience`` wall seconds, then exits with one line. (`companion sim --fast`
+    passes 600 s: a machine busy enough to starve a live companion for 30 s had ended one
+    run of a 200-world campaign that way, a seed that flies through on an idle one.)"""
+    gs = ground_station()
+    answered = 0
+    try:
+        with sitl(
+            tmp_path,
+            [f"udpout:127.0.0.1:{gs.port}"],
+            extra=["--lockstep", "--lockstep-patience", "2"],
+        ) as proc:
+            deadline = time.monotonic() + 20.0
+            while answered < 10 and time.monotonic() < deadline:
+                m = gs.pump(0.1)
+                if m is not None and m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    gs.conn.mav.timesync_send(m.ts1 + 1, m.ts1)
+                    answered += 1
+            silent_since = time.monotonic()
+            assert proc.proc.wait(15.0) != 0
+            waited = time.monotonic() - silent_since
+            out = proc.stop()
+    finally:
+        gs.close()
+    assert answered == 10
+    assert 1.5 < waited < 8.0
+    assert "lockstep: no TIMESYNC answer for 2 s" in out

@@ -6,7 +6,8 @@
 ``survey``: the default avalanche, seeds 1..N, from four starts — home at the south edge's
 centre (as configured), the mirrored pattern (the same area with its corners listed from the
 other end, so that the start-corner tie goes the other way), home 30 m east and home 30 m
-west (the area moved instead, in both files) — each with the world's GNSS noise on and off.
+west (the area moved instead, in both files) — each in the ``realistic`` world (the default)
+and the ``ideal`` one (the estimate the truth: the method alone).
 
 ``random``: N random worlds (uniform positions, depths 0.5–2.5 m, random orientations) with
 the default search config, as a team would fly it. For every transmitter not found: whether
@@ -130,13 +131,10 @@ def survey(seeds: int, workers: int) -> dict[str, Any]:
     world = yaml.safe_load(WORLD.read_text())
     out = {}
     for start in ("south-centre", "mirrored", "east30", "west30"):
-        for gnss in ("on", "off"):
+        for realism in ("realistic", "ideal"):
             s, w = _variant(start, search, world)
-            if gnss == "off":
-                w["gps"] = {**w.get("gps", {}), "horizontal_m": 0.0, "vertical_m": 0.0}
-            out[f"{start}/gnss-{gnss}"] = _campaign(
-                f"survey-{start}-gnss-{gnss}", s, w, seeds, workers
-            )
+            w["realism"] = realism
+            out[f"{start}/{realism}"] = _campaign(f"survey-{start}-{realism}", s, w, seeds, workers)
     return out
 
 

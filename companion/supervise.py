@@ -16,7 +16,8 @@ MODE_CHANGED       HEARTBEAT's custom_mode is not the one the phase flies in   n
                                                                                failsafe has
                                                                                it
 VEHICLE_LANDED     EXTENDED_SYS_STATE says ON_GROUND                           LAND
-TOO_LOW            height above the terrain plane below ``min_height_m``       RTL
+TOO_LOW            height above the terrain plane (or, lower, the rangefinder's    RTL
+                   tilt-corrected reading) below ``min_height_m``
 BATTERY_LOW        SYS_STATUS's battery_remaining below ``battery_reserve_pct``     RTL
                    (not on the way home already)
 TRACKING           reported position ``pos_h_m`` / ``pos_v_m`` or velocity     RTL
@@ -152,6 +153,10 @@ class Supervisor:
         pos = tm.pos_ned_m
         if pos is not None and terrain_down_m is not None:
             height = terrain_down_m - pos[2]
+            if now_s - tm.rangefinder_time_s <= b.position_max_age_s and tm.rangefinder_m:
+                # Snow the plane does not know of (a deposit, a block): the rangefinder sees it.
+                _, qx, qy, _ = tm.attitude
+                height = min(height, tm.rangefinder_m * (1.0 - 2.0 * (qx * qx + qy * qy)))
             if height < b.min_height_m:
                 return Departure(
                     Fault.TOO_LOW,

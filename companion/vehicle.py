@@ -158,6 +158,9 @@ class Telemetry:
     home: Geodetic | None = None
     home_ned_m: Vec3 | None = None
     battery_remaining_pct: int = -1
+    rangefinder_m: float | None = None
+    """The downward rangefinder's last valid reading (DISTANCE_SENSOR), along the body."""
+    rangefinder_time_s: float = -math.inf
     statustexts: list[tuple[float, int, str]] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
     acks: dict[int, int] = field(default_factory=dict)
@@ -315,6 +318,16 @@ class TelemetryDecoder:
                 tm.gps_v_acc_m = msg.v_acc / 1000.0
         elif mtype == "EKF_STATUS_REPORT":
             tm.ekf_flags = msg.flags
+        elif mtype == "DISTANCE_SENSOR":
+            # A downward rangefinder's reading, when it has one (quality 1: invalid).
+            cm = msg.current_distance
+            if (
+                msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270
+                and getattr(msg, "signal_quality", 0) != 1
+                and msg.min_distance <= cm <= msg.max_distance
+            ):
+                tm.rangefinder_m = cm / 100.0
+                tm.rangefinder_time_s = msg.time_boot_ms / 1000.0
         elif mtype == "EXTENDED_SYS_STATE":
             tm.landed_state = msg.landed_state
         elif mtype == "HOME_POSITION":

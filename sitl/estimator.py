@@ -6,7 +6,10 @@ errors are seeded, slowly varying first-order Gauss–Markov processes, stepped 
 clock at the sensor rate, each started from its stationary distribution (a GNSS is already off
 when it gets its fix):
 
-- position: the GNSS's wander per axis (``gps_horizontal_m``, ``gps_vertical_m``, ``gps_tau_s``);
+- horizontal position: the GNSS's wander (``gps_horizontal_m``, ``gps_tau_s``);
+- height: the barometer's drift (``baro_m``, ``baro_tau_s``): ArduCopter's EKF3 takes its height
+  from the barometer (EK3_SRC1_POSZ 1), not from the GNSS, whose vertical wander
+  (``gps_vertical_m``) shows only in the raw fix;
 - velocity: per axis (``velocity_m_s``, ``velocity_tau_s``);
 - roll and pitch: the EKF's tilt error (``attitude_deg``, ``attitude_tau_s``);
 - heading: the compass's bias (``heading_deg``, ``heading_tau_s``);
@@ -33,6 +36,10 @@ from sitl.sensors import GaussMarkov3, gauss_markov_step
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
+EKF_SMOOTHING_S = 2.0
+"""The EKF's position follows the GNSS's wander through its IMU-aided filter: a first-order lag
+of this time constant keeps the estimate from jumping with every fix (a first-order
+Gauss-Markov wander moves 3 cm a fix at 0.8 m and 120 s: 0.3 m/s of apparent speed)."""
 LATENCY_HISTORY_S = 2.0
 """How much fix history is kept for the GNSS latency (at most this latency)."""
 
@@ -45,6 +52,8 @@ class NavErrors:
     gps_vertical_m: float = 0.0
     gps_tau_s: float = 60.0
     gps_latency_s: float = 0.0
+    baro_m: float = 0.0
+    baro_tau_s: float = 300.0
     velocity_m_s: float = 0.0
     velocity_tau_s: float = 5.0
     attitude_deg: float = 0.0
@@ -95,15 +104,21 @@ class Estimator:
         att, head = math.radians(e.attitude_deg), math.radians(e.heading_deg)
         self._gps_sigma = (e.gps_horizontal_m, e.gps_horizontal_m, e.gps_vertical_m)
         self._vel_sigma = (e.velocity_m_s, e.velocity_m_s, e.velocity_m_s)
+        self._baro_sigma = (0.0, 0.0, e.baro_m)
         self._tilt_sigma = (att, att, 0.0)
         self._head_sigma = (0.0, 0.0, head)
-        self.nav_errors = any(v > 0.0 for v in (*self._vel_sigma, att, head))
-        """Anything besides the GNSS's wander (else velocity and attitude are exact)."""
-        self.gps = GaussMarkov3()  # from zero at boot (the next change draws it stationary)
+        self.nav_errors = any(v > 0.0 for v in (*self._vel_sigma, att, head, e.baro_m))
+        """Any error of velocity, attitude or height (else their processes are not drawn)."""
+        self.gps = _stationary(self._gps_sigma, rng_gps)
+        """The GNSS receiver's own error (what its fix carries)."""
+        self.gps_in_ekf = self.gps
+        """The part of it the EKF's position carries (smoothed over ``EKF_SMOOTHING_S``)."""
         self.velocity = GaussMarkov3()
         self.tilt = GaussMarkov3()
         self.heading = GaussMarkov3()
+        self.baro = GaussMarkov3()
         if self.nav_errors:
+            self.baro = _stationary(self._baro_sigma, rng_nav)
             self.velocity = _stationary(self._vel_sigma, rng_nav)
             self.tilt = _stationary(self._tilt_sigma, rng_nav)
             self.heading = _stationary(self._head_sigma, rng_nav)
@@ -119,7 +134,13 @@ class Estimator:
     def step(self, dt_s: float, now_s: float, true_pos_ned_m: Vec3) -> None:
         """Advance every error by ``dt_s`` (the sensor period); record the GNSS fix."""
         e = self.errors
-        self.gps = gauss_markov_step(self.gps, self._gps_sigma, e.gps_tau_s, dt_s, self._rng_gps)
+        self.gps = g = gauss_markov_step(
+            self.gps, self._gps_sigma, e.gps_tau_s, dt_s, self._rng_gps
+        )
+        f, a = self.gps_in_ekf, 1.0 - math.exp(-dt_s / EKF_SMOOTHING_S)
+        self.gps_in_ekf = GaussMarkov3(
+            f.x + (g.x - f.x) * a, f.y + (g.y - f.y) * a, f.z + (g.z - f.z) * a
+        )
         if self.nav_errors:
             rng = self._rng_nav
             self.velocity = gauss_markov_step(
@@ -129,11 +150,11 @@ class Estimator:
             self.heading = gauss_markov_step(
                 self.heading, self._head_sigma, e.heading_tau_s, dt_s, rng
             )
+            self.baro = gauss_markov_step(self.baro, self._baro_sigma, e.baro_tau_s, dt_s, rng)
             self._update_rotation()
-        g = self.gps
         fix = (true_pos_ned_m[0] + g.x, true_pos_ned_m[1] + g.y, true_pos_ned_m[2] + g.z)
         self._fixes.append((now_s, fix))
-        while len(self._fixes) > 1 and now_s - self._fixes[1][0] >= e.gps_latency_s:
+        while len(self._fixes) > 1 and now_s - self._fixes[1][0] >= e.gps_latency_s - 1e-9:
             self._fixes.popleft()
         while self._fixes and now_s - self._fixes[0][0] > LATENCY_HISTORY_S:
             self._fixes.popleft()
@@ -151,12 +172,22 @@ class Estimator:
         return self._fixes[0][1]
 
     def position(self, s: RigidBodyState) -> Vec3:
-        g = self.gps
-        return s.pos_n_m + g.x, s.pos_e_m + g.y, s.pos_d_m + g.z
+        """Horizontal from the GNSS (as the EKF carries its wander), height from the
+        barometer."""
+        g = self.gps_in_ekf
+        return s.pos_n_m + g.x, s.pos_e_m + g.y, s.pos_d_m + self.baro.z
 
     def velocity_of(self, s: RigidBodyState) -> Vec3:
-        v = self.velocity
-        return s.vel_n_m_s + v.x, s.vel_e_m_s + v.y, s.vel_d_m_s + v.z
+        """The velocity error, and the wander's own rate of change: the EKF's position and
+        velocity agree with each other, so a controller holding one is not fought by the
+        other."""
+        v, g, f = self.velocity, self.gps, self.gps_in_ekf
+        k = 1.0 / EKF_SMOOTHING_S
+        return (
+            s.vel_n_m_s + v.x + (g.x - f.x) * k,
+            s.vel_e_m_s + v.y + (g.y - f.y) * k,
+            s.vel_d_m_s + v.z,
+        )
 
     def attitude(self, s: RigidBodyState) -> Quat:
         q = (s.qw, s.qx, s.qy, s.qz)

@@ -62,6 +62,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 2.0,
     mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.2,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 4.0,
 }
 
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM_*), as ArduPilot files its messages.
@@ -82,6 +83,7 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
         mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
         mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+        mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR,
     ),
 }
 
@@ -119,6 +121,15 @@ class Simulation:
                 gps_horizontal_m=world.gps.horizontal_m,
                 gps_vertical_m=world.gps.vertical_m,
                 gps_tau_s=world.gps.tau_s,
+                gps_latency_s=world.gps.latency_s,
+                velocity_m_s=world.estimator.velocity_m_s,
+                velocity_tau_s=world.estimator.velocity_tau_s,
+                attitude_deg=world.estimator.attitude_deg,
+                attitude_tau_s=world.estimator.attitude_tau_s,
+                heading_deg=world.estimator.heading_deg,
+                heading_tau_s=world.estimator.heading_tau_s,
+                baro_m=world.estimator.baro_m,
+                baro_tau_s=world.estimator.baro_tau_s,
             ),
             wind_speed_m_s=world.wind.speed_m_s,
             wind_from_deg=world.wind.from_deg,
@@ -163,7 +174,7 @@ class Simulation:
         self.router = Router(options.sysid, frozenset({AUTOPILOT_COMPONENT, ARVA_COMPONENT}))
         self.selector = selectors.DefaultSelector()
         tm = self.telemetry
-        self.builders: dict[int, Callable[[], mavlink.MAVLink_message]] = {
+        self.builders: dict[int, Callable[[], mavlink.MAVLink_message | None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.telemetry.heartbeat,
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.telemetry.sys_status,
             mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: self.telemetry.gps_raw_int,
@@ -178,6 +189,7 @@ class Simulation:
             mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.telemetry.ekf_status_report,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.telemetry.home_position,
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.telemetry.autopilot_version,
+            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: self.telemetry.distance_sensor,
         }
         self.param_protocol = ParamProtocol(self.params, self.autopilot.say, self._broadcast)
         self.mission_protocol = MissionProtocol(
@@ -379,7 +391,7 @@ class Simulation:
         home = self.autopilot.home_ned_m
         home_changed = home != self._last_home_sent
         self._last_home_sent = home
-        built: dict[int, mavlink.MAVLink_message] = {}
+        built: dict[int, mavlink.MAVLink_message | None] = {}
         for link in self.links:
             for msg_id, interval in link.intervals.items():
                 due = link.next_due.get(msg_id, 0)
@@ -389,9 +401,12 @@ class Simulation:
                 # divisor of the frame rate (20 Hz: 60 and 40 ms apart), at most one a frame.
                 due += interval
                 link.next_due[msg_id] = due if due > tick else tick + interval
-                msg = built.get(msg_id)
-                if msg is None:
+                if msg_id in built:
+                    msg = built[msg_id]
+                else:
                     msg = built[msg_id] = self.builders[msg_id]()
+                if msg is None:
+                    continue  # nothing to report (no rangefinder fitted)
                 link.send(msg)
                 if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                     link.send(self.arva.heartbeat(), ARVA_COMPONENT)

@@ -204,6 +204,29 @@ class Telemetry:
             -vd,
         )
 
+    def distance_sensor(self) -> mavlink.MAVLink_message | None:
+        """The downward rangefinder (None: none fitted). Out of range or no return: one
+        centimetre beyond its maximum, signal quality 1 (invalid)."""
+        v = self.vehicle
+        p = v.params
+        if not p["RNGFND1_TYPE"]:
+            return None
+        lo, hi = int(p["RNGFND1_MIN_CM"]), int(p["RNGFND1_MAX_CM"])
+        reading = v.rangefinder_m()
+        cm = round(reading * 100.0) if reading is not None else hi + 1
+        valid = lo <= cm <= hi
+        return mavlink.MAVLink_distance_sensor_message(
+            self.time_boot_ms,
+            lo,
+            hi,
+            cm if valid else hi + 1,
+            mavlink.MAV_DISTANCE_SENSOR_LASER,
+            0,
+            mavlink.MAV_SENSOR_ROTATION_PITCH_270,
+            0,
+            signal_quality=100 if valid else 1,
+        )
+
     def extended_sys_state(self) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_extended_sys_state_message(
             mavlink.MAV_VTOL_STATE_UNDEFINED, int(self.vehicle.autopilot.landed_state)

@@ -77,7 +77,7 @@ class Vehicle:
             self.airframe,
             physics_dt_s=dt,
             outer_dt_s=dt * self.outer_every,
-            terrain_down_m=self.ground_down_m,
+            rangefinder_m=self.rangefinder_m,
         )
         self.battery = BatteryState()
         rng_gps, self._rng_wind, rng_nav = rng.spawn(3)
@@ -97,6 +97,24 @@ class Vehicle:
         """The vehicle hit the snow too hard (``CRASH_IMPACT_M_S``): it lies on its side."""
         self._last_contact_s = -math.inf
         self.estimate = self._estimate()
+
+    def rangefinder_m(self) -> float | None:
+        """What a downward rangefinder reads now: the distance along the body's down axis to
+        the terrain plane (exact: snow is a good laser target), or None when there is none
+        (RNGFND1_TYPE 0), or it points at nothing (tilted past the horizon)."""
+        if not self.params["RNGFND1_TYPE"]:
+            return None
+        s = self.state
+        qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
+        # The body's down axis in NED, and the plane's upward normal (gn, ge, -1)/|.|: the ray
+        # n + t·z meets d = c0 - gn·n - ge·e where t = height_along_normal / cos(angle).
+        zx, zy = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx)
+        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+        gap = self.ground_down_m(s.pos_n_m, s.pos_e_m) - s.pos_d_m  # vertical, metres
+        closing = zz + self._ground_gn * zx + self._ground_ge * zy  # down-rate of the gap per m
+        if closing <= 1e-6:
+            return None
+        return max(0.0, gap / closing)
 
     def ground_down_m(self, north_m: float, east_m: float) -> float:
         """NED down of the terrain under a point."""

@@ -35,7 +35,9 @@ from avalanche import (
 )
 
 __all__ = [
+    "REALISM",
     "ArvaSettings",
+    "EstimatorNoise",
     "ExplicitTransmitter",
     "GpsNoise",
     "Transmitter",
@@ -85,6 +87,10 @@ MAX_GUST_M_S = 10.0
 MAX_GPS_ERROR_M = 100.0
 """Beyond this GPS_RAW_INT's accuracy fields (mm, 32 bits) and any real receiver give up."""
 MAX_TAU_S = 3600.0
+MAX_GPS_LATENCY_S = 1.0
+MAX_ATTITUDE_ERROR_DEG = 10.0
+MAX_HEADING_ERROR_DEG = 45.0
+MAX_VELOCITY_ERROR_M_S = 5.0
 MAX_BURIAL_M = 10.0
 """As the search config's victims.max_depth_m: deeper is a typing error."""
 
@@ -147,7 +153,7 @@ class ArvaSettings:
 
 @dataclass(frozen=True)
 class Wind:
-    """Mean wind and gusts.
+    """Mean wind and gusts. Defaults: the ``realistic`` profile (see :data:`REALISM`).
 
     Attributes:
         speed_m_s: mean wind speed, m/s.
@@ -156,9 +162,9 @@ class Wind:
         gust_tau_s: correlation time of the gusts (first-order Gauss–Markov), seconds.
     """
 
-    speed_m_s: float = 0.0
-    from_deg: float = 0.0
-    gust_m_s: float = 0.0
+    speed_m_s: float = 3.0
+    from_deg: float = 270.0
+    gust_m_s: float = 1.0
     gust_tau_s: float = 2.0
 
     def __post_init__(self) -> None:
@@ -182,17 +188,21 @@ class Wind:
 
 @dataclass(frozen=True)
 class GpsNoise:
-    """GPS position error: a first-order Gauss–Markov bias per axis.
+    """GNSS position error: a first-order Gauss–Markov wander per axis, and the fix's age.
+
+    Defaults: the ``realistic`` profile (see :data:`REALISM`).
 
     Attributes:
-        horizontal_m: 1-sigma of the north and east bias, metres.
-        vertical_m: 1-sigma of the down bias, metres.
-        tau_s: correlation time of the bias, seconds.
+        horizontal_m: 1-sigma of the north and east wander, metres (GPS_RAW_INT's h_acc).
+        vertical_m: 1-sigma of the down wander, metres (v_acc).
+        tau_s: correlation time of the wander, seconds.
+        latency_s: age of the fix GPS_RAW_INT reports, seconds.
     """
 
-    horizontal_m: float = 0.1
-    vertical_m: float = 0.15
-    tau_s: float = 60.0
+    horizontal_m: float = 0.8
+    vertical_m: float = 1.5
+    tau_s: float = 120.0
+    latency_s: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("horizontal_m", "vertical_m"):
@@ -205,9 +215,89 @@ class GpsNoise:
             "gps.tau_s",
             f"must be > 0, got {self.tau_s}",
         )
+        _require(
+            math.isfinite(self.latency_s) and 0.0 <= self.latency_s <= MAX_GPS_LATENCY_S,
+            "gps.latency_s",
+            f"must be in [0, {MAX_GPS_LATENCY_S:g}] s, got {self.latency_s}",
+        )
         yamlfile.at_most(self.horizontal_m, MAX_GPS_ERROR_M, "gps.horizontal_m", "m")
         yamlfile.at_most(self.vertical_m, MAX_GPS_ERROR_M, "gps.vertical_m", "m")
         yamlfile.at_most(self.tau_s, MAX_TAU_S, "gps.tau_s", "s")
+
+
+@dataclass(frozen=True)
+class EstimatorNoise:
+    """The EKF's errors besides the GNSS's: first-order Gauss–Markov, 1-sigma per axis.
+
+    Defaults: the ``realistic`` profile (see :data:`REALISM`).
+
+    Attributes:
+        attitude_deg, attitude_tau_s: roll and pitch error, degrees; its correlation time, s.
+        heading_deg, heading_tau_s: compass heading bias, degrees; its correlation time, s.
+        velocity_m_s, velocity_tau_s: velocity error per axis, m/s; its correlation time, s.
+        baro_m, baro_tau_s: drift of the barometric height the EKF flies on, m; its
+            correlation time, s.
+    """
+
+    attitude_deg: float = 0.3
+    attitude_tau_s: float = 30.0
+    heading_deg: float = 2.0
+    heading_tau_s: float = 600.0
+    velocity_m_s: float = 0.05
+    velocity_tau_s: float = 5.0
+    baro_m: float = 0.25
+    baro_tau_s: float = 300.0
+
+    def __post_init__(self) -> None:
+        for name, top in (
+            ("attitude_deg", MAX_ATTITUDE_ERROR_DEG),
+            ("heading_deg", MAX_HEADING_ERROR_DEG),
+            ("velocity_m_s", MAX_VELOCITY_ERROR_M_S),
+            ("baro_m", MAX_GPS_ERROR_M),
+        ):
+            value = getattr(self, name)
+            _require(
+                math.isfinite(value) and value >= 0,
+                f"estimator.{name}",
+                f"must be >= 0, got {value}",
+            )
+            yamlfile.at_most(value, top, f"estimator.{name}", "")
+        for name in ("attitude_tau_s", "heading_tau_s", "velocity_tau_s", "baro_tau_s"):
+            value = getattr(self, name)
+            _require(
+                math.isfinite(value) and value > 0, f"estimator.{name}", f"must be > 0, got {value}"
+            )
+            yamlfile.at_most(value, MAX_TAU_S, f"estimator.{name}", "s")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A world's realism: the defaults of its wind, GNSS and estimator sections."""
+
+    wind: Wind
+    gps: GpsNoise
+    estimator: EstimatorNoise
+
+
+REALISM: dict[str, Profile] = {
+    # Truth everywhere: the method alone (the paper's setting).
+    "ideal": Profile(
+        Wind(0.0, 0.0, 0.0),
+        GpsNoise(0.0, 0.0, 120.0, 0.0),
+        EstimatorNoise(0.0, 30.0, 0.0, 600.0, 0.0, 5.0, 0.0, 300.0),
+    ),
+    # A consumer multi-band-less GNSS (u-blox M8/M9 class, SBAS) in a valley, ArduCopter's EKF3
+    # after a compass calibration, a light valley breeze. Sources in configs/world.yaml.
+    "realistic": Profile(Wind(), GpsNoise(), EstimatorNoise()),
+    # A storm front in a narrow couloir: strong gusty wind, poor sky view, a compass upset by
+    # the terrain's rock and the vehicle's own currents.
+    "harsh": Profile(
+        Wind(10.0, 250.0, 3.0, 2.0),
+        GpsNoise(2.5, 4.0, 60.0, 0.3),
+        EstimatorNoise(1.0, 20.0, 8.0, 300.0, 0.15, 3.0, 0.8, 120.0),
+    ),
+}
+DEFAULT_REALISM = "realistic"
 
 
 @dataclass(frozen=True)
@@ -297,7 +387,8 @@ class WorldConfig:
             ``len(explicit)`` when the file lists them (a ``count`` beside the list is ignored).
         depth_range_m: (min, max) burial depth of the random ones, metres.
         explicit: transmitters listed one by one; when non-empty they replace the random ones.
-        arva, wind, gps: the receiver, weather and GPS models.
+        arva, wind, gps, estimator: the receiver, weather, GNSS and EKF models.
+        realism: the profile whose values the sections left out take (:data:`REALISM`).
     """
 
     home: Geodetic
@@ -309,6 +400,8 @@ class WorldConfig:
     arva: ArvaSettings = field(default_factory=ArvaSettings)
     wind: Wind = field(default_factory=Wind)
     gps: GpsNoise = field(default_factory=GpsNoise)
+    estimator: EstimatorNoise = field(default_factory=EstimatorNoise)
+    realism: str = DEFAULT_REALISM
 
 
 @dataclass(frozen=True)
@@ -326,6 +419,8 @@ class World:
     arva: ArvaSettings = field(default_factory=ArvaSettings)
     wind: Wind = field(default_factory=Wind)
     gps: GpsNoise = field(default_factory=GpsNoise)
+    estimator: EstimatorNoise = field(default_factory=EstimatorNoise)
+    realism: str = DEFAULT_REALISM
 
     def __post_init__(self) -> None:
         channels = [t.channel for t in self.transmitters]
@@ -449,13 +544,14 @@ def _parse_explicit(value: object, area: Parallelogram) -> tuple[ExplicitTransmi
     return tuple(out)
 
 
-_Settings = TypeVar("_Settings", ArvaSettings, Wind, GpsNoise)
+_Settings = TypeVar("_Settings", ArvaSettings, Wind, GpsNoise, EstimatorNoise)
 
 
 def _parse_settings(
-    value: object, name: str, cls: type[_Settings], infinite: Sequence[str] = ()
+    value: object, name: str, base: _Settings, infinite: Sequence[str] = ()
 ) -> _Settings:
-    keys = tuple(f.name for f in dataclasses.fields(cls))
+    """A section's values over ``base`` (the profile's): every key left out keeps base's."""
+    keys = tuple(f.name for f in dataclasses.fields(base))
     # A section whose keys are all commented out reads as null: the defaults.
     section = yamlfile.mapping({} if value is None else value, name, keys)
     kwargs = {
@@ -463,7 +559,15 @@ def _parse_settings(
         for key in keys
         if key in section
     }
-    return cls(**kwargs)
+    return dataclasses.replace(base, **kwargs)
+
+
+def _parse_realism(value: object) -> str:
+    if value is None:
+        return DEFAULT_REALISM
+    if not isinstance(value, str) or value not in REALISM:
+        raise ConfigError("realism", f"expected one of {', '.join(REALISM)}, got {value!r}")
+    return value
 
 
 def parse_world_config(data: object, source: str = "world.yaml") -> WorldConfig:
@@ -474,7 +578,7 @@ def parse_world_config(data: object, source: str = "world.yaml") -> WorldConfig:
     """
     if data is None:
         raise ConfigError(source, "empty: expected the sections home, area, transmitters")
-    sections = ("home", "area", "transmitters", "arva", "wind", "gps")
+    sections = ("realism", "home", "area", "transmitters", "arva", "wind", "gps", "estimator")
     if not isinstance(data, Mapping):
         raise ConfigError(source, f"expected a mapping of {', '.join(sections)}, got {data!r}")
     top = yamlfile.mapping(data, "", sections, ("home", "area", "transmitters"))
@@ -501,10 +605,15 @@ def parse_world_config(data: object, source: str = "world.yaml") -> WorldConfig:
         _parse_depth_range(tx["depth_m"], "transmitters.depth_m") if "depth_m" in tx else (0.5, 2.0)
     )
 
-    arva = _parse_settings(top.get("arva"), "arva", ArvaSettings, ("noise_floor_range_m",))
-    wind = _parse_settings(top.get("wind"), "wind", Wind)
-    gps = _parse_settings(top.get("gps"), "gps", GpsNoise)
-    return WorldConfig(home, area, terrain, count, depth_range, explicit, arva, wind, gps)
+    realism = _parse_realism(top.get("realism"))
+    profile = REALISM[realism]
+    arva = _parse_settings(top.get("arva"), "arva", ArvaSettings(), ("noise_floor_range_m",))
+    wind = _parse_settings(top.get("wind"), "wind", profile.wind)
+    gps = _parse_settings(top.get("gps"), "gps", profile.gps)
+    estimator = _parse_settings(top.get("estimator"), "estimator", profile.estimator)
+    return WorldConfig(
+        home, area, terrain, count, depth_range, explicit, arva, wind, gps, estimator, realism
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -559,7 +668,17 @@ def build_world(config: WorldConfig, rng: np.random.Generator) -> World:
             moment = _random_unit_vector(rng)
             depth = float(rng.uniform(lo, hi))
             transmitters.append(placed(i + 1, (n, e), depth, moment, _random_period(rng)))
-    return World(home, area, terrain, tuple(transmitters), config.arva, config.wind, config.gps)
+    return World(
+        home,
+        area,
+        terrain,
+        tuple(transmitters),
+        config.arva,
+        config.wind,
+        config.gps,
+        config.estimator,
+        config.realism,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -576,6 +695,7 @@ def truth_dict(world: World) -> dict[str, Any]:
 
     corners = world.area.corners_ne_m
     return {
+        "realism": world.realism,
         "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
         "area": {
             "corners_ne_m": [[n, e] for n, e in corners],

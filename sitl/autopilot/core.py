@@ -98,13 +98,14 @@ class Autopilot:
         *,
         physics_dt_s: float,
         outer_dt_s: float,
-        terrain_down_m: Callable[[float, float], float],
+        rangefinder_m: Callable[[], float | None] = lambda: None,
     ) -> None:
         self.params = params
         self.af = airframe
         self.physics_dt_s = physics_dt_s
         self.outer_dt_s = outer_dt_s
-        self.terrain_down_m = terrain_down_m
+        self.rangefinder_m = rangefinder_m
+        """The downward rangefinder's reading now, metres (None: none fitted, or no return)."""
         self.mode = Mode.STABILIZE
         self.armed = False
         self.landed = True
@@ -505,7 +506,8 @@ class Autopilot:
         self._crash_accel = 0.95 * self._crash_accel + 0.05 * accel
         error = self.attitude_error_deg(est)
         if (
-            not self.armed
+            not self.params["FS_CRASH_CHECK"]
+            or not self.armed
             or self.landed
             or _lean_deg(est.quat) <= CRASH_CHECK_ANGLE_MIN_DEG
             or error <= CRASH_CHECK_ANGLE_DEVIATION_DEG
@@ -658,9 +660,21 @@ class Autopilot:
             self.pos_target = None
             self.landed_state = LandedState.LANDING
 
+    def height_above_ground_m(self, est: Estimate) -> float:
+        """ArduCopter's get_alt_above_ground_cm without a terrain database: the rangefinder's
+        tilt-corrected reading while it is in range, else the height above home (it assumes
+        the Earth flat: on a slope below home, LAND slows down late)."""
+        p = self.params
+        reading = self.rangefinder_m()
+        if reading is not None and (
+            p["RNGFND1_MIN_CM"] / 100.0 <= reading <= p["RNGFND1_MAX_CM"] / 100.0
+        ):
+            return reading * _thrust_axis(est.quat)[2]
+        return self.home_ned_m[2] - est.pos_ned_m[2]
+
     def land_step(self, est: Estimate, limits: ctl.MotionLimits) -> None:
         p = self.params
-        height = self.terrain_down_m(est.pos_ned_m[0], est.pos_ned_m[1]) - est.pos_ned_m[2]
+        height = self.height_above_ground_m(est)
         fast = p["LAND_SPEED_HIGH"] / 100.0 or p["WPNAV_SPEED_DN"] / 100.0
         speed = fast if height > p["LAND_ALT_LOW"] / 100.0 else p["LAND_SPEED"] / 100.0
         self.landed_state = LandedState.LANDING

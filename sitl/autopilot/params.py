@@ -100,6 +100,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("BATT_CRT_MAH", 0, R, 0, 100000, "mAh remaining for the critical failsafe (0: off)"),
     ParamSpec("BATT_FS_LOW_ACT", 0, I8, 0, 2, "low-battery action: 0 none, 1 LAND, 2 RTL"),
     ParamSpec("BATT_FS_CRT_ACT", 0, I8, 0, 2, "critical-battery action: 0 none, 1 LAND, 2 RTL"),
+    ParamSpec("FS_CRASH_CHECK", 1, I8, 0, 1, "crash check: 0 off, 1 disarm on a crash"),
+    ParamSpec(
+        "RNGFND1_TYPE", 0, I8, 0, 100, "downward rangefinder: 0 none, else simulated (SITL 100)"
+    ),
+    ParamSpec("RNGFND1_MIN_CM", 20, I16, 0, 10000, "cm, the rangefinder's shortest reading"),
+    ParamSpec("RNGFND1_MAX_CM", 700, I16, 50, 10000, "cm, the rangefinder's longest reading"),
+    ParamSpec("RNGFND1_ORIENT", 25, I8, 25, 25, "rangefinder orientation: 25 = down"),
     ParamSpec("FENCE_ENABLE", 0, I8, 0, 1, "geofence on"),
     ParamSpec("FENCE_TYPE", 7, I8, 0, 7, "bitmask: 1 max altitude, 2 circle, 4 polygon"),
     ParamSpec("FENCE_ACTION", 1, I8, 0, 4, "breach: 0 report, 1 RTL, 2 LAND, 3 RTL, 4 BRAKE"),

@@ -154,6 +154,33 @@ def test_a_vehicle_sinking_towards_the_snow_is_sent_home(
     assert modes_sent(vehicle, t0) == [RTL]
 
 
+def test_a_rangefinder_that_sees_snow_the_plane_does_not_know_sends_it_home(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """10 m above the terrain plane, but the rangefinder reads 0.6 m: a block of debris the
+    team's plane does not have. The rangefinder is believed."""
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    for _ in range(2):
+        vehicle.send(
+            mavlink.MAVLink_distance_sensor_message(
+                vehicle.time_ms,
+                20,
+                4000,
+                60,
+                0,
+                0,
+                mavlink.MAV_SENSOR_ROTATION_PITCH_270,
+                0,
+                signal_quality=100,
+            )
+        )
+        fly(mission, vehicle, None, max_s=0.1)
+    assert mission.fault is Fault.TOO_LOW
+    assert mission.error is not None and mission.error.startswith("0.60 m above the snow")
+    assert modes_sent(vehicle, t0) == [RTL]
+
+
 @pytest.mark.parametrize("offset_s", [-8.0, 100.0], ids=["stale", "ahead"])
 def test_a_receiver_on_a_clock_of_its_own_is_a_receiver_fault(
     link: VehicleLink, vehicle: ScriptedVehicle, offset_s: float

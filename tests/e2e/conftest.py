@@ -14,6 +14,11 @@ import pytest
 
 from tests.e2e.mavclient import GroundStation, SitlProcess, ground_station, mavlink, sitl
 
+IDEAL_WORLD = pathlib.Path(__file__).parent / "data" / "ideal_world.yaml"
+"""The default avalanche with ``realism: ideal``: the SITL's control laws, measured in still air
+with the estimate the truth (as ArduPilot's own autotests measure theirs)."""
+REALISTIC_WORLD = pathlib.Path(__file__).parents[2] / "configs" / "world.yaml"
+
 
 @dataclass
 class Connected:
@@ -32,7 +37,8 @@ Launch = Callable[..., Connected]
 
 @pytest.fixture
 def launch(tmp_path: pathlib.Path) -> Iterator[Launch]:
-    """``launch(speedup=10, extra=(), world=None, fix=True)`` starts a SITL and connects to it.
+    """``launch(speedup=10, extra=(), world=IDEAL_WORLD, fix=True)`` starts a SITL and
+    connects to it.
 
     Waits for the autopilot's first HEARTBEAT and, with ``fix``, for the GPS fix.
     """
@@ -41,7 +47,7 @@ def launch(tmp_path: pathlib.Path) -> Iterator[Launch]:
         def start(
             speedup: float = 10.0,
             extra: Sequence[str] = (),
-            world: pathlib.Path | None = None,
+            world: pathlib.Path = IDEAL_WORLD,
             fix: bool = True,
             more_outs: Sequence[str] = (),
         ) -> Connected:

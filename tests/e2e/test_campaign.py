@@ -44,7 +44,8 @@ def test_a_local_campaign_summarises_every_seeded_run(local: pathlib.Path) -> No
     assert summary["victims_found"] == summary["victims_expected"] == 2
     assert summary["recall"] == 1.0
     l1 = summary["error_m"]["l1"]
-    assert 0.0 < l1["p50"] <= l1["p90"] <= l1["p100"] < 1.5
+    # The realistic world: a GNSS wandering 0.8 m per axis, the barometer 0.25 m.
+    assert 0.0 < l1["p50"] <= l1["p90"] <= l1["p100"] < 6.0
     assert summary["mission_time_s"]["mean"] > 60.0
     runs = [json.loads(line) for line in (local / "runs.jsonl").read_text().splitlines()]
     assert [r["seed"] for r in runs] == [1, 2]

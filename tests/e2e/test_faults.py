@@ -250,7 +250,7 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     assert isinstance(victims, list) and len(victims) == 2
     truths = {tuple(v["truth_ned_m"]) for v in victims}
     assert len(truths) == 2, "a victim found twice"
-    assert all(v["error_m"]["horizontal"] < 1.0 for v in victims)
+    assert all(v["error_m"]["horizontal"] < 3.0 for v in victims)  # realistic GNSS: 0.8 m
     # No second take-off: the resumed companion never sent an arm or a take-off.
     assert (out / "flight-resume-1.tlog").is_file()
     sent = [

@@ -131,7 +131,7 @@ def test_mavproxy_connects_loads_parameters_and_flies(mavproxy) -> None:
     # It loads every parameter (MAVFTP is refused, so through the parameter protocol).
     m = mp.expect(r"Received (\d+) parameters", anywhere=True)
     assert int(m.group(1)) == len(PARAMS)
-    mp.expect(r"GPS lock at 2600 meters", anywhere=True)
+    mp.expect(r"GPS lock at 2(59[5-9]|60[0-5]) meters", anywhere=True)  # home 2600 m, v_acc 1.5
     mp.send("param show SYSID_THISMAV")
     mp.expect(r"SYSID_THISMAV\s+1(\.0)?\b")
     mp.send("param show WPNAV_SPEED")
@@ -179,7 +179,7 @@ MISSION = """QGC WPL 110
 def test_a_mission_loaded_in_mavproxy_is_flown_in_auto_and_lands_at_home(mavproxy) -> None:
     mp, listener, home = mavproxy
     (home / "mission.txt").write_text(MISSION)
-    mp.expect(r"GPS lock at 2600 meters", anywhere=True)
+    mp.expect(r"GPS lock at 2(59[5-9]|60[0-5]) meters", anywhere=True)  # home 2600 m, v_acc 1.5
     mp.send(f"wp load {home / 'mission.txt'}")
     mp.expect(r"Sent all 5 waypoints|Loaded 5 waypoints", anywhere=True)
     mp.send("mode GUIDED")

@@ -97,13 +97,40 @@ def test_fast_sim_finds_every_victim_and_writes_every_output(fast_run: pathlib.P
             "truth_ned_m",
             "error_m",
         }
-        # The paper's survey averaged 0.653 m (L1); one victim may be off more than that,
-        # never by metres.
-        assert v["error_m"]["l1"] < 1.5
-        assert v["error_m"]["horizontal"] < 1.0
-        assert 0.0 < v["uncertainty_m"] < 2.0
+        # The realistic world: the GNSS wanders 0.8 m per axis (1 σ), so the estimate is off by
+        # about that much, which the method cannot see; never by more than a probe line's reach.
+        assert v["error_m"]["l1"] < 5.0
+        assert v["error_m"]["horizontal"] < 3.0
+        assert 0.0 < v["uncertainty_m"] < 5.0
     mean_l1 = sum(v["error_m"]["l1"] for v in report["victims"]) / len(report["victims"])
-    assert mean_l1 < 0.653
+    assert mean_l1 < 4.0
+
+
+def test_in_the_ideal_world_the_method_alone_beats_the_papers_error(
+    tmp_path: pathlib.Path,
+) -> None:
+    """With the estimate the truth (``realism: ideal``) what is left is the localisation's own
+    error: far below the paper's survey mean of 0.653 m (L1)."""
+    world = tmp_path / "ideal.yaml"
+    world.write_text("realism: ideal\n" + WORLD.read_text())
+    out = tmp_path / "ideal"
+    res = _companion(
+        "sim",
+        "--fast",
+        "--seed",
+        "3",
+        "--search",
+        str(SEARCH),
+        "--world",
+        str(world),
+        "--out-dir",
+        str(out),
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["outcome"] == "ALL_FOUND"
+    errors = [v["error_m"]["l1"] for v in report["victims"]]
+    assert sum(errors) / len(errors) < 0.2 and max(errors) < 0.653
 
 
 def test_the_same_seed_gives_a_byte_identical_report(
@@ -258,7 +285,7 @@ def test_fly_against_a_separately_started_sitl_at_speedup_10(tmp_path: pathlib.P
     report = json.loads((tmp_path / "fly" / "report.json").read_text())
     assert report["outcome"] == "ALL_FOUND"
     assert report["found"] == 2
-    assert all(v["error_m"]["horizontal"] < 1.0 for v in report["victims"])
+    assert all(v["error_m"]["horizontal"] < 3.0 for v in report["victims"])  # GNSS 0.8 m
     for name in OUTPUTS:
         assert (tmp_path / "fly" / name).exists(), name
 
@@ -346,7 +373,7 @@ def test_on_a_slope_every_victim_is_found_and_the_floor_is_kept(tmp_path: pathli
     assert res.returncode == 0, res.stderr
     report = json.loads((out / "report.json").read_text())
     assert report["outcome"] == "ALL_FOUND" and report["found"] == 4
-    assert all(v["error_m"]["l1"] < 1.0 for v in report["victims"])
+    assert all(v["error_m"]["l1"] < 5.0 for v in report["victims"])  # realistic GNSS
     config = load_search_config(search)
     truth = json.loads((out / "sitl" / "truth.json").read_text())
     home_alt = truth["home"]["alt_m"]

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from tests.e2e.conftest import Connected, Launch
+from tests.e2e.conftest import REALISTIC_WORLD, Connected, Launch
 from tests.e2e.mavclient import GroundStation, mavlink
 
 POS_MASK = 3576
@@ -194,6 +194,31 @@ def test_land_ends_disarmed_on_the_ground(flying: Connected) -> None:
 
 
 # --- the whole flight, and its pace -----------------------------------------------------------
+
+
+def test_in_the_realistic_world_the_hover_wanders_with_the_wind_and_the_estimate(
+    launch: Launch,
+) -> None:
+    """3 m/s of wind with 1 m/s gusts, the GNSS wandering 0.8 m: the hover the vehicle reports
+    moves (the still-air bounds above do not hold) but stays within a metre of its target,
+    and GPS_RAW_INT says how good its fix is."""
+    gs = launch(world=REALISTIC_WORLD).gs
+    assert gs.set_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10) == 0
+    gs.take_off(10.0)
+    gs.sim_wait(3.0)
+    held = gs.local_ned()
+    fastest, farthest = 0.0, 0.0
+
+    def watch(g: GroundStation, m: mavlink.MAVLink_message) -> None:
+        nonlocal fastest, farthest
+        if m.get_type() == "LOCAL_POSITION_NED":
+            fastest = max(fastest, g.speed())
+            farthest = max(farthest, math.dist(g.local_ned(), held))
+
+    gs.sim_wait(20.0, watch)
+    assert 0.05 < fastest < 1.5 and farthest < 1.0
+    raw = gs.wait_type("GPS_RAW_INT")
+    assert (raw.h_acc, raw.v_acc) == (800, 1500)
 
 
 def test_acceptance_flight_and_sim_wall_ratio(vehicle: Connected) -> None:

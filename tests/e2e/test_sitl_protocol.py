@@ -662,3 +662,21 @@ def test_cli_missing_world_file(tmp_path) -> None:
     )
     assert res.returncode == 2
     assert res.stderr.strip() == f"sitl: error: {missing}: no such file"
+
+
+def test_distance_sensor_only_with_a_rangefinder_fitted(vehicle: Connected) -> None:
+    """As ArduCopter: no DISTANCE_SENSOR until RNGFND1_TYPE names one; then the downward
+    reading in centimetres (orientation 25), one beyond the maximum when out of range."""
+    gs = vehicle.gs
+    seen: list[mavlink.MAVLink_message] = []
+    gs.sim_wait(3.0, lambda g, m: seen.append(m) if m.get_type() == "DISTANCE_SENSOR" else None)
+    assert seen == []
+    gs.conn.mav.param_set_send(1, 1, b"RNGFND1_TYPE", 100, mavlink.MAV_PARAM_TYPE_INT8)
+    gs.wait_type("PARAM_VALUE", lambda m: m.param_id == "RNGFND1_TYPE")
+    on_ground = gs.wait_type("DISTANCE_SENSOR")
+    assert (on_ground.orientation, on_ground.min_distance, on_ground.max_distance) == (25, 20, 700)
+    assert on_ground.current_distance == 701 and on_ground.signal_quality == 1  # below 20 cm
+    gs.take_off(5.0)
+    gs.sim_wait(3.0)
+    m = gs.wait_type("DISTANCE_SENSOR")
+    assert m.current_distance == pytest.approx(500, abs=15) and m.signal_quality == 100

@@ -429,6 +429,39 @@ def test_land_ends_disarmed_on_the_ground(alt_m: float, slope: tuple[float, floa
     assert np.median(low) == pytest.approx(0.5, abs=0.03)
 
 
+@pytest.mark.parametrize(("rangefinder", "fast_m_s"), [(False, 1.5), (True, 0.5)])
+def test_land_slows_by_the_rangefinder_else_by_the_height_above_home(
+    rangefinder: bool, fast_m_s: float
+) -> None:
+    """Uphill of home, 15 m above home is 7 m above the snow. Without a rangefinder (and no
+    terrain database) ArduCopter takes the Earth as flat: above LAND_ALT_LOW (10 m) above
+    home it descends at WPNAV_SPEED_DN, down to 2 m above the snow. A rangefinder in range
+    says 7 m: LAND_SPEED from the start."""
+    params = {"RNGFND1_TYPE": 100, "RNGFND1_MAX_CM": 4000} if rangefinder else {}
+    v = airborne(vehicle(ground_slope=(0.2, 0.0), **params), 15.0)
+    assert send(v, 3576, pos=(40.0, 0.0, -15.0))
+    run_until(v, lambda v: abs(v.state.pos_n_m - 40.0) < 0.1 and speed(v) < 0.05, 60.0)
+    assert height(v) == pytest.approx(7.0, abs=0.1)
+    assert v.autopilot.set_mode(Mode.LAND, v.time_s).ok
+    descent = []
+    while v.autopilot.armed:
+        assert v.time_s < 200.0
+        v.tick()
+        descent.append((height(v), v.state.vel_d_m_s))
+    assert np.median([vd for h, vd in descent if 3.0 < h < 5.0]) == pytest.approx(
+        fast_m_s, abs=0.05
+    )
+    assert not v.wrecked
+
+
+def test_the_rangefinder_reads_along_the_body_to_the_snow() -> None:
+    v = airborne(vehicle(ground_slope=(0.2, 0.0), RNGFND1_TYPE=100), 5.0)
+    # Level over a 0.2 slope, the beam (straight down) meets the snow at the height itself.
+    assert v.rangefinder_m() == pytest.approx(height(v), abs=1e-9)
+    v.params.set("RNGFND1_TYPE", 0)
+    assert v.rangefinder_m() is None
+
+
 # --- crashes ----------------------------------------------------------------------------------
 
 

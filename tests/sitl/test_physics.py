@@ -220,9 +220,7 @@ def test_mixer_turns_toward_the_commanded_attitude(
 ) -> None:
     """The inner loop's mixer output, fed to the physics, starts rotating toward the target."""
     # The product's inner loop with its default gains.
-    inner = Autopilot(
-        ParamStore(), AF, physics_dt_s=DT_S, outer_dt_s=0.02, terrain_down_m=lambda n, e: 0.0
-    ).inner
+    inner = Autopilot(ParamStore(), AF, physics_dt_s=DT_S, outer_dt_s=0.02).inner
     step = make_step(AF, DT_S)
     h = AF.hover_thrust_fraction
     state = spun_up(RigidBodyState.at_rest((0.0, 0.0, -50.0)), h)

@@ -1,6 +1,7 @@
 """The avalanche world: world.yaml parsing and validation, transmitter placement, truth file."""
 
 import copy
+import dataclasses
 import json
 import math
 import os
@@ -14,7 +15,9 @@ import yaml
 from avalanche import ConfigError, Geodetic, geodetic_from_ned
 from sitl import world as world_mod
 from sitl.world import (
+    REALISM,
     ArvaSettings,
+    EstimatorNoise,
     GpsNoise,
     Transmitter,
     Wind,
@@ -402,3 +405,50 @@ def test_truth_file_is_replaced_atomically(
     monkeypatch.undo()
     write_truth(build_world(config, np.random.default_rng(2)), path)
     assert path.read_text() != before
+
+
+# --- realism profiles -------------------------------------------------------------------------
+
+
+def test_the_default_world_is_realistic() -> None:
+    config = load_world_config()
+    assert config.realism == "realistic"
+    assert (config.wind, config.gps, config.estimator) == (Wind(), GpsNoise(), EstimatorNoise())
+    assert config.gps.horizontal_m == 0.8 and config.estimator.heading_deg == 2.0
+
+
+def test_the_ideal_world_has_no_errors_and_no_wind() -> None:
+    config = parse_world_config({"realism": "ideal", **base()})
+    assert config.wind.speed_m_s == config.wind.gust_m_s == 0.0
+    assert config.gps.horizontal_m == config.gps.vertical_m == config.gps.latency_s == 0.0
+    e = config.estimator
+    assert e.attitude_deg == e.heading_deg == e.velocity_m_s == e.baro_m == 0.0
+
+
+def test_a_key_set_in_a_section_overrides_the_profile_and_only_that_key() -> None:
+    config = parse_world_config(
+        {"realism": "harsh", **base(), "gps": {"horizontal_m": 1.0}, "estimator": None}
+    )
+    harsh = REALISM["harsh"]
+    assert config.gps == dataclasses.replace(harsh.gps, horizontal_m=1.0)
+    assert config.estimator == harsh.estimator and config.wind == harsh.wind
+    assert config.wind.speed_m_s >= 10.0 and config.estimator.heading_deg >= 8.0
+
+
+@pytest.mark.parametrize(
+    ("doc", "field", "why"),
+    [
+        ({"realism": "extreme"}, "realism", "expected one of ideal, realistic, harsh"),
+        ({"realism": 3}, "realism", "expected one of ideal, realistic, harsh"),
+        ({"gps": {"latency_s": 2.0}}, "gps.latency_s", "must be in [0, 1] s"),
+        ({"estimator": {"heading_deg": -1.0}}, "estimator.heading_deg", "must be >= 0"),
+        ({"estimator": {"heading_tau_s": 0.0}}, "estimator.heading_tau_s", "must be > 0"),
+        ({"estimator": {"compass": 1.0}}, "estimator.compass", "unknown"),
+    ],
+)
+def test_a_bad_realism_or_estimator_value_names_its_field(
+    doc: dict[str, Any], field: str, why: str
+) -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_world_config({**base(), **doc})
+    assert err.value.field == field and why in str(err.value)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.autopilot.control import AttitudeTarget
+from sitl.autopilot.control import AttitudeTarget, quat_from_euler
 from sitl.physics import RigidBodyState
 from sitl.sensors import GaussMarkov3, gauss_markov_step
 
@@ -70,19 +70,6 @@ def quat_multiply(a: Quat, b: Quat) -> Quat:
         aw * bx + ax * bw + ay * bz - az * by,
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> Quat:
-    """ZYX (yaw, then pitch, then roll) rotation as a unit quaternion, scalar first."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
     )
 
 

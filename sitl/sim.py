@@ -98,9 +98,9 @@ class SimOptions:
     """Simulation seconds per wall second; ``math.inf`` runs as fast as the CPU allows."""
     lockstep: bool = False
     lockstep_hz: float = FRAME_RATE_HZ
+    """How often the lockstep peer is waited for (the companion's control rate)."""
     lockstep_patience_s: float = LOCKSTEP_PATIENCE_S
     """Wall seconds without a TIMESYNC answer before a lockstep SITL gives up."""
-    """How often the lockstep peer is waited for (the companion's control rate)."""
     sysid: int = 1
     signing_key: bytes | None = None
     """MAVLink 2 signing on every link (``--sign-key``), or none."""

@@ -12,6 +12,7 @@ import numpy as np
 
 from avalanche import TerrainPlane
 from sitl.airframe import Airframe
+from sitl.autopilot.control import euler_from_quat, quat_from_euler, thrust_axis
 from sitl.autopilot.core import Autopilot, Estimate
 from sitl.autopilot.modes import Severity
 from sitl.autopilot.params import ParamStore
@@ -105,11 +106,9 @@ class Vehicle:
         if not self.params["RNGFND1_TYPE"]:
             return None
         s = self.state
-        qw, qx, qy, qz = s.qw, s.qx, s.qy, s.qz
-        # The body's down axis in NED, and the plane's upward normal (gn, ge, -1)/|.|: the ray
-        # n + t·z meets d = c0 - gn·n - ge·e where t = height_along_normal / cos(angle).
-        zx, zy = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx)
-        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+        # Along the body's down axis z, the ray p + t·z meets d = c0 - gn·n - ge·e where the
+        # vertical gap closes: at t = gap / (zz + gn·zx + ge·zy).
+        zx, zy, zz = thrust_axis(s.quat)
         gap = self.ground_down_m(s.pos_n_m, s.pos_e_m) - s.pos_d_m  # vertical, metres
         closing = zz + self._ground_gn * zx + self._ground_ge * zy  # down-rate of the gap per m
         if closing <= 1e-6:
@@ -191,31 +190,23 @@ class Vehicle:
         if down <= CRASH_IMPACT_M_S and along <= CRASH_IMPACT_M_S:
             return after
         self.wrecked = True
-        yaw = math.atan2(
-            2.0 * (after.qw * after.qz + after.qx * after.qy),
-            1.0 - 2.0 * (after.qy * after.qy + after.qz * after.qz),
-        )
         # On its side: rolled 90° about its own forward axis, heading kept; rotors stopped.
-        cy, sy, c45 = math.cos(0.5 * yaw), math.sin(0.5 * yaw), math.sqrt(0.5)
-        n, e, d = after.pos_ned_m
-        return RigidBodyState(
-            n,
-            e,
-            d,
-            0.0,
-            0.0,
-            0.0,
-            cy * c45,
-            cy * c45,
-            sy * c45,
-            sy * c45,
-            0.0,
-            0.0,
-            0.0,
-            0,
-            0,
-            0,
-            0,
+        qw, qx, qy, qz = quat_from_euler(0.5 * math.pi, 0.0, euler_from_quat(after.quat)[2])
+        return after._replace(
+            vel_n_m_s=0.0,
+            vel_e_m_s=0.0,
+            vel_d_m_s=0.0,
+            qw=qw,
+            qx=qx,
+            qy=qy,
+            qz=qz,
+            rate_p_rad_s=0.0,
+            rate_q_rad_s=0.0,
+            rate_r_rad_s=0.0,
+            rotor1=0.0,
+            rotor2=0.0,
+            rotor3=0.0,
+            rotor4=0.0,
         )
 
     def run_for(self, seconds: float) -> None:

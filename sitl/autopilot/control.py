@@ -336,6 +336,12 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float
     )
 
 
+def thrust_axis(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+    """The body's down axis in NED (where the rotors push from) of a body→NED quaternion."""
+    qw, qx, qy, qz = q
+    return 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
 def euler_from_quat(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
     """Roll, pitch, yaw (rad, ZYX) of a body→NED quaternion."""
     w, x, y, z = q

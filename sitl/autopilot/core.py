@@ -529,8 +529,8 @@ class Autopilot:
         """The angle between the thrust axis asked for and the actual one (ArduCopter's
         get_att_error_angle_deg)."""
         t = self.att_target
-        ax, ay, az = _thrust_axis((t.qw, t.qx, t.qy, t.qz))
-        bx, by, bz = _thrust_axis(est.quat)
+        ax, ay, az = ctl.thrust_axis((t.qw, t.qx, t.qy, t.qz))
+        bx, by, bz = ctl.thrust_axis(est.quat)
         return math.degrees(math.acos(max(-1.0, min(1.0, ax * bx + ay * by + az * bz))))
 
     def _land_detector(self, now_s: float, est: Estimate) -> None:
@@ -669,7 +669,7 @@ class Autopilot:
         if reading is not None and (
             p["RNGFND1_MIN_CM"] / 100.0 <= reading <= p["RNGFND1_MAX_CM"] / 100.0
         ):
-            return reading * _thrust_axis(est.quat)[2]
+            return reading * ctl.thrust_axis(est.quat)[2]
         return self.home_ned_m[2] - est.pos_ned_m[2]
 
     def land_step(self, est: Estimate, limits: ctl.MotionLimits) -> None:
@@ -792,14 +792,8 @@ def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
 
 
-def _thrust_axis(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
-    """The body's down axis in NED (where the rotors push from)."""
-    qw, qx, qy, qz = q
-    return 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-
-
 def _lean_deg(q: tuple[float, float, float, float]) -> float:
-    return math.degrees(math.acos(max(-1.0, min(1.0, _thrust_axis(q)[2]))))
+    return math.degrees(math.acos(max(-1.0, min(1.0, ctl.thrust_axis(q)[2]))))
 
 
 def _wrap_pi(a: float) -> float:

@@ -33,8 +33,22 @@ arva:                      # the receiver on the drone (seed eq. 2, 6, 7)
   noise_floor_range_m: 80.0  # noise floor = field strength of a transmitter at this range, metres (.inf: none)
   relative_noise: 0.05     # 1-sigma relative noise of each reading's field strength (dimensionless)
   no_signal_period_s: 1.0  # a "no signal" reading at most this often, seconds
+  # The receiver's imperfections (keys left out: the profile's; the companion knows none):
+  # moment_spread: 0.1     # 1-sigma spread of the transmitters' moment (so of kappa and the range)
+  # antenna_noise: 0.03    # 1-sigma noise of each antenna, relative to the field: the direction's noise, rad
+  # gain_error: 0.02       # 1-sigma gain error of each antenna, fixed per receiver
+  # misalignment_deg: 1.0  # 1-sigma misalignment of the antennas with the body, per axis, degrees
+  # current_noise_a: 40.0  # the noise floor doubles at this motor current, amperes (.inf: none)
 
-# Profile values (realistic / harsh; ideal is all zero):
+# Profile values (realistic / harsh; ideal is all zero, and its receiver the seed's: 5 % noise
+# and the floor only):
+#   arva.moment_spread 0.1 / 0.2: EN 300 718 leaves the field strength to the maker; range tests
+#     of one model find the range 5-10 % apart between units, between models far more.
+#   arva.antenna_noise 0.03 / 0.06: the direction indicator of a digital transceiver jitters a
+#     few degrees close to a transmitter. arva.gain_error 0.02 / 0.05: ferrite-rod antennas'
+#     factory trim. arva.misalignment_deg 1 / 3: the receiver's mounting on the airframe.
+#   arva.current_noise_a 40 / 15: ESC switching harmonics near 457 kHz; at a 17 A hover the floor
+#     rises 40 % (realistic), doubles at 15 A (harsh: an unshielded installation).
 #   wind.speed_m_s 3 / 10, from_deg 270 / 250, gust_m_s 1 / 3, gust_tau_s 2 / 2
 #     realistic: a valley breeze; harsh: a storm front's gusty flow in a couloir (Beaufort 5).
 #   gps.horizontal_m 0.8 / 2.5, vertical_m 1.5 / 4.0, tau_s 120 / 60, latency_s 0.2 / 0.3

@@ -23,6 +23,7 @@ import numpy as np
 
 from avalanche import AvalancheError, cliargs, signing
 from avalanche.version import version_text
+from sitl import navlog
 from sitl.linkfaults import LinkFaults, parse_outage
 from sitl.mavlink_io import parse_endpoint
 from sitl.sim import LOCKSTEP_PATIENCE_S, SimOptions, Simulation
@@ -174,6 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 lockstep_hz=args.lockstep_rate,
                 lockstep_patience_s=args.lockstep_patience,
                 sysid=args.sysid,
+                nav_log=log_dir / navlog.FILE_NAME,
                 signing_key=key,
                 link_faults=faults,
             ),

@@ -18,9 +18,15 @@ Physics (seed eq. 3–7, SI units, |m| = 1 A·m² nominal):
 
 Realism: each transmitter pulses with its own period and is heard only on its pulses; each
 reading's strength carries relative noise, each antenna a noise floor (the field at
-``noise_floor_range_m``); a 457 kHz field is measured only up to its sign, so the reported flux
-axis has a random sign. With several transmitters in range the receiver locks on the strongest
-unmarked one; marking (as digital transceivers do in multiple burials) hands over to the next.
+``noise_floor_range_m``) that the motors' current raises; a 457 kHz field is measured only up
+to its sign, so the reported flux axis has a random sign. The receiver is not the companion's
+model of it: each transmitter's moment differs from the nominal 1 A·m² (``moment_spread``, so
+κ and the range differ between transmitters), each antenna has its own gain error and noise (the
+flux direction is noisy), and the antenna triad sits slightly rotated in the body
+(``misalignment_deg``). The unit's errors are drawn once, at construction, from its generator.
+
+With several transmitters in range the receiver locks on the strongest unmarked one;
+marking (as digital transceivers do in multiple burials) hands over to the next.
 """
 
 from __future__ import annotations
@@ -110,11 +116,37 @@ def distance_fine_m(h_body: VectorLike, kappa_eq: float) -> float:
 
 
 def noiseless(settings: ArvaSettings) -> ArvaSettings:
-    """The same receiver without noise (for tests): no relative noise, no noise floor.
+    """The same receiver without noise or imperfection (for tests): no relative or antenna
+    noise, no noise floor, nominal moments, ideal antennas aligned with the body.
 
     The flux axis keeps its random sign: that is the physics of the measurement, not noise.
     """
-    return dataclasses.replace(settings, relative_noise=0.0, noise_floor_range_m=math.inf)
+    return dataclasses.replace(
+        settings,
+        relative_noise=0.0,
+        noise_floor_range_m=math.inf,
+        moment_spread=0.0,
+        antenna_noise=0.0,
+        gain_error=0.0,
+        misalignment_deg=0.0,
+        current_noise_a=math.inf,
+    )
+
+
+def _small_rotation(angles_rad: Sequence[float]) -> tuple[Vec3, Vec3, Vec3]:
+    """The rotation by the vector ``angles_rad`` (axis × angle, Rodrigues), rows first."""
+    x, y, z = (float(a) for a in angles_rad)
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta == 0.0:
+        return (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+    kx, ky, kz = x / theta, y / theta, z / theta
+    c, s = math.cos(theta), math.sin(theta)
+    v = 1.0 - c
+    return (
+        (c + kx * kx * v, kx * ky * v - kz * s, kx * kz * v + ky * s),
+        (ky * kx * v + kz * s, c + ky * ky * v, ky * kz * v - kx * s),
+        (kz * kx * v - ky * s, kz * ky * v + kx * s, c + kz * kz * v),
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,7 +195,34 @@ class ArvaReceiver:
         self._settings = settings
         self._rng = rng
         self._pos = [tuple(map(float, t.pos_ned_m)) for t in transmitters]
-        self._moment = [tuple(map(float, t.moment_ned)) for t in transmitters]
+        # The unit's own errors, drawn once (and only when set, so that a receiver without
+        # them draws exactly what it always did).
+        scale = [1.0] * len(transmitters)
+        if settings.moment_spread > 0.0:
+            z = rng.standard_normal(len(transmitters))
+            scale = [max(0.5, 1.0 + settings.moment_spread * float(v)) for v in z]
+        self.moment_scale = tuple(scale)
+        """Each transmitter's moment over the nominal 1 A·m² (unknown to the companion)."""
+        self._moment = [
+            tuple(float(v) * k for v in t.moment_ned)
+            for t, k in zip(transmitters, scale, strict=True)
+        ]
+        gains = [1.0, 1.0, 1.0]
+        if settings.gain_error > 0.0:
+            gains = [max(0.5, 1.0 + settings.gain_error * float(v)) for v in rng.standard_normal(3)]
+        rot = _small_rotation((0.0, 0.0, 0.0))
+        if settings.misalignment_deg > 0.0:
+            rot = _small_rotation(
+                (rng.standard_normal(3) * math.radians(settings.misalignment_deg)).tolist()
+            )
+        # Body (FRD) → antenna readings: the triad's rotation, then each antenna's gain.
+        r0, r1, r2 = rot
+        self._antennas: tuple[Vec3, Vec3, Vec3] = (
+            (gains[0] * r0[0], gains[0] * r0[1], gains[0] * r0[2]),
+            (gains[1] * r1[0], gains[1] * r1[1], gains[1] * r1[2]),
+            (gains[2] * r2[0], gains[2] * r2[1], gains[2] * r2[2]),
+        )
+        self._antenna_noise = settings.antenna_noise > 0.0
         self._period = [float(t.period_s) for t in transmitters]
         self._first = [float(t.first_pulse_s) for t in transmitters]
         # |H_equatorial(R)| / √3 per axis, so that the floor's expected power is |H(R)|².
@@ -218,6 +277,7 @@ class ArvaReceiver:
         time_s: float,
         pos_ned_m: VectorLike,
         r_body_to_ned: MatrixLike,
+        current_a: float = 0.0,
     ) -> list[ArvaReading]:
         """Measure every pulse due in (previous update, ``time_s``] at this pose.
 
@@ -226,6 +286,7 @@ class ArvaReceiver:
                 switches on at its first update (a pulse exactly then counts).
             pos_ned_m: antenna position, NED metres from home.
             r_body_to_ned: 3×3 rotation body (FRD) → NED, rows first.
+            current_a: the motors' current, amperes (it raises the noise floor).
 
         Returns:
             One reading per pulse of the locked transmitter; when nothing is locked, a "no
@@ -252,7 +313,7 @@ class ArvaReceiver:
 
         readings: list[ArvaReading] = []
         if time_s >= self._next_due_s:
-            self._process_pulses(time_s, pos_ned_m, r_body_to_ned, readings)
+            self._process_pulses(time_s, pos_ned_m, r_body_to_ned, current_a, readings)
         if self._locked < 0 and (
             self._announce_loss or time_s - self._last_emit_s >= self._settings.no_signal_period_s
         ):
@@ -273,13 +334,16 @@ class ArvaReceiver:
         time_s: float,
         pos_ned_m: VectorLike,
         r_body_to_ned: MatrixLike,
+        current_a: float,
         readings: list[ArvaReading],
     ) -> None:
         px, py, pz = (float(v) for v in pos_ned_m)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (
             (float(a), float(b), float(c)) for a, b, c in r_body_to_ned
         )
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._antennas
         s = self._settings
+        sigma = self._floor_sigma * (1.0 + max(current_a, 0.0) / s.current_noise_a)
         nxt = self._next_pulse_s
         while True:
             # Pulses in time order: the lock after each one decides whether it is published.
@@ -302,10 +366,22 @@ class ArvaReceiver:
             hn = (rm3 * rx - r2 * mx) * k_h
             he = (rm3 * ry - r2 * my) * k_h
             hd = (rm3 * rz - r2 * mz) * k_h
-            sigma = self._floor_sigma
-            bx = r00 * hn + r10 * he + r20 * hd + sigma * z1
-            by = r01 * hn + r11 * he + r21 * hd + sigma * z2
-            bz = r02 * hn + r12 * he + r22 * hd + sigma * z3
+            # What the body axes see (Rᵀ H̄), then what the antennas make of it.
+            fx = r00 * hn + r10 * he + r20 * hd
+            fy = r01 * hn + r11 * he + r21 * hd
+            fz = r02 * hn + r12 * he + r22 * hd
+            ax = a00 * fx + a01 * fy + a02 * fz
+            ay = a10 * fx + a11 * fy + a12 * fz
+            az = a20 * fx + a21 * fy + a22 * fz
+            if self._antenna_noise:
+                n0, n1, n2 = self._rng.standard_normal(3).tolist()
+                # Each channel's noise scales with the signal it digitises (the receiver's gain
+                # follows the strongest pulse), so the direction is off by about this much.
+                an = s.antenna_noise * math.sqrt(ax * ax + ay * ay + az * az)
+                ax, ay, az = ax + an * n0, ay + an * n1, az + an * n2
+            bx = ax + sigma * z1
+            by = ay + sigma * z2
+            bz = az + sigma * z3
 
             strength = math.sqrt(bx * bx + by * by + bz * bz)
             distance = _distance(strength, s.kappa_eq)

@@ -33,6 +33,7 @@ import numpy as np
 from sitl.autopilot.control import AttitudeTarget, quat_from_euler
 from sitl.physics import RigidBodyState
 from sitl.sensors import GaussMarkov3, gauss_markov_step
+from sitl.world import EstimatorNoise, GpsNoise
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
@@ -60,6 +61,24 @@ class NavErrors:
     attitude_tau_s: float = 30.0
     heading_deg: float = 0.0
     heading_tau_s: float = 600.0
+
+    @classmethod
+    def of(cls, gps: GpsNoise, estimator: EstimatorNoise) -> "NavErrors":
+        """The errors a world's ``gps`` and ``estimator`` sections describe."""
+        return cls(
+            gps_horizontal_m=gps.horizontal_m,
+            gps_vertical_m=gps.vertical_m,
+            gps_tau_s=gps.tau_s,
+            gps_latency_s=gps.latency_s,
+            baro_m=estimator.baro_m,
+            baro_tau_s=estimator.baro_tau_s,
+            velocity_m_s=estimator.velocity_m_s,
+            velocity_tau_s=estimator.velocity_tau_s,
+            attitude_deg=estimator.attitude_deg,
+            attitude_tau_s=estimator.attitude_tau_s,
+            heading_deg=estimator.heading_deg,
+            heading_tau_s=estimator.heading_tau_s,
+        )
 
 
 def quat_multiply(a: Quat, b: Quat) -> Quat:

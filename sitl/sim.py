@@ -12,6 +12,7 @@ before that answer is handled before the next frame, so a run depends only on it
 
 import logging
 import math
+import pathlib
 import selectors
 import time
 from collections.abc import Callable, Sequence
@@ -32,6 +33,7 @@ from sitl.estimator import NavErrors
 from sitl.linkfaults import NO_FAULTS, FaultStats, FaultyChannel, LinkFaults
 from sitl.mavlink_io import EndpointSpec, Link, LinkFaultChannels, open_endpoint
 from sitl.mission_protocol import MissionProtocol
+from sitl.navlog import NavErrorLog
 from sitl.param_protocol import ParamProtocol
 from sitl.peripheral import COMPONENT_ID as ARVA_COMPONENT
 from sitl.peripheral import ArvaPeripheral
@@ -102,6 +104,8 @@ class SimOptions:
     lockstep_patience_s: float = LOCKSTEP_PATIENCE_S
     """Wall seconds without a TIMESYNC answer before a lockstep SITL gives up."""
     sysid: int = 1
+    nav_log: pathlib.Path | None = None
+    """Where to write the navigation error each second (:mod:`sitl.navlog`), or nowhere."""
     signing_key: bytes | None = None
     """MAVLink 2 signing on every link (``--sign-key``), or none."""
     link_faults: LinkFaults = NO_FAULTS
@@ -117,20 +121,7 @@ class Simulation:
         rng = np.random.default_rng(options.seed)
         vehicle_rng, arva_rng = rng.spawn(2)
         noise = NoiseModel(
-            nav=NavErrors(
-                gps_horizontal_m=world.gps.horizontal_m,
-                gps_vertical_m=world.gps.vertical_m,
-                gps_tau_s=world.gps.tau_s,
-                gps_latency_s=world.gps.latency_s,
-                velocity_m_s=world.estimator.velocity_m_s,
-                velocity_tau_s=world.estimator.velocity_tau_s,
-                attitude_deg=world.estimator.attitude_deg,
-                attitude_tau_s=world.estimator.attitude_tau_s,
-                heading_deg=world.estimator.heading_deg,
-                heading_tau_s=world.estimator.heading_tau_s,
-                baro_m=world.estimator.baro_m,
-                baro_tau_s=world.estimator.baro_tau_s,
-            ),
+            nav=NavErrors.of(world.gps, world.estimator),
             wind_speed_m_s=world.wind.speed_m_s,
             wind_from_deg=world.wind.from_deg,
             gust_m_s=world.wind.gust_m_s,
@@ -156,6 +147,7 @@ class Simulation:
         """Kept after closing: the CLI reports their counts then."""
         self.pacer: Pacer | None = None
         """Paced runs: the wall-clock schedule (None in lockstep or unpaced)."""
+        self.nav_log: NavErrorLog | None = None
         key = options.signing_key
         # One replay state for all links: a frame signed for one is refused when replayed to
         # another.
@@ -173,6 +165,9 @@ class Simulation:
         self._inject_faults(options.link_faults, rng.spawn(1)[0])
         self.router = Router(options.sysid, frozenset({AUTOPILOT_COMPONENT, ARVA_COMPONENT}))
         self.selector = selectors.DefaultSelector()
+        if options.nav_log is not None:
+            self.nav_log = NavErrorLog(options.nav_log)
+        self._nav_log_ticks = self.vehicle.clock.divisor(1.0, "navigation log rate")
         tm = self.telemetry
         self.builders: dict[int, Callable[[], mavlink.MAVLink_message | None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.telemetry.heartbeat,
@@ -251,6 +246,8 @@ class Simulation:
     # --- lifecycle -------------------------------------------------------------------------
 
     def close(self) -> None:
+        if self.nav_log is not None:
+            self.nav_log.close()
         for link in self.links:
             link.close()
         self._closed_links += self.links
@@ -380,7 +377,12 @@ class Simulation:
     def _sense(self) -> None:
         v = self.vehicle
         s = v.state
-        readings = self.arva.receiver.update(v.time_s, s.pos_ned_m, _rotation(s.quat))
+        readings = self.arva.receiver.update(
+            v.time_s, s.pos_ned_m, _rotation(s.quat), v.battery.current_a
+        )
+        if self.nav_log is not None and v.clock.tick % self._nav_log_ticks == 0:
+            est, true = v.estimate.pos_ned_m, s.pos_ned_m
+            self.nav_log.write(v.time_s, (est[0] - true[0], est[1] - true[1], est[2] - true[2]))
         for r in readings:
             msg = self.arva.message(r)
             for link in self.links:

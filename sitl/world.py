@@ -79,7 +79,14 @@ ARVA_MAX = {
     "noise_floor_range_m": (1000.0, "m"),
     "relative_noise": (1.0, ""),
     "no_signal_period_s": (60.0, "s"),
+    "moment_spread": (0.5, ""),
+    "antenna_noise": (1.0, ""),
+    "gain_error": (0.5, ""),
+    "misalignment_deg": (20.0, "deg"),
+    "current_noise_a": (1000.0, "A"),
 }
+ARVA_INFINITE = ("noise_floor_range_m", "current_noise_a")
+"""The receiver settings that take ``.inf`` (none)."""
 MAX_WIND_M_S = 30.0
 """SIM_WIND_SPD's range, as the autopilot's parameter takes it."""
 MAX_GUST_M_S = 10.0
@@ -114,6 +121,22 @@ class ArvaSettings:
             1 A·m² transmitter at this range, metres (``math.inf``: no floor).
         relative_noise: 1-sigma relative noise of each reading's field strength.
         no_signal_period_s: a "no signal" reading is published at most this often, seconds.
+
+    The receiver's imperfections, which the companion is not told (defaults: the ``realistic``
+    profile, see :data:`REALISM`; ``ideal`` has none of them):
+
+    Attributes:
+        moment_spread: 1-sigma relative spread of the transmitters' magnetic moment, drawn per
+            transmitter: its distances read ``(1 + spread)^(1/3)`` short and it is heard
+            that much farther (the spread of κ and of the range between transceivers).
+        antenna_noise: 1-sigma noise of each antenna's reading relative to the field's
+            strength, drawn per antenna and pulse (so the flux direction is noisy, by about
+            this many radians per axis, not only the strength).
+        gain_error: 1-sigma relative gain error of each antenna, fixed per receiver unit.
+        misalignment_deg: 1-sigma misalignment of the antenna triad with the body axes about
+            each axis, degrees, fixed per receiver unit.
+        current_noise_a: the noise floor's amplitude grows as ``1 + I / current_noise_a`` with
+            the motors' current I (electromagnetic interference), amperes (``.inf``: none).
     """
 
     range_m: float = 50.0
@@ -122,6 +145,11 @@ class ArvaSettings:
     noise_floor_range_m: float = 80.0
     relative_noise: float = 0.05
     no_signal_period_s: float = 1.0
+    moment_spread: float = 0.1
+    antenna_noise: float = 0.03
+    gain_error: float = 0.02
+    misalignment_deg: float = 1.0
+    current_noise_a: float = 40.0
 
     def __post_init__(self) -> None:
         for name in ("range_m", "fine_range_m", "kappa_eq", "no_signal_period_s"):
@@ -140,14 +168,25 @@ class ArvaSettings:
             "arva.fine_range_m",
             f"must be below range_m ({self.range_m} m), got {self.fine_range_m} m",
         )
+        for name in (
+            "relative_noise",
+            "moment_spread",
+            "antenna_noise",
+            "gain_error",
+            "misalignment_deg",
+        ):
+            value = getattr(self, name)
+            _require(
+                math.isfinite(value) and value >= 0, f"arva.{name}", f"must be >= 0, got {value}"
+            )
         _require(
-            math.isfinite(self.relative_noise) and self.relative_noise >= 0,
-            "arva.relative_noise",
-            f"must be >= 0, got {self.relative_noise}",
+            not math.isnan(self.current_noise_a) and self.current_noise_a > 0,
+            "arva.current_noise_a",
+            f"must be > 0 (.inf for none), got {self.current_noise_a}",
         )
         for name, (high, unit) in ARVA_MAX.items():
             value = getattr(self, name)
-            if not (name == "noise_floor_range_m" and math.isinf(value)):  # .inf: no floor
+            if not (name in ARVA_INFINITE and math.isinf(value)):  # .inf: none
                 yamlfile.at_most(value, high, f"arva.{name}", unit)
 
 
@@ -272,11 +311,12 @@ class EstimatorNoise:
 
 @dataclass(frozen=True)
 class Profile:
-    """A world's realism: the defaults of its wind, GNSS and estimator sections."""
+    """A world's realism: the defaults of its receiver, wind, GNSS and estimator sections."""
 
     wind: Wind
     gps: GpsNoise
     estimator: EstimatorNoise
+    arva: ArvaSettings = ArvaSettings()
 
 
 REALISM: dict[str, Profile] = {
@@ -285,6 +325,14 @@ REALISM: dict[str, Profile] = {
         Wind(0.0, 0.0, 0.0),
         GpsNoise(0.0, 0.0, 120.0, 0.0),
         EstimatorNoise(0.0, 30.0, 0.0, 600.0, 0.0, 5.0, 0.0, 300.0),
+        # The seed's receiver: 5 % strength noise and the noise floor, nothing else.
+        ArvaSettings(
+            moment_spread=0.0,
+            antenna_noise=0.0,
+            gain_error=0.0,
+            misalignment_deg=0.0,
+            current_noise_a=math.inf,
+        ),
     ),
     # A consumer multi-band-less GNSS (u-blox M8/M9 class, SBAS) in a valley, ArduCopter's EKF3
     # after a compass calibration, a light valley breeze. Sources in configs/world.yaml.
@@ -295,6 +343,13 @@ REALISM: dict[str, Profile] = {
         Wind(10.0, 250.0, 3.0, 2.0),
         GpsNoise(2.5, 4.0, 60.0, 0.3),
         EstimatorNoise(1.0, 20.0, 8.0, 300.0, 0.15, 3.0, 0.8, 120.0),
+        ArvaSettings(
+            moment_spread=0.2,
+            antenna_noise=0.06,
+            gain_error=0.05,
+            misalignment_deg=3.0,
+            current_noise_a=15.0,
+        ),
     ),
 }
 DEFAULT_REALISM = "realistic"
@@ -607,7 +662,7 @@ def parse_world_config(data: object, source: str = "world.yaml") -> WorldConfig:
 
     realism = _parse_realism(top.get("realism"))
     profile = REALISM[realism]
-    arva = _parse_settings(top.get("arva"), "arva", ArvaSettings(), ("noise_floor_range_m",))
+    arva = _parse_settings(top.get("arva"), "arva", profile.arva, ARVA_INFINITE)
     wind = _parse_settings(top.get("wind"), "wind", profile.wind)
     gps = _parse_settings(top.get("gps"), "gps", profile.gps)
     estimator = _parse_settings(top.get("estimator"), "estimator", profile.estimator)

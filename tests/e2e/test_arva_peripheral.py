@@ -28,6 +28,7 @@ transmitters:
   explicit:
     - {ne_m: [60, 0], depth_m: 1.0, moment_ned: [1, 0, 0]}
 gps: {horizontal_m: 0.05, vertical_m: 0.05, tau_s: 60}
+arva: {moment_spread: 0.0}  # the nominal 1 A m^2: the test places the range's edge exactly
 """
 
 

@@ -1,5 +1,6 @@
 """The ARVA receiver against the physics: dipole field, distance, attitude, pulses, marking."""
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -14,7 +15,7 @@ from sitl.arva import (
     distance_fine_m,
     noiseless,
 )
-from sitl.world import ArvaSettings, Transmitter, build_world, load_world_config
+from sitl.world import REALISM, ArvaSettings, Transmitter, build_world, load_world_config
 
 KAPPA = 1.542
 # (κ / √(1 + 3cos²θ))^(1/3), θ = 0 (on the axis) and 90° (equatorial): −8.3 % and +15.5 %.
@@ -396,10 +397,13 @@ def test_lock_does_not_flip_between_two_equally_strong_transmitters() -> None:
 # -- noise and determinism ---------------------------------------------------------------------
 
 
+SEED_RECEIVER = REALISM["ideal"].arva  # 5 % strength noise and the floor, nothing else
+
+
 def test_reading_noise_is_realistic() -> None:
     # moment along north, receiver level: a field with horizontal components (coarse phase)
     t = tx(pos=(6.0, 8.0, 0.0), moment=(1.0, 0.0, 0.0), period=0.5)
-    receiver = ArvaReceiver([t], ArvaSettings(), np.random.default_rng(5))
+    receiver = ArvaReceiver([t], SEED_RECEIVER, np.random.default_rng(5))
     readings = run(receiver, 200.0)
     distances = np.array([r.distance_m for r in readings])
     flux = np.array([r.flux_body for r in readings])
@@ -410,6 +414,68 @@ def test_reading_noise_is_realistic() -> None:
     cosines = flux @ truth
     assert np.degrees(np.arccos(np.minimum(np.abs(cosines), 1.0))).max() < 1.0
     assert 0.4 < np.mean(cosines > 0) < 0.6  # the sign is a fair coin
+
+
+def _angles_deg(readings: list[ArvaReading], truth: np.ndarray) -> np.ndarray:
+    flux = np.array([r.flux_body for r in readings])
+    return np.degrees(np.arccos(np.minimum(np.abs(flux @ truth), 1.0)))
+
+
+def test_antenna_noise_makes_the_direction_noisy() -> None:
+    t = tx(pos=(6.0, 8.0, 0.0), moment=(1.0, 0.0, 0.0), period=0.5)
+    settings = dataclasses.replace(noiseless(ArvaSettings()), antenna_noise=0.03)
+    readings = run(ArvaReceiver([t], settings, np.random.default_rng(5)), 200.0)
+    angles = _angles_deg(readings, unit(dipole_field_ned(t.pos_ned_m, t.moment_ned)))
+    # 3 % of the strength on each antenna: 3 % of a radian on each of two axes (2.4 deg rms).
+    assert 1.5 < float(np.sqrt(np.mean(angles**2))) < 3.5
+
+
+def test_misalignment_and_gain_are_fixed_per_unit() -> None:
+    t = tx(pos=(6.0, 8.0, 0.0), moment=(1.0, 0.0, 0.0), period=0.5)
+    settings = dataclasses.replace(noiseless(ArvaSettings()), misalignment_deg=1.0, gain_error=0.02)
+    truth = unit(dipole_field_ned(t.pos_ned_m, t.moment_ned))
+    biases = []
+    for seed in range(20):
+        angles = _angles_deg(
+            run(ArvaReceiver([t], settings, np.random.default_rng(seed)), 5.0), truth
+        )
+        assert np.ptp(angles) < 1e-9  # the same error on every reading of one unit
+        biases.append(float(angles[0]))
+    assert 0.3 < float(np.median(biases)) < 4.0  # and a different one on each unit
+
+
+def test_moment_spread_changes_distance_per_transmitter() -> None:
+    transmitters = [tx(c, pos=(3.0 * c, 0.0, 0.0)) for c in range(1, 201)]
+    settings = dataclasses.replace(noiseless(ArvaSettings()), moment_spread=0.1)
+    receiver = ArvaReceiver(transmitters, settings, np.random.default_rng(3))
+    scale = np.array(receiver.moment_scale)
+    assert scale.std() == pytest.approx(0.1, rel=0.2)
+    assert scale.mean() == pytest.approx(1.0, abs=0.03)
+    # A stronger transmitter reads closer: d ∝ (κ / |H|)^(1/3), |H| ∝ scale.
+    one = ArvaReceiver(transmitters[:1], settings, np.random.default_rng(3))
+    nominal = ArvaReceiver(transmitters[:1], noiseless(ArvaSettings()), np.random.default_rng(3))
+    d = run(one, 3.0)[0].distance_m
+    d0 = run(nominal, 3.0)[0].distance_m
+    assert d == pytest.approx(d0 / one.moment_scale[0] ** (1.0 / 3.0), rel=1e-9)
+
+
+def test_motor_current_raises_the_noise_floor() -> None:
+    t = tx(pos=(30.0, 0.0, 0.0), moment=(1.0, 0.0, 0.0), period=0.5)
+    settings = dataclasses.replace(
+        noiseless(ArvaSettings()), noise_floor_range_m=80.0, current_noise_a=40.0
+    )
+
+    def spread(current_a: float) -> float:
+        receiver = ArvaReceiver([t], settings, np.random.default_rng(7))
+        readings = [
+            r
+            for k in range(1, 801)
+            for r in receiver.update(0.25 * k, (0.0, 0.0, 0.0), np.eye(3), current_a)
+        ]
+        return float(np.std([r.distance_m for r in readings if r.has_signal]))
+
+    # The floor's amplitude is 1 + I / current_noise_a (40 A): twice at 40 A.
+    assert spread(40.0) / spread(0.0) == pytest.approx(2.0, rel=0.15)
 
 
 def test_noiseless_settings() -> None:

@@ -60,6 +60,12 @@ def _positive(value: float, field: str) -> None:
 MAX_RANGE_M = 200.0
 """Avalanche transceivers hear 40-80 m: a range beyond this is a typing error."""
 MAX_HEIGHT_M = 120.0
+FLOOR_SIGMAS = 3.0
+"""The floor keeps the vehicle this many of its height's 1-σ above the snow..."""
+FLOOR_CLEARANCE_M = 0.5
+"""... and this much more (the snow's own unevenness, the gusts' sag)."""
+MAX_HEIGHT_SIGMA_M = 50.0
+"""A height source worse than this cannot place a victim: a typing error."""
 """The usual legal ceiling for drones above ground."""
 MAX_LENGTH_M = 500.0
 """Turn radius, fence margin: beyond this the pattern would leave any avalanche."""
@@ -266,6 +272,17 @@ class SearchConfig:
     max_depth_m: float = 2.5
     control_rate_hz: float = 25.0
     takeoff_alt_m: float = 10.0
+    height_sigma_m: float = 0.3
+
+    @property
+    def floor_offset_m(self) -> float:
+        """How far above the terrain plane the vehicle stays (seed eq. 9–10), metres: the
+        configured offset, or more where the vehicle's height is less sure than that allows
+        (:data:`FLOOR_SIGMAS` of ``height_sigma_m`` and :data:`FLOOR_CLEARANCE_M` of air)."""
+        return max(
+            self.approach.offset_to_plane_m,
+            FLOOR_SIGMAS * self.height_sigma_m + FLOOR_CLEARANCE_M,
+        )
 
     def __post_init__(self) -> None:
         _require(
@@ -282,6 +299,8 @@ class SearchConfig:
         )
         _positive(self.takeoff_alt_m, "takeoff.altitude_m")
         yamlfile.at_most(self.takeoff_alt_m, MAX_HEIGHT_M, "takeoff.altitude_m", "m")
+        _positive(self.height_sigma_m, "navigation.height_sigma_m")
+        yamlfile.at_most(self.height_sigma_m, MAX_HEIGHT_SIGMA_M, "navigation.height_sigma_m", "m")
         _require(
             0.0 <= self.max_depth_m <= MAX_DEPTH_M,
             "victims.max_depth_m",
@@ -405,7 +424,8 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
     """Validate an already-loaded YAML document (see ``configs/search.yaml``) into a config.
 
     Sections: ``area`` (required), ``sensor``, ``pattern``, ``limits``, ``approach``,
-    ``victims: {expected, max_depth_m}``, ``control: {rate_hz}``, ``takeoff: {altitude_m}``;
+    ``victims: {expected, max_depth_m}``, ``control: {rate_hz}``, ``takeoff: {altitude_m}``,
+    ``navigation: {height_sigma_m}``;
     an absent section or key takes the documented default.
 
     Raises:
@@ -421,6 +441,7 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
         "victims",
         "control",
         "takeoff",
+        "navigation",
     )
     if data is None:
         raise ConfigError(source, f"empty: expected the sections {', '.join(sections)}")
@@ -452,4 +473,7 @@ def parse_search_config(data: object, source: str = "search.yaml") -> SearchConf
     takeoff = _single(top.get("takeoff"), "takeoff", "altitude_m")
     if takeoff is not None:
         kwargs["takeoff_alt_m"] = yamlfile.number(takeoff, "takeoff.altitude_m")
+    height_sigma = _single(top.get("navigation"), "navigation", "height_sigma_m")
+    if height_sigma is not None:
+        kwargs["height_sigma_m"] = yamlfile.number(height_sigma, "navigation.height_sigma_m")
     return SearchConfig(**kwargs)

@@ -130,7 +130,8 @@ def kml(report: "MissionReport", data: MapData | None) -> str:
     for v in report.victims:
         g = v.geodetic
         about = (
-            f"channel {v.channel}, ±{v.uncertainty_m:.2f} m, found at {v.time_found_s:.0f} s; "
+            f"channel {v.channel}, ±{v.uncertainty_m:.2f} m (95 %), "
+            f"found at {v.time_found_s:.0f} s; "
             f"estimated {g.alt_m:.2f} m AMSL (under the snow)"
         )
         point = (
@@ -230,7 +231,7 @@ def gpx(report: "MissionReport") -> str:
     points = []
     for v in report.victims:
         g = v.geodetic
-        about = f"channel {v.channel}, ±{v.uncertainty_m:.2f} m, dig here"
+        about = f"channel {v.channel}, ±{v.uncertainty_m:.2f} m (95 %), dig here"
         points.append(
             f'  <wpt lat="{g.lat_deg:.{DECIMALS}f}" lon="{g.lon_deg:.{DECIMALS}f}">\n'
             f"    <ele>{g.alt_m:.2f}</ele>\n    <name>Victim {v.id}</name>\n"

@@ -22,20 +22,17 @@ INSET_HALF_M = 2.0
 
 
 def _inset(ax: Any, v: VictimReport) -> None:
-    """One victim close up: the estimate, its 1-σ and 2-σ circles, the truth if known."""
+    """One victim close up: the estimate, its 95 % circle, the truth if known."""
     n, e, _ = v.estimate_ned_m
-    for k, style in ((1, "-"), (2, ":")):
-        ax.add_patch(
-            Circle((0.0, 0.0), k * v.uncertainty_m, fc="none", ec="#c0392b", lw=1.2, ls=style)
-        )
+    ax.add_patch(Circle((0.0, 0.0), v.uncertainty_m, fc="none", ec="#c0392b", lw=1.2))
     ax.plot(0.0, 0.0, "x", color="#c0392b", ms=8, mew=2)
-    title = f"{v.id}: ±{v.uncertainty_m:.2f} m"
+    title = f"{v.id}: ±{v.uncertainty_m:.2f} m (95 %)"
     if v.truth_ned_m is not None:
         tn, te, _ = v.truth_ned_m
         ax.plot(te - e, tn - n, "o", mfc="none", mec="#27ae60", ms=9, mew=2)
         err = v.error()
         title += f", off {err['horizontal']:.2f} m" if err else ""
-    half = max(INSET_HALF_M, 2.2 * v.uncertainty_m)
+    half = max(INSET_HALF_M, 1.1 * v.uncertainty_m)
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
     ax.set_aspect("equal")
@@ -116,7 +113,7 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
         if v.truth_ned_m is not None:
             tn, te, _ = v.truth_ned_m
             ax.plot(te, tn, "o", mfc="none", mec="#27ae60", ms=9, mew=2)
-    ax.plot([], [], "x", color="#c0392b", label="estimate (circle: uncertainty)")
+    ax.plot([], [], "x", color="#c0392b", label="estimate (circle: 95 % radius)")
     if any(v.truth_ned_m is not None for v in report.victims):
         ax.plot([], [], "o", mfc="none", mec="#27ae60", label="truth")
     ax.plot(0, 0, "^", color="k", ms=8, label="home")

@@ -33,17 +33,76 @@ SIGMA_DIRECTION_RAD = 0.03
 NOISE_FLOOR_RANGE_M = 80.0
 FIT_MAX_DISTANCE_M = 20.0
 MIN_UNCERTAINTY_M = 0.05
+SIGMA_HEADING_RAD = math.radians(5.0)
+"""What the companion assumes of the vehicle's heading: a compass bias within about ±5°,
+fitted with this prior (it turns every flux direction the vehicle reports by as much)."""
+SIGMA_LOG_MOMENT = 0.3
+"""What the companion assumes of a transmitter's strength: within about ±30 % of the nominal
+1 A·m² (its moment is fitted, with this prior, not taken as nominal)."""
+
+
+N_START_READINGS = 4
+"""The fit starts from eq. 11's point of this many of the closest readings."""
+GOOD_FIT_CHI2 = 5.0
+"""A fit whose reduced χ² is below this explains the readings: no further start is tried (the
+local minima of the sign-free residual lie at tens to hundreds)."""
+P_RADIUS = 0.95
+"""The probability the stated horizontal radius (``uncertainty_m``) holds."""
 
 
 @dataclass(frozen=True)
 class VictimEstimate:
-    """A transmitter's estimated position (local NED) with its 1-σ uncertainty radius."""
+    """A transmitter's estimated position (local NED) and how sure it is.
+
+    Attributes:
+        pos_ned_m: the estimate, local NED metres.
+        uncertainty_m: the horizontal radius about it that holds the transmitter with
+            :data:`P_RADIUS` (95 %) probability, metres: where to probe.
+        moment_ned: the fitted moment's axis (unit; its sign is not observable), or None.
+        method: ``dipole-fit`` or ``eq11``.
+        n_readings: readings the estimate used.
+        sigma_ned_m: 1-σ per axis (north, east, down), metres.
+        moment_scale: the fitted moment over the nominal 1 A·m².
+    """
 
     pos_ned_m: Vec3
     uncertainty_m: float
     moment_ned: Vec3 | None
     method: str
     n_readings: int
+    sigma_ned_m: Vec3 = (math.nan, math.nan, math.nan)
+    moment_scale: float = 1.0
+
+    @property
+    def sigma_radius_m(self) -> float:
+        """The 1-σ radius in three dimensions, √(σ_N² + σ_E² + σ_D²), metres."""
+        return math.sqrt(sum(s * s for s in self.sigma_ned_m))
+
+
+def horizontal_radius_m(cov_ne_m2: np.ndarray, p: float = P_RADIUS) -> float:
+    """The radius of the circle about the mean that holds probability ``p`` of a 2-D Gaussian
+    of covariance ``cov_ne_m2`` (2×2), metres.
+
+    In polar coordinates the probability within r is (1/2π√det) ∫ (1 − e^(−r² c(θ)/2)) / c(θ)
+    dθ with c(θ) = uᵀΣ⁻¹u along u = (cos θ, sin θ): integrated on a fixed grid, solved for r
+    by bisection. A circular Gaussian of σ per axis gives σ·√(−2 ln(1 − p)) (2.448 σ at 95 %).
+    """
+    cov = np.asarray(cov_ne_m2, dtype=float)
+    det = float(np.linalg.det(cov))
+    if not det > 0.0:
+        return math.sqrt(max(float(np.trace(cov)), 0.0)) * math.sqrt(-2.0 * math.log(1.0 - p))
+    theta = (np.arange(720) + 0.5) * (2.0 * math.pi / 720)
+    u = np.stack([np.cos(theta), np.sin(theta)])
+    c = np.einsum("in,ij,jn->n", u, np.linalg.inv(cov), u)
+
+    def prob(r: float) -> float:
+        return float(np.mean((1.0 - np.exp(-0.5 * r * r * c)) / c)) / math.sqrt(det)
+
+    lo, hi = 0.0, 10.0 * math.sqrt(float(np.trace(cov)))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if prob(mid) < p else (lo, mid)
+    return hi
 
 
 def _rotation_matrix(q: Quat) -> np.ndarray:
@@ -71,7 +130,15 @@ def baseline_estimate(readings: Sequence[ArvaReading]) -> VictimEstimate:
     if q[2] < 0:  # the transmitter is buried: point the axis down, into the snow
         q = -q
     p = np.array(best.pos_ned_m) + q * best.distance_m
-    return VictimEstimate(tuple(float(v) for v in p), best.distance_m, None, "eq11", 1)  # type: ignore[arg-type]
+    d = best.distance_m  # as far off as the reading's distance, in any direction
+    return VictimEstimate(
+        (float(p[0]), float(p[1]), float(p[2])),
+        horizontal_radius_m(np.eye(2) * d * d),
+        None,
+        "eq11",
+        1,
+        (d, d, d),
+    )
 
 
 def full_field_distance(r: ArvaReading, fine_range_m: float = FINE_RANGE_M) -> float:
@@ -112,11 +179,17 @@ class _Problem:
         p_t = x[:3]
         m = _moment(x[3], x[4])
         h_ned = dipole_field(self.pos - p_t, m)
+        # The vehicle's heading is off by x[6] (a compass bias, the same for every reading of
+        # one approach): the field it measured is the true one turned by that much.
+        c, s = math.cos(x[6]), math.sin(x[6])
+        h_ned = np.column_stack(
+            [c * h_ned[:, 0] - s * h_ned[:, 1], s * h_ned[:, 0] + c * h_ned[:, 1], h_ned[:, 2]]
+        )
         h_body = np.einsum("nij,nj->ni", self.rot_t, h_ned)
         full = np.linalg.norm(h_body, axis=1)
         horiz = np.linalg.norm(h_body[:, :2], axis=1)
         strength = np.where(self.fine, full, np.maximum(horiz, 1e-12))
-        d_pred = np.cbrt(self.kappa / (FOUR_PI * strength))
+        d_pred = np.cbrt(self.kappa * math.exp(x[5]) / (FOUR_PI * strength))
         u_pred = h_body / np.maximum(full, 1e-15)[:, None]
         return d_pred, u_pred
 
@@ -125,7 +198,8 @@ class _Problem:
         r_d = np.log(self.dist / d_pred) / SIGMA_LOG_DISTANCE
         sign = np.where(np.sum(self.flux * u_pred, axis=1) >= 0.0, 1.0, -1.0)
         r_u = (self.flux * sign[:, None] - u_pred) / self.sigma_dir[:, None]
-        return np.concatenate([r_d, r_u.ravel()])
+        prior = np.array([x[5] / SIGMA_LOG_MOMENT, x[6] / SIGMA_HEADING_RAD])
+        return np.concatenate([r_d, r_u.ravel(), prior])
 
 
 def fit_dipole(
@@ -137,62 +211,100 @@ def fit_dipole(
     min_readings: int = 6,
     warm_start: VictimEstimate | None = None,
 ) -> VictimEstimate:
-    """Least-squares dipole position and moment from one transmitter's readings.
+    """Least-squares dipole position, moment axis and strength from one transmitter's readings,
+    relative to the positions the readings carry (its uncertainty is the fit's alone).
 
-    Falls back to the baseline when too few readings are near enough to constrain the five
+    Falls back to the baseline when too few readings are near enough to constrain the six
     unknowns (each reading gives a distance and a direction: three equations).
     """
+    estimate, _ = _fit(readings, kappa_eq, fine_range_m, max_distance_m, min_readings, warm_start)
+    return estimate
+
+
+def _fit(
+    readings: Sequence[ArvaReading],
+    kappa_eq: float = KAPPA_EQ,
+    fine_range_m: float = FINE_RANGE_M,
+    max_distance_m: float = FIT_MAX_DISTANCE_M,
+    min_readings: int = 6,
+    warm_start: VictimEstimate | None = None,
+) -> tuple[VictimEstimate, np.ndarray]:
+    """:func:`fit_dipole`, and the position's 3×3 covariance (m²)."""
     near = [r for r in readings if r.has_signal and r.distance_m <= max_distance_m]
     if len(near) < min_readings:
-        return baseline_estimate([r for r in readings if r.has_signal])
+        base = baseline_estimate([r for r in readings if r.has_signal])
+        return base, np.diag(np.square(base.sigma_ned_m))
     problem = _Problem(near, kappa_eq, fine_range_m)
-    base = np.array(baseline_estimate(near).pos_ned_m)
     closest = min(near, key=lambda r: r.distance_m)
-    below = np.array(closest.pos_ned_m) + np.array([0.0, 0.0, closest.distance_m])
-    # Several starts (eq. 11's point, the point below the closest reading; three moment axes):
-    # the sign-free direction residual has local minima. A previous solution seeds one more.
+    # Several starts (eq. 11's point from each of the closest readings, the point below the
+    # closest; three moment axes): the sign-free direction residual has local minima, and one
+    # reading's eq. 11 can point metres off. A previous solution replaces them.
+    firsts = sorted(near, key=lambda r: r.distance_m)[:N_START_READINGS]
+    points = [np.array(baseline_estimate([r]).pos_ned_m) for r in firsts]
+    points.append(np.array(closest.pos_ned_m) + np.array([0.0, 0.0, closest.distance_m]))
     starts = [
-        np.array([*p0, theta + 0.1, phi + 0.1])
-        for p0 in (base, below)
+        np.array([*p0, theta + 0.1, phi + 0.1, 0.0, 0.0])
+        for p0 in points
         for theta, phi in ((0.0, 0.0), (math.pi / 2, 0.0), (math.pi / 2, math.pi / 2))
     ]
     if warm_start is not None and warm_start.moment_ned is not None:
         mx, my, mz = warm_start.moment_ned
         theta, phi = math.acos(max(-1.0, min(1.0, mz))), math.atan2(my, mx)
-        starts = [np.array([*warm_start.pos_ned_m, theta, phi])]
-    solutions = [
-        least_squares(problem.residuals, x0, method="lm", x_scale=[1, 1, 1, 0.5, 0.5])
-        for x0 in starts
-    ]
-    best = min(solutions, key=lambda sol: sol.cost)
-    n_res, n_par = best.fun.size, best.x.size
-    dof = max(n_res - n_par, 1)
+        log_scale = math.log(max(warm_start.moment_scale, 1e-3))
+        starts = [np.array([*warm_start.pos_ned_m, theta, phi, log_scale, 0.0])]
+    best = None
+    for x0 in starts:
+        sol = least_squares(
+            problem.residuals, x0, method="lm", x_scale=[1, 1, 1, 0.5, 0.5, 0.1, 0.05]
+        )
+        if best is None or sol.cost < best.cost:
+            best = sol
+        dof = max(best.fun.size - best.x.size, 1)
+        if 2.0 * best.cost / dof < GOOD_FIT_CHI2:
+            break  # as good as the noise allows: a local minimum is worse by far
+    assert best is not None
     s2 = max(2.0 * best.cost / dof, 1.0)
     try:
-        cov = np.linalg.inv(best.jac.T @ best.jac) * s2
-        sigma = math.sqrt(max(float(np.trace(cov[:3, :3])), 0.0))
+        cov = np.linalg.inv(best.jac.T @ best.jac)[:3, :3] * s2
     except np.linalg.LinAlgError:
-        sigma = float(closest.distance_m)
+        cov = np.full((3, 3), math.nan)
+    if not (np.all(np.isfinite(cov)) and np.all(np.linalg.eigvalsh(cov) >= 0.0)):
+        # An unconstrained direction (readings along one line): as unsure as the closest
+        # reading is far.
+        cov = np.eye(3) * float(closest.distance_m) ** 2
+    cov = cov + np.eye(3) * MIN_UNCERTAINTY_M**2
     p = best.x[:3]
     m = _moment(best.x[3], best.x[4])
-    return VictimEstimate(
+    sigma = np.sqrt(np.diag(cov))
+    estimate = VictimEstimate(
         (float(p[0]), float(p[1]), float(p[2])),
-        max(sigma, MIN_UNCERTAINTY_M),
+        horizontal_radius_m(cov[:2, :2]),
         (float(m[0]), float(m[1]), float(m[2])),
         "dipole-fit",
         len(near),
+        (float(sigma[0]), float(sigma[1]), float(sigma[2])),
+        math.exp(float(best.x[5])),
     )
+    return estimate, cov
 
 
 def locate(
-    readings: Sequence[ArvaReading], gps_h_acc_m: float, gps_v_acc_m: float
+    readings: Sequence[ArvaReading], horizontal_sigma_m: float, height_sigma_m: float
 ) -> tuple[VictimEstimate, VictimEstimate]:
     """A victim from its transmitter's readings: the dipole fit, and eq. (11) for comparison.
 
-    The fit is relative to the vehicle's own position estimate, so its uncertainty adds the
-    GNSS's (1-σ horizontal per axis, vertical) in quadrature.
+    The fit is relative to the vehicle's own position estimate, whose error it carries whole
+    (the readings of one victim span a minute, the estimate's error wanders over minutes): its
+    covariance adds the vehicle's, ``horizontal_sigma_m`` per horizontal axis (the GNSS's
+    h_acc) and ``height_sigma_m`` down (the height source's).
     """
-    fit = fit_dipole(readings)
-    gnss = 2.0 * gps_h_acc_m**2 + gps_v_acc_m**2
-    estimate = replace(fit, uncertainty_m=math.sqrt(fit.uncertainty_m**2 + gnss))
+    fit, cov = _fit(readings)
+    nav = np.diag([horizontal_sigma_m**2, horizontal_sigma_m**2, height_sigma_m**2])
+    total = cov + nav
+    sigma = np.sqrt(np.diag(total))
+    estimate = replace(
+        fit,
+        uncertainty_m=horizontal_radius_m(total[:2, :2]),
+        sigma_ned_m=(float(sigma[0]), float(sigma[1]), float(sigma[2])),
+    )
     return estimate, baseline_estimate([r for r in readings if r.has_signal])

@@ -148,8 +148,8 @@ def rebuild(
         heard = [r for r in f.readings.get(channel, []) if r.time_s <= t_mark]
         if not heard:
             continue
-        h_acc, v_acc = f.gnss[channel]
-        estimate, baseline = locate(heard, h_acc, v_acc)
+        h_acc, _ = f.gnss[channel]
+        estimate, baseline = locate(heard, h_acc, config.height_sigma_m)
         victims.append(
             VictimReport(
                 id=i,
@@ -157,6 +157,7 @@ def rebuild(
                 estimate_ned_m=estimate.pos_ned_m,
                 geodetic=geodetic_from_ned(home, *estimate.pos_ned_m),
                 uncertainty_m=estimate.uncertainty_m,
+                sigma_ned_m=estimate.sigma_ned_m,
                 time_found_s=t_mark - start,
                 baseline_ned_m=baseline.pos_ned_m,
             )

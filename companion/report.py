@@ -6,6 +6,7 @@ against ground truth (``truth_ned_m``, ``error_m``) happens here, after landing,
 file the simulator published; a real flight has none and those fields are null.
 """
 
+import dataclasses
 import json
 import logging
 import math
@@ -26,6 +27,14 @@ log = logging.getLogger(__name__)
 Vec3 = tuple[float, float, float]
 
 
+UNCERTAINTY = (
+    "uncertainty_m: the horizontal radius about the estimate that holds the victim with 95 % "
+    "probability; sigma_ned_m: the 1-sigma error per axis (north, east, down). Both include "
+    "the vehicle's own position error (GNSS h_acc, navigation.height_sigma_m)."
+)
+"""What the report's uncertainties are, stated in report.json itself."""
+
+
 @dataclass(frozen=True)
 class VictimReport:
     id: int
@@ -36,6 +45,20 @@ class VictimReport:
     time_found_s: float
     baseline_ned_m: Vec3 | None = None
     truth_ned_m: Vec3 | None = None
+    sigma_ned_m: Vec3 | None = None
+    """1-σ per axis (north, east, down), metres; ``uncertainty_m`` is the 95 % horizontal
+    radius (see :data:`UNCERTAINTY`)."""
+    nav_error_ned_m: Vec3 | None = None
+    """A simulation's knowledge of how far off the vehicle's own position was while it found
+    this victim (estimated minus true, NED metres), or None."""
+
+    def error_own(self) -> dict[str, float] | None:
+        """The error against the frame the vehicle flew in: the truth moved by the vehicle's
+        own position error (what localisation alone got wrong)."""
+        if self.nav_error_ned_m is None:
+            return None
+        own = tuple(e - n for e, n in zip(self.estimate_ned_m, self.nav_error_ned_m, strict=True))
+        return self.error((own[0], own[1], own[2]))
 
     def error(self, est: Vec3 | None = None) -> dict[str, float] | None:
         if self.truth_ned_m is None:
@@ -74,6 +97,7 @@ class MissionReport:
             "coverage_fraction": round(self.coverage_fraction, 4),
             "fault": self.fault,
             "holes": [h.to_json() for h in self.holes],
+            "uncertainty": UNCERTAINTY,
             "victims": [
                 {
                     "id": v.id,
@@ -82,11 +106,15 @@ class MissionReport:
                     "lon_deg": round(v.geodetic.lon_deg, 8),
                     "alt_m": round(v.geodetic.alt_m, 2),
                     "uncertainty_m": round(v.uncertainty_m, 3),
+                    "sigma_ned_m": None
+                    if v.sigma_ned_m is None
+                    else [round(c, 3) for c in v.sigma_ned_m],
                     "time_found_s": round(v.time_found_s, 2),
                     "truth_ned_m": None
                     if v.truth_ned_m is None
                     else [round(c, 3) for c in v.truth_ned_m],
                     "error_m": v.error(),
+                    "error_own_m": v.error_own(),
                 }
                 for v in self.victims
             ],
@@ -114,22 +142,52 @@ def load_truth(path: pathlib.Path) -> dict[int, Vec3]:
 
 def with_truth(victims: Sequence[VictimReport], truth: dict[int, Vec3]) -> tuple[VictimReport, ...]:
     """Attach the true position of each victim's transmitter (matched by channel)."""
-    out = []
-    for v in victims:
-        t = truth.get(v.channel)
-        out.append(
-            VictimReport(
-                v.id,
-                v.channel,
-                v.estimate_ned_m,
-                v.geodetic,
-                v.uncertainty_m,
-                v.time_found_s,
-                v.baseline_ned_m,
-                t,
-            )
-        )
+    out = [dataclasses.replace(v, truth_ned_m=truth.get(v.channel)) for v in victims]
     return tuple(out)
+
+
+NAV_ERROR_FILE = "nav_error.csv"
+"""The simulator's log of the vehicle's own position error, beside truth.json."""
+NAV_WINDOW_S = 20.0
+"""A victim's estimate rests mostly on the last readings of its approach and fine search: the
+vehicle's position error is averaged over this long before it was found."""
+
+
+def load_nav_errors(path: pathlib.Path) -> list[tuple[float, Vec3]] | None:
+    """(vehicle time, estimated − true position) samples, or None when there is no such file.
+
+    Raises:
+        TruthError: the file is there but is not the simulator's navigation log.
+    """
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TruthError(f"{path}: unreadable ({exc})") from None
+    out: list[tuple[float, Vec3]] = []
+    for number, line in enumerate(lines[1:], start=2):
+        try:
+            t, n, e, d = (float(x) for x in line.split(","))
+        except ValueError:
+            raise TruthError(f"{path}:{number}: not time_s,north_m,east_m,down_m") from None
+        out.append((t, (n, e, d)))
+    return out
+
+
+def nav_error_before(
+    nav: Sequence[tuple[float, Vec3]], time_s: float, window_s: float = NAV_WINDOW_S
+) -> Vec3 | None:
+    """The mean position error over ``window_s`` before ``time_s`` (None: no sample there)."""
+    near = [err for t, err in nav if time_s - window_s <= t <= time_s]
+    if not near:
+        return None
+    k = 1.0 / len(near)
+    return (
+        k * sum(e[0] for e in near),
+        k * sum(e[1] for e in near),
+        k * sum(e[2] for e in near),
+    )
 
 
 def write_atomic(path: pathlib.Path, writer: Callable[[pathlib.Path], None]) -> None:
@@ -175,7 +233,7 @@ def table(report: MissionReport) -> str:
     if report.victims:
         head = (
             f"{'#':>2} {'ch':>3} {'north m':>8} {'east m':>8} {'down m':>7} {'lat':>11} "
-            f"{'lon':>11} {'±m':>5} {'found s':>7}"
+            f"{'lon':>11} {'r95 m':>5} {'found s':>7}"
         )
         has_truth = any(v.truth_ned_m is not None for v in report.victims)
         if has_truth:
@@ -196,8 +254,13 @@ def table(report: MissionReport) -> str:
             lines.append(row)
         errs = [v.error() for v in report.victims]
         l1 = [x["l1"] for x in errs if x]
+        lines.append("r95: the horizontal radius that holds the victim with 95 % probability")
+        own = [x["l1"] for x in (v.error_own() for v in report.victims) if x]
         if l1:
-            lines.append(f"mean L1 error {sum(l1) / len(l1):.3f} m")
+            against_own = (
+                f"; {sum(own) / len(own):.3f} m against the vehicle's own position" if own else ""
+            )
+            lines.append(f"mean L1 error {sum(l1) / len(l1):.3f} m{against_own}")
     return "\n".join(lines)
 
 

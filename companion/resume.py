@@ -9,6 +9,7 @@ comparable.
 """
 
 import json
+import math
 import pathlib
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -77,6 +78,7 @@ class MissionState:
 
 def _estimate(d: dict[str, Any]) -> VictimEstimate:
     moment = d["moment_ned"]
+    sigma = d.get("sigma_ned_m") or (math.nan, math.nan, math.nan)
     return VictimEstimate(
         pos_ned_m=(float(d["pos_ned_m"][0]), float(d["pos_ned_m"][1]), float(d["pos_ned_m"][2])),
         uncertainty_m=float(d["uncertainty_m"]),
@@ -85,6 +87,8 @@ def _estimate(d: dict[str, Any]) -> VictimEstimate:
         else (float(moment[0]), float(moment[1]), float(moment[2])),
         method=str(d["method"]),
         n_readings=int(d["n_readings"]),
+        sigma_ned_m=(float(sigma[0]), float(sigma[1]), float(sigma[2])),
+        moment_scale=float(d.get("moment_scale", 1.0)),
     )
 
 

@@ -6,6 +6,7 @@ TIMESYNC request; the mission then runs the ticks due and answers, and only then
 simulator advance, so the run depends on nothing but its seed.
 """
 
+import dataclasses
 import gc
 import logging
 import math
@@ -27,10 +28,13 @@ from companion.mission import Mission
 from companion.mission.model import LINK_LOST_S
 from companion.outcome import Fault, Outcome
 from companion.report import (
+    NAV_ERROR_FILE,
     MissionReport,
     PlotData,
     VictimReport,
+    load_nav_errors,
     load_truth,
+    nav_error_before,
     with_truth,
     write_json,
     write_outputs,
@@ -351,6 +355,7 @@ def build_report(
             estimate_ned_m=v.estimate.pos_ned_m,
             geodetic=v.geodetic,
             uncertainty_m=v.estimate.uncertainty_m,
+            sigma_ned_m=v.estimate.sigma_ned_m,
             time_found_s=v.time_found_s - start,
             baseline_ned_m=v.baseline.pos_ned_m,
         )
@@ -359,6 +364,13 @@ def build_report(
     if truth_path is not None:
         try:
             victims = with_truth(victims, load_truth(truth_path))
+            nav = load_nav_errors(truth_path.parent / NAV_ERROR_FILE)
+            if nav is not None:
+                found_at = [v.time_found_s for v in mission.victims]
+                victims = tuple(
+                    dataclasses.replace(v, nav_error_ned_m=nav_error_before(nav, t))
+                    for v, t in zip(victims, found_at, strict=True)
+                )
         except Exception as exc:
             log.warning("evaluation skipped: %s", exc)
     outcome = mission.outcome or Outcome.ERROR

@@ -54,3 +54,10 @@ control:
 
 takeoff:
   altitude_m: 10.0           # take-off height above home, metres
+
+navigation:                  # how well the vehicle knows where it is (the victims' estimates carry it)
+  height_sigma_m: 0.3        # 1-sigma error of its height estimate over a flight, metres: EKF3 flies
+  #                          # on the barometer (EK3_SRC1_POSZ 1), which drifts 0.2-0.5 m in 10 minutes.
+  #                          # The horizontal 1-sigma is the GNSS's own, GPS_RAW_INT h_acc.
+  #                          # The approach keeps 3 of these + 0.5 m above the snow where that is
+  #                          # more than approach.offset_to_plane_m (a poor baro: fly higher).

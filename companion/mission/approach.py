@@ -141,7 +141,7 @@ class ApproachPhases(MissionBase):
         good = (
             g is not None
             and g.method == "dipole-fit"
-            and g.uncertainty_m <= BY_FIT_MAX_UNCERTAINTY_M
+            and g.sigma_radius_m <= BY_FIT_MAX_UNCERTAINTY_M
         )
         return g if good else None
 

@@ -222,8 +222,9 @@ class MissionBase:
         return site.terrain.down_m(n, e, site.origin.alt_m)
 
     def _floor_down(self, n: float, e: float) -> float:
-        """The lowest the vehicle may go (eq. 9–10): terrain plane + offset_to_plane."""
-        return self._terrain_down(n, e) - self.config.approach.offset_to_plane_m
+        """The lowest the vehicle may go (eq. 9–10): the terrain plane + the floor offset
+        (offset_to_plane, or more for a vehicle unsure of its height)."""
+        return self._terrain_down(n, e) - self.config.floor_offset_m
 
     def _max_descent(self, n: float, e: float, d: float, vn: float, ve: float) -> float:
         """The fastest descent (down velocity, m/s) that stays above the floor (eq. 9–10).

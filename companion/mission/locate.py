@@ -88,8 +88,8 @@ class LocatePhases(MissionBase):
         a = self._need_approach()
         tm = self.link.telemetry
         readings = list(self.record.readings.get(a.channel, []))
-        h_acc, v_acc = tm.gps_h_acc_m, tm.gps_v_acc_m
-        self.background.submit("locate", now_s, functools.partial(locate, readings, h_acc, v_acc))
+        job = functools.partial(locate, readings, tm.gps_h_acc_m, self.config.height_sigma_m)
+        self.background.submit("locate", now_s, job)
         self.found_channels.add(a.channel)
         self.contacts.pop(a.channel, None)
         self.link.command(

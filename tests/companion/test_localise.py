@@ -31,13 +31,16 @@ from sitl.arva import (
     distance_fine_m,
     noiseless,
 )
-from sitl.world import ArvaSettings, Transmitter
+from sitl.estimator import Estimator, NavErrors
+from sitl.physics import RigidBodyState
+from sitl.world import REALISM, ArvaSettings, Transmitter
 from tests.companion.scripted import rotation
 
 PAPER_MEAN_L1_M = 0.653
 """The original survey's mean L1 localisation error (10 runs × 4 victims)."""
 SEEDS = range(20)
 SENSOR_DT_S = 0.02
+NAV_STEP_TICKS = 10  # 5 Hz, a GNSS fix rate
 
 
 @dataclass(frozen=True)
@@ -63,9 +66,18 @@ def legs(points: list[np.ndarray], speed_m_s: float) -> list[np.ndarray]:
     return out
 
 
-def scene(seed: int, settings: ArvaSettings) -> Scene:
-    """A transmitter at a random depth (0.5–2 m) and orientation; the flight over it."""
+def scene(seed: int, settings: ArvaSettings, nav: NavErrors | None = None) -> Scene:
+    """A transmitter at a random depth (0.5–2 m) and orientation; the flight over it.
+
+    With ``nav``, the readings carry the position and attitude the vehicle's estimator would
+    give (the simulator's :class:`~sitl.estimator.Estimator`, its own generator), while the
+    receiver measures at the true pose; without, they carry the truth.
+    """
     rng = np.random.default_rng(seed)
+    estimator = None
+    if nav is not None:
+        gps_rng, nav_rng = np.random.default_rng([seed, 1]).spawn(2)
+        estimator = Estimator(nav, gps_rng, nav_rng)
     depth = rng.uniform(0.5, 2.0)
     moment = unit(rng)
     truth = np.array([rng.uniform(-5.0, 5.0), rng.uniform(-5.0, 5.0), depth])  # flat snow at d=0
@@ -89,21 +101,29 @@ def scene(seed: int, settings: ArvaSettings) -> Scene:
         roll, pitch = rng.normal(0.0, 0.05, 2)
         yaw = heading + 0.6 * math.sin(0.3 * t)
         pos = (float(ne[0]), float(ne[1]), -height)
+        if estimator is not None and k % NAV_STEP_TICKS == 0:
+            # the same processes, stepped less often (faster)
+            estimator.step(NAV_STEP_TICKS * SENSOR_DT_S, t, pos)
         for r in receiver.update(t, pos, rotation(roll, pitch, yaw)):
-            if r.has_signal:
-                q = quat_from_euler(roll, pitch, yaw)
-                readings.append(
-                    ArvaReading(
-                        t,
-                        r.distance_m,
-                        r.flux_body,
-                        rotate(q, r.flux_body),
-                        r.n_in_range,
-                        r.channel,
-                        pos,
-                        q,
-                    )
+            if not r.has_signal:
+                continue
+            q = quat_from_euler(roll, pitch, yaw)
+            reported_pos, reported_q = pos, q
+            if estimator is not None:
+                state = RigidBodyState(*pos, 0.0, 0.0, 0.0, *q, *(0.0,) * 7)
+                reported_pos, reported_q = estimator.position(state), estimator.attitude(state)
+            readings.append(
+                ArvaReading(
+                    t,
+                    r.distance_m,
+                    r.flux_body,
+                    rotate(reported_q, r.flux_body),
+                    r.n_in_range,
+                    r.channel,
+                    reported_pos,
+                    reported_q,
                 )
+            )
     return Scene(truth, moment, readings)
 
 
@@ -112,13 +132,20 @@ def l1(estimate: VictimEstimate, truth: np.ndarray) -> float:
 
 
 NOISELESS = noiseless(ArvaSettings())
-REALISTIC = ArvaSettings()  # 5 % strength noise, a noise floor at the 80 m field
+SEED = REALISM["ideal"].arva  # the seed's: 5 % strength noise, a noise floor at the 80 m field
+REALISTIC = ArvaSettings()  # and per-antenna noise, moment spread, gain and alignment errors
+HARSH = REALISM["harsh"].arva
 
 
 @pytest.mark.parametrize(
     ("settings", "mean_m", "worst_m"),
-    [(NOISELESS, 0.01, 0.02), (REALISTIC, 0.1, PAPER_MEAN_L1_M / 2)],
-    ids=["noise-free", "noisy"],
+    [
+        (NOISELESS, 0.01, 0.02),
+        (SEED, 0.1, PAPER_MEAN_L1_M / 2),
+        (REALISTIC, 0.15, PAPER_MEAN_L1_M / 2),
+        (HARSH, 0.4, PAPER_MEAN_L1_M * 1.5),
+    ],
+    ids=["noise-free", "seed", "realistic", "harsh"],
 )
 def test_the_dipole_fit_finds_the_transmitter_and_beats_eq11(
     settings: ArvaSettings, mean_m: float, worst_m: float

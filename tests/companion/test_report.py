@@ -43,6 +43,7 @@ TOP_KEYS = {
     "coverage_fraction": float,
     "fault": (str, type(None)),
     "holes": list,
+    "uncertainty": str,
     "victims": list,
 }
 VICTIM_KEYS = {
@@ -52,9 +53,11 @@ VICTIM_KEYS = {
     "lon_deg": float,
     "alt_m": float,
     "uncertainty_m": float,
+    "sigma_ned_m": list,
     "time_found_s": float,
     "truth_ned_m": (list, type(None)),
     "error_m": (dict, type(None)),
+    "error_own_m": (dict, type(None)),
 }
 KML_NS = {"k": "http://www.opengis.net/kml/2.2"}
 
@@ -330,7 +333,8 @@ def test_the_table_of_a_real_flight_has_no_error_columns_and_lists_no_victim_twi
     text = table(report(victim(1), victim(2)))
     assert "err" not in text
     assert text.splitlines()[0].startswith("Outcome AREA_COVERED: 2 of 3 victims found")
-    assert len(text.splitlines()) == 4
+    assert len(text.splitlines()) == 5  # outcome, header, two victims, what r95 is
+    assert "95 %" in text.splitlines()[-1]
     assert table(report()).splitlines() == [
         "Outcome AREA_COVERED: 0 of 3 victims found, 300 s, 1500 m flown, coverage 97 %"
     ]

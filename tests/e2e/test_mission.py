@@ -78,6 +78,7 @@ def test_fast_sim_finds_every_victim_and_writes_every_output(fast_run: pathlib.P
         "fault",
         "holes",
         "victims",
+        "uncertainty",
     }
     assert report["fault"] is None
     assert report["seed"] == 3
@@ -93,9 +94,11 @@ def test_fast_sim_finds_every_victim_and_writes_every_output(fast_run: pathlib.P
             "lon_deg",
             "alt_m",
             "uncertainty_m",
+            "sigma_ned_m",
             "time_found_s",
             "truth_ned_m",
             "error_m",
+            "error_own_m",
         }
         # The realistic world: the GNSS wanders 0.8 m per axis (1 σ), so the estimate is off by
         # about that much, which the method cannot see; never by more than a probe line's reach.

@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit bench clean
+.PHONY: demo test lint typecheck unit calibration bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,10 @@ unit: $(STAMP)
 	$(BIN)/python -m pytest -n 2 tests
 
 test: lint typecheck unit
+
+# The stated uncertainty against 800 simulated victims (issue 8's calibration; about 4 minutes).
+calibration: $(STAMP)
+	CALIBRATION_VICTIMS=800 $(BIN)/python -m pytest tests/companion/test_calibration.py
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks

@@ -1,6 +1,7 @@
 """Can the result be trusted? The survey from four starts, and campaigns of random worlds.
 
     python -m benchmarks.bench_trust survey [--seeds 10] [--workers 2]
+    python -m benchmarks.bench_trust profiles [--seeds 10] [--workers 2]
     python -m benchmarks.bench_trust random [--runs 200] [--workers 2]
 
 ``survey``: the default avalanche, seeds 1..N, from four starts — home at the south edge's
@@ -8,6 +9,13 @@ centre (as configured), the mirrored pattern (the same area with its corners lis
 other end, so that the start-corner tie goes the other way), home 30 m east and home 30 m
 west (the area moved instead, in both files) — each in the ``realistic`` world (the default)
 and the ``ideal`` one (the estimate the truth: the method alone).
+
+``profiles``: the default avalanche, seeds 1..N, in the ``ideal``, ``realistic`` and
+``harsh`` worlds side by side.
+
+Each campaign gives the mean L1 error against the truth and against the vehicle's own position
+(the simulator's navigation log), and the calibration of the stated uncertainty: how often the
+1-σ per axis and the 95 % radius held the true position.
 
 ``random``: N random worlds (uniform positions, depths 0.5–2.5 m, random orientations) with
 the default search config, as a team would fly it. For every transmitter not found: whether
@@ -19,6 +27,7 @@ Everything is written under ``runs/trust/``; the summary is printed as JSON.
 
 import argparse
 import json
+import math
 import pathlib
 import sys
 from typing import Any
@@ -82,6 +91,26 @@ def _misses(run_dir: pathlib.Path) -> list[dict[str, Any]]:
     return out
 
 
+def _calibration(victims: list[dict[str, Any]]) -> dict[str, Any]:
+    """How often the stated 1-σ per axis and the 95 % radius held the true position."""
+    rated = [v for v in victims if v.get("sigma_ned_m") and v.get("truth_ned_m")]
+    if not rated:
+        return {"victims": 0}
+    inside = [0, 0, 0]
+    in_radius = 0
+    for v in rated:
+        err = [a - b for a, b in zip(v["estimate_ned_m"], v["truth_ned_m"], strict=True)]
+        for axis in range(3):
+            inside[axis] += abs(err[axis]) <= v["sigma_ned_m"][axis]
+        in_radius += math.hypot(err[0], err[1]) <= v["uncertainty_m"]
+    n = len(rated)
+    return {
+        "victims": n,
+        "within_1sigma_ned": [round(k / n, 3) for k in inside],
+        "within_r95": round(in_radius / n, 3),
+    }
+
+
 def _campaign(
     label: str, search: dict[str, Any], world: dict[str, Any], runs: int, workers: int
 ) -> dict[str, Any]:
@@ -105,14 +134,19 @@ def _campaign(
         ),
     )
     misses = [m for k in range(runs) for m in _misses(folder / f"seed-{k + 1:05d}")]
-    l1 = [
-        v["error_m"]["l1"]
+    victims = [
+        v
         for k in range(runs)
         for v in json.loads((folder / f"seed-{k + 1:05d}" / "report.json").read_text())["victims"]
         if v.get("error_m")
     ]
+    l1 = [v["error_m"]["l1"] for v in victims]
+    own = [v["error_own_m"]["l1"] for v in victims if v.get("error_own_m")]
     return {
         "mean_l1_m": round(sum(l1) / len(l1), 3) if l1 else None,
+        "mean_l1_own_m": round(sum(own) / len(own), 3) if own else None,
+        "worst_l1_own_m": max(own) if own else None,
+        "calibration": _calibration(victims),
         "recall": summary["recall"],
         "found": summary["victims_found"],
         "expected": summary["victims_expected"],
@@ -138,6 +172,18 @@ def survey(seeds: int, workers: int) -> dict[str, Any]:
     return out
 
 
+def profiles(seeds: int, workers: int) -> dict[str, Any]:
+    """The default avalanche, seeds 1..N, in each world profile (issue 8's side-by-side)."""
+    search = yaml.safe_load(default_search_path().read_text())
+    world = yaml.safe_load(WORLD.read_text())
+    out = {}
+    for realism in ("ideal", "realistic", "harsh"):
+        w = json.loads(json.dumps(world))
+        w["realism"] = realism
+        out[realism] = _campaign(f"profile-{realism}", search, w, seeds, workers)
+    return out
+
+
 def random_worlds(runs: int, workers: int) -> dict[str, Any]:
     search = yaml.safe_load(default_search_path().read_text())
     world = yaml.safe_load(WORLD.read_text())
@@ -151,12 +197,17 @@ def main() -> None:
     a = sub.add_parser("survey")
     a.add_argument("--seeds", type=int, default=10)
     a.add_argument("--workers", type=int, default=2)
+    c = sub.add_parser("profiles")
+    c.add_argument("--seeds", type=int, default=10)
+    c.add_argument("--workers", type=int, default=2)
     b = sub.add_parser("random")
     b.add_argument("--runs", type=int, default=200)
     b.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
     if args.what == "survey":
         result = survey(args.seeds, args.workers)
+    elif args.what == "profiles":
+        result = profiles(args.seeds, args.workers)
     else:
         result = random_worlds(args.runs, args.workers)
     print(json.dumps(result, indent=2))

@@ -1,0 +1,133 @@
+"""The driver: start one vehicle, fly a plan of scripts on it, write the log.
+
+    python -m tests.conformance.drive --vehicle arducopter|bundled --plan full --log LOG.jsonl
+
+``arducopter`` is ArduPilot's ArduCopter 4.6.3 SITL (:mod:`tests.conformance.netns`: only in
+a loopback-only network namespace, so the driver is run by ``run_in_netns``); ``bundled`` is
+``python -m sitl`` in its ideal world (no wind, the estimate the truth: ArduCopter's SITL has
+neither wind nor sensor errors by default), same home, both at the same speed-up. The driver
+writes every message the autopilot sent and the scripts' marks to LOG (JSON lines) and prints
+one JSON line: the log, the scripts flown, the wall time and the error that stopped the plan,
+if any (exit code 1 then). The metrics are computed from the log, by the caller, with one
+module for both vehicles (:mod:`tests.conformance.metrics`).
+"""
+
+import argparse
+import contextlib
+import json
+import pathlib
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from tests.conformance import netns
+from tests.conformance.client import Client, ScriptError
+from tests.conformance.scripted import PLANS, SCRIPTS, prepare
+from tests.e2e.mavclient import sitl
+
+IDEAL_WORLD = netns.REPO / "tests" / "e2e" / "data" / "ideal_world.yaml"
+VEHICLES = ("arducopter", "bundled")
+SPEEDUP = 5.0
+
+
+@contextlib.contextmanager
+def vehicle(kind: str, port: int, speedup: float) -> Iterator[Any]:
+    """The vehicle sending to ``udpin`` on ``port``; stopped (by its pid) on exit."""
+    if kind == "arducopter":
+        with netns.ArduCopter(serial=[f"udpclient:127.0.0.1:{port}"], speedup=speedup) as ac:
+            yield ac
+    elif kind == "bundled":
+        with (
+            tempfile.TemporaryDirectory(prefix="conformance-sitl-") as tmp,
+            sitl(
+                pathlib.Path(tmp),
+                [f"udpout:127.0.0.1:{port}"],
+                speedup=speedup,
+                world=IDEAL_WORLD,
+            ) as proc,
+        ):
+            yield proc
+    else:
+        raise ValueError(f"unknown vehicle {kind!r}")
+
+
+def fly(kind: str, scripts: Sequence[str], speedup: float = SPEEDUP) -> dict[str, Any]:
+    """Fly ``scripts`` on a fresh vehicle of ``kind``; the records and how it went."""
+    wall0 = time.monotonic()
+    client = Client.open(speedup)
+    flown: list[str] = []
+    error = None
+    try:
+        with vehicle(kind, client.port, speedup):
+            current = "prepare"
+            try:
+                prepare(client)
+                for current in scripts:
+                    SCRIPTS[current](client)
+                    flown.append(current)
+            except ScriptError as exc:
+                error = f"{current}: {exc}"
+                client.mark("error", text=error)
+    finally:
+        client.close()
+    return {
+        "vehicle": kind,
+        "records": client.records,
+        "flown": flown,
+        "error": error,
+        "wall_s": round(time.monotonic() - wall0, 1),
+        "sim_s": client.t,
+        "speedup": speedup,
+    }
+
+
+def write_log(path: pathlib.Path, result: dict[str, Any]) -> None:
+    """The log as JSON lines: a header (vehicle, plan, outcome), then every record."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".part")
+    with tmp.open("w") as f:
+        header = {k: v for k, v in result.items() if k != "records"}
+        f.write(json.dumps({"header": header}) + "\n")
+        for rec in result["records"]:
+            f.write(json.dumps(rec, default=_jsonable) + "\n")
+    tmp.replace(path)
+
+
+def read_log(path: pathlib.Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """(header, records) of a log written by :func:`write_log`."""
+    with path.open() as f:
+        lines = [json.loads(line) for line in f if line.strip()]
+    return lines[0]["header"], lines[1:]
+
+
+def _jsonable(value: object) -> object:
+    if isinstance(value, bytes | bytearray):
+        return value.decode(errors="replace")
+    return str(value)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.conformance.drive", description=__doc__)
+    ap.add_argument("--vehicle", choices=VEHICLES, required=True)
+    ap.add_argument("--plan", choices=sorted(PLANS), default="short")
+    ap.add_argument("--scripts", help="comma-separated script names instead of a plan")
+    ap.add_argument("--log", type=pathlib.Path, required=True)
+    ap.add_argument("--speedup", type=float, default=SPEEDUP)
+    args = ap.parse_args(argv)
+    scripts = args.scripts.split(",") if args.scripts else list(PLANS[args.plan])
+    unknown = [s for s in scripts if s not in SCRIPTS]
+    if unknown:
+        ap.error(f"unknown scripts: {', '.join(unknown)}")
+    result = fly(args.vehicle, scripts, args.speedup)
+    result["plan"] = args.scripts or args.plan
+    write_log(args.log, result)
+    summary = {k: v for k, v in result.items() if k != "records"}
+    summary["log"] = str(args.log)
+    print(json.dumps(summary), flush=True)
+    return 1 if result["error"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -3,19 +3,26 @@
     python -m tests.conformance.drive --vehicle arducopter|bundled --plan full --log LOG.jsonl
 
 ``arducopter`` is ArduPilot's ArduCopter 4.6.3 SITL (:mod:`tests.conformance.netns`: only in
-a loopback-only network namespace, so the driver is run by ``run_in_netns``); ``bundled`` is
+a loopback-only network namespace; started anywhere else, the driver runs itself again inside
+one with ``run_in_netns``, or exits 2 saying why it cannot); ``bundled`` is
 ``python -m sitl`` in its ideal world (no wind, the estimate the truth: ArduCopter's SITL has
 neither wind nor sensor errors by default), same home, both at the same speed-up. The driver
 writes every message the autopilot sent and the scripts' marks to LOG (JSON lines) and prints
 one JSON line: the log, the scripts flown, the wall time and the error that stopped the plan,
 if any (exit code 1 then). The metrics are computed from the log, by the caller, with one
 module for both vehicles (:mod:`tests.conformance.metrics`).
+
+:func:`run` is how the bench and the tests call the driver: in a subprocess of its own session,
+killed with everything it started if it outlives its wall-clock guard.
 """
 
 import argparse
 import contextlib
 import json
+import os
 import pathlib
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -30,6 +37,7 @@ from tests.e2e.mavclient import sitl
 IDEAL_WORLD = netns.REPO / "tests" / "e2e" / "data" / "ideal_world.yaml"
 VEHICLES = ("arducopter", "bundled")
 SPEEDUP = 5.0
+MODULE = "tests.conformance.drive"
 
 
 @contextlib.contextmanager
@@ -108,6 +116,45 @@ def _jsonable(value: object) -> object:
     return str(value)
 
 
+def run(
+    kind: str, args: Sequence[str], timeout_s: float = 900.0
+) -> subprocess.CompletedProcess[str]:
+    """``python -m tests.conformance.drive --vehicle kind args`` in a subprocess: ArduCopter
+    inside a fresh loopback-only namespace, the bundled SITL on this machine's loopback. On a
+    timeout the driver's whole process group (the vehicle too) is killed."""
+    argv = ["--vehicle", kind, *args]
+    if kind == "arducopter":
+        return netns.run_in_netns(MODULE, argv, timeout_s)
+    cmd = [sys.executable, "-m", MODULE, *argv]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=netns.REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        err += f"\ndrive.run: {kind} killed after {timeout_s:.0f} s"
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def _in_namespace(argv: Sequence[str]) -> int:
+    """The driver again, inside a loopback-only namespace (ArduCopter may run only there)."""
+    why = netns.skip_reason()
+    if why is not None:
+        print(f"drive: cannot fly ArduCopter here: {why}", file=sys.stderr)
+        return 2
+    proc = netns.run_in_netns(MODULE, argv, timeout_s=3600.0)
+    sys.stdout.write(proc.stdout)
+    sys.stderr.write(proc.stderr)
+    return proc.returncode
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.conformance.drive", description=__doc__)
     ap.add_argument("--vehicle", choices=VEHICLES, required=True)
@@ -116,6 +163,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--log", type=pathlib.Path, required=True)
     ap.add_argument("--speedup", type=float, default=SPEEDUP)
     args = ap.parse_args(argv)
+    if args.vehicle == "arducopter" and not netns.loopback_only():
+        again = list(sys.argv[1:] if argv is None else argv)
+        again += ["--log", str(args.log.resolve())]  # the namespace's driver runs in REPO
+        return _in_namespace(again)
     scripts = args.scripts.split(",") if args.scripts else list(PLANS[args.plan])
     unknown = [s for s in scripts if s not in SCRIPTS]
     if unknown:

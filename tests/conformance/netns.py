@@ -161,6 +161,11 @@ class ArduCopter:
         self.stop()
 
 
+def loopback_only() -> bool:
+    """True inside a network namespace that has nothing but loopback."""
+    return not _has_non_loopback()
+
+
 def _has_non_loopback() -> bool:
     """True when this process's network namespace has an interface other than loopback."""
     return any(name != "lo" for _, name in socket.if_nameindex())

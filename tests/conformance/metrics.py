@@ -288,9 +288,13 @@ def _far_setpoint(log: FlightLog, m: _Rows) -> None:
     m.add("cruise speed (last 10 s)", float(np.mean(cruise)), "m/s")
     m.add("distance flown", float(log.x[idx][-1] - start["x0"]), "m")
     idx = log.window(brake["t"], brake["t"] + scripted.BRAKE_WINDOW_S)
-    hs = log.hspeed(idx)
-    r2 = step_response(log.t[idx], hs, brake["t"], float(hs[0]), 0.0, band=0.05 * WPNAV_SPEED_M_S)
-    m.step("BRAKE: ", r2, "m/s", rise="fall time")
+    # The northward speed, signed: a vehicle that stops and springs back south overshoots.
+    vn = log.vx[idx]
+    r2 = step_response(log.t[idx], vn, brake["t"], float(vn[0]), 0.0, band=0.05 * WPNAV_SPEED_M_S)
+    m.add("BRAKE: delay (to 10 %)", r2.delay_s, "s")
+    m.add("BRAKE: fall time (10-90 %)", r2.rise_s, "s", True)
+    m.add("BRAKE: settling time (5 %)", r2.settling_s, "s", True)
+    m.add("BRAKE: overshoot (backwards)", r2.overshoot, "m/s", True)
     m.add("BRAKE: stopping distance", float(log.x[idx][-1] - log.x[idx][0]), "m")
 
 

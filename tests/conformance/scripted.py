@@ -433,6 +433,11 @@ PLANS: dict[str, tuple[str, ...]] = {
         "takeoff",
         "auto_mission",
     ),
-    "short": ("takeoff", "position_step", "velocity_step", "land"),
+    "short": ("takeoff", "mask_3523", "guided_timeout", "far_setpoint", "land"),
 }
-"""Flights as sequences of scripts. A script flown twice is analysed the first time."""
+"""Flights as sequences of scripts. A script flown twice is analysed the first time.
+
+``short`` is what a user would notice first, and what ``make test`` checks on both vehicles:
+a take-off, a mask ArduCopter reads differently from a naive one, a stream that stops, a
+target 99,999 m away, and a landing (about 110 s of simulated time, 150 s on ArduCopter with
+its wait for GPS)."""

@@ -19,9 +19,7 @@ killed with everything it started if it outlives its wall-clock guard.
 import argparse
 import contextlib
 import json
-import os
 import pathlib
-import signal
 import subprocess
 import sys
 import tempfile
@@ -116,31 +114,22 @@ def _jsonable(value: object) -> object:
     return str(value)
 
 
+def start(kind: str, args: Sequence[str]) -> subprocess.Popen[str]:
+    """Start ``python -m tests.conformance.drive --vehicle kind args`` in a session of its own:
+    ArduCopter inside a fresh loopback-only namespace, the bundled SITL on this machine's
+    loopback. Collect it with :func:`tests.conformance.netns.finish`, which kills its whole
+    process group (the vehicle too) on a timeout or an interrupted wait."""
+    argv = ["--vehicle", kind, *args]
+    if kind == "arducopter":
+        return netns.popen_in_netns(MODULE, argv)
+    return netns.popen([sys.executable, "-m", MODULE, *argv])
+
+
 def run(
     kind: str, args: Sequence[str], timeout_s: float = 900.0
 ) -> subprocess.CompletedProcess[str]:
-    """``python -m tests.conformance.drive --vehicle kind args`` in a subprocess: ArduCopter
-    inside a fresh loopback-only namespace, the bundled SITL on this machine's loopback. On a
-    timeout the driver's whole process group (the vehicle too) is killed."""
-    argv = ["--vehicle", kind, *args]
-    if kind == "arducopter":
-        return netns.run_in_netns(MODULE, argv, timeout_s)
-    cmd = [sys.executable, "-m", MODULE, *argv]
-    proc = subprocess.Popen(
-        cmd,
-        cwd=netns.REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, err = proc.communicate()
-        err += f"\ndrive.run: {kind} killed after {timeout_s:.0f} s"
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+    """:func:`start`, then wait (at most ``timeout_s`` of wall time) for what it printed."""
+    return netns.finish(start(kind, args), timeout_s)
 
 
 def _in_namespace(argv: Sequence[str]) -> int:

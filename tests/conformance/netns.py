@@ -15,6 +15,7 @@ Two halves:
   binary in a scratch folder with the given serial ports and stops it by its process id.
 """
 
+import contextlib
 import os
 import pathlib
 import shutil
@@ -77,23 +78,51 @@ def run_in_netns(
     Everything the driver starts lives and dies in that namespace; on a timeout the whole
     process group is killed, so no ArduCopter survives a hung test.
     """
+    return finish(popen_in_netns(module, args), timeout_s)
+
+
+def popen_in_netns(module: str, args: Sequence[str] = ()) -> subprocess.Popen[str]:
+    """Start ``python -m module args`` inside a new loopback-only network namespace, in a
+    session of its own (collect it with :func:`finish`)."""
     script = f'{_ip()} link set lo up && exec "$0" -m "$@"'
-    argv = ["unshare", "-n", "sh", "-c", script, sys.executable, module, *args]
-    proc = subprocess.Popen(
-        argv,
+    return popen(["unshare", "-n", "sh", "-c", script, sys.executable, module, *args])
+
+
+def popen(argv: Sequence[str]) -> subprocess.Popen[str]:
+    """Start ``argv`` in the repository, in a session of its own, its output piped."""
+    return subprocess.Popen(
+        list(argv),
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
     )
+
+
+def finish(proc: subprocess.Popen[str], timeout_s: float) -> subprocess.CompletedProcess[str]:
+    """Wait for a process of :func:`popen`; what it printed. After ``timeout_s`` of wall time,
+    or if the wait itself is interrupted (Ctrl-C, a failing caller), its whole process group
+    is killed (by the group's id: the session it was started in)."""
     try:
         out, err = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        kill(proc)
         out, err = proc.communicate()
-        err += f"\nrun_in_netns: {module} killed after {timeout_s:.0f} s"
-    return subprocess.CompletedProcess(argv, proc.returncode, out, err)
+        cmd = " ".join(str(a) for a in proc.args)  # type: ignore[union-attr]
+        err += f"\nkilled after {timeout_s:.0f} s of wall time: {cmd}"
+    except BaseException:
+        kill(proc)
+        raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def kill(proc: subprocess.Popen[str]) -> None:
+    """SIGKILL the process group of a process started by :func:`popen`, if it still runs."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 class ArduCopter:

@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit calibration bench clean
+.PHONY: demo test lint typecheck unit calibration conformance bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,11 @@ test: lint typecheck unit
 # The stated uncertainty against 800 simulated victims (issue 8's calibration; about 4 minutes).
 calibration: $(STAMP)
 	CALIBRATION_VICTIMS=800 $(BIN)/python -m pytest tests/companion/test_calibration.py
+
+# The bundled SITL against ArduPilot's ArduCopter 4.6.3 SITL, every scripted command side by side
+# (issue 8's conformance table; about 4 minutes; needs ../shared/ardupilot or ARDUCOPTER_SITL).
+conformance: $(STAMP)
+	$(BIN)/python -m benchmarks.bench_conformance
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks

@@ -48,6 +48,12 @@ GOOD_FIT_CHI2 = 5.0
 local minima of the sign-free residual lie at tens to hundreds)."""
 P_RADIUS = 0.95
 """The probability the stated horizontal radius (``uncertainty_m``) holds."""
+GNSS_ERROR_TIME_S = 60.0
+"""What the companion assumes of its GNSS error's correlation time: an uncorrected receiver's
+error (multipath, ionosphere, satellite geometry) wanders over a minute or more. Within the
+minute or two one victim's readings span it is not a constant offset but drifts, which bends
+the geometry the fit sees: the fit takes the drift's rate as two unknowns, with the prior
+:func:`drift_rate_sigma` gives."""
 
 
 @dataclass(frozen=True)
@@ -155,6 +161,17 @@ def full_field_distance(r: ArvaReading, fine_range_m: float = FINE_RANGE_M) -> f
     return r.distance_m * max(fx * fx + fy * fy, 1e-9) ** (1.0 / 6.0)
 
 
+def drift_rate_sigma(horizontal_sigma_m: float, span_s: float) -> float:
+    """The prior 1 σ of the GNSS error's mean rate over ``span_s``, m/s per horizontal axis.
+
+    A first-order Gauss–Markov error of σ over τ (:data:`GNSS_ERROR_TIME_S`) has, over a window
+    T ≪ τ, a least-squares slope of variance ≈ 1.2 σ² / (T τ); the window is taken as at least
+    τ / 10, so that a few readings in a short time are not given a drift they cannot show.
+    """
+    span = max(span_s, 0.1 * GNSS_ERROR_TIME_S)
+    return horizontal_sigma_m * math.sqrt(1.2 / (span * GNSS_ERROR_TIME_S))
+
+
 def _moment(theta: float, phi: float) -> np.ndarray:
     st = math.sin(theta)
     return np.array([st * math.cos(phi), st * math.sin(phi), math.cos(theta)])
@@ -164,9 +181,16 @@ class _Problem:
     """Residuals of the dipole model for one set of readings."""
 
     def __init__(
-        self, readings: Sequence[ArvaReading], kappa_eq: float, fine_range_m: float
+        self,
+        readings: Sequence[ArvaReading],
+        kappa_eq: float,
+        fine_range_m: float,
+        drift_sigma_m_s: float = 0.0,
     ) -> None:
         self.pos = np.array([r.pos_ned_m for r in readings])
+        times = np.array([r.time_s for r in readings])
+        self.dt = times - times.mean()
+        self.drift_sigma = drift_sigma_m_s
         self.rot_t = np.array([_rotation_matrix(r.attitude).T for r in readings])  # NED → body
         self.flux = np.array([r.flux_body for r in readings])
         self.dist = np.array([r.distance_m for r in readings])
@@ -178,7 +202,11 @@ class _Problem:
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p_t = x[:3]
         m = _moment(x[3], x[4])
-        h_ned = dipole_field(self.pos - p_t, m)
+        pos = self.pos
+        if self.drift_sigma > 0.0:
+            # The reported positions drift by x[7:9] m/s (north, east) about their mean.
+            pos = pos - np.column_stack([x[7] * self.dt, x[8] * self.dt, 0.0 * self.dt])
+        h_ned = dipole_field(pos - p_t, m)
         # The vehicle's heading is off by x[6] (a compass bias, the same for every reading of
         # one approach): the field it measured is the true one turned by that much.
         c, s = math.cos(x[6]), math.sin(x[6])
@@ -198,7 +226,9 @@ class _Problem:
         r_d = np.log(self.dist / d_pred) / SIGMA_LOG_DISTANCE
         sign = np.where(np.sum(self.flux * u_pred, axis=1) >= 0.0, 1.0, -1.0)
         r_u = (self.flux * sign[:, None] - u_pred) / self.sigma_dir[:, None]
-        prior = np.array([x[5] / SIGMA_LOG_MOMENT, x[6] / SIGMA_HEADING_RAD])
+        prior = [x[5] / SIGMA_LOG_MOMENT, x[6] / SIGMA_HEADING_RAD]
+        if self.drift_sigma > 0.0:
+            prior += [x[7] / self.drift_sigma, x[8] / self.drift_sigma]
         return np.concatenate([r_d, r_u.ravel(), prior])
 
 
@@ -228,13 +258,23 @@ def _fit(
     max_distance_m: float = FIT_MAX_DISTANCE_M,
     min_readings: int = 6,
     warm_start: VictimEstimate | None = None,
+    horizontal_sigma_m: float = 0.0,
 ) -> tuple[VictimEstimate, np.ndarray]:
-    """:func:`fit_dipole`, and the position's 3×3 covariance (m²)."""
+    """:func:`fit_dipole`, and the position's 3×3 covariance (m²).
+
+    With ``horizontal_sigma_m`` (the GNSS's 1 σ), the fit also takes the reported positions'
+    drift over the readings' span as unknowns, so that the covariance carries it.
+    """
     near = [r for r in readings if r.has_signal and r.distance_m <= max_distance_m]
     if len(near) < min_readings:
         base = baseline_estimate([r for r in readings if r.has_signal])
         return base, np.diag(np.square(base.sigma_ned_m))
-    problem = _Problem(near, kappa_eq, fine_range_m)
+    drift = 0.0
+    if horizontal_sigma_m > 0.0:
+        span = max(r.time_s for r in near) - min(r.time_s for r in near)
+        drift = drift_rate_sigma(horizontal_sigma_m, span)
+    problem = _Problem(near, kappa_eq, fine_range_m, drift)
+    extra = [0.0, 0.0] if drift > 0.0 else []
     closest = min(near, key=lambda r: r.distance_m)
     # Several starts (eq. 11's point from each of the closest readings, the point below the
     # closest; three moment axes): the sign-free direction residual has local minima, and one
@@ -243,7 +283,7 @@ def _fit(
     points = [np.array(baseline_estimate([r]).pos_ned_m) for r in firsts]
     points.append(np.array(closest.pos_ned_m) + np.array([0.0, 0.0, closest.distance_m]))
     starts = [
-        np.array([*p0, theta + 0.1, phi + 0.1, 0.0, 0.0])
+        np.array([*p0, theta + 0.1, phi + 0.1, 0.0, 0.0, *extra])
         for p0 in points
         for theta, phi in ((0.0, 0.0), (math.pi / 2, 0.0), (math.pi / 2, math.pi / 2))
     ]
@@ -251,12 +291,11 @@ def _fit(
         mx, my, mz = warm_start.moment_ned
         theta, phi = math.acos(max(-1.0, min(1.0, mz))), math.atan2(my, mx)
         log_scale = math.log(max(warm_start.moment_scale, 1e-3))
-        starts = [np.array([*warm_start.pos_ned_m, theta, phi, log_scale, 0.0])]
+        starts = [np.array([*warm_start.pos_ned_m, theta, phi, log_scale, 0.0, *extra])]
+    x_scale = [1, 1, 1, 0.5, 0.5, 0.1, 0.05] + [drift] * len(extra)
     best = None
     for x0 in starts:
-        sol = least_squares(
-            problem.residuals, x0, method="lm", x_scale=[1, 1, 1, 0.5, 0.5, 0.1, 0.05]
-        )
+        sol = least_squares(problem.residuals, x0, method="lm", x_scale=x_scale)
         if best is None or sol.cost < best.cost:
             best = sol
         dof = max(best.fun.size - best.x.size, 1)
@@ -298,7 +337,7 @@ def locate(
     covariance adds the vehicle's, ``horizontal_sigma_m`` per horizontal axis (the GNSS's
     h_acc) and ``height_sigma_m`` down (the height source's).
     """
-    fit, cov = _fit(readings)
+    fit, cov = _fit(readings, horizontal_sigma_m=horizontal_sigma_m)
     nav = np.diag([horizontal_sigma_m**2, horizontal_sigma_m**2, height_sigma_m**2])
     total = cov + nav
     sigma = np.sqrt(np.diag(total))

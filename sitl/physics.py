@@ -1,9 +1,13 @@
 """Rigid-body quadrotor dynamics, advanced one fixed step at a time.
 
-``step`` is a pure function of (state, motor commands, wind, ground, dt, airframe): it reads no
-clock and keeps no state. It is written with scalar floats rather than numpy arrays because
-it runs at the physics rate (400 Hz) for every simulated second: with 3-element arrays one
-step costs about 35 µs, with floats a few µs (see benchmarks/).
+``step`` is a pure function of (state, motor commands, wind, ground, battery voltage, dt,
+airframe, home altitude): it reads no clock and keeps no state. Its forces are gravity, the
+rotors' thrust (falling with the air's density and the pack's voltage), the body's quadratic
+drag and the rotors' momentum drag, as ArduPilot's SITL has them; the models, their sources
+and their parameters are described once, in ``sitl.airframe``. It is written with scalar
+floats rather than numpy arrays because it runs at the physics rate (400 Hz) for every
+simulated second: with 3-element arrays one step costs about 35 µs, with floats a few µs (see
+benchmarks/).
 
 Frames: position and velocity in local NED (metres from home, m/s); attitude as the unit
 quaternion rotating body FRD vectors into NED; angular rates in body FRD (rad/s).
@@ -13,7 +17,16 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-from sitl.airframe import GRAVITY_M_S2, Airframe
+from sitl.airframe import (
+    EARTH_RADIUS_M,
+    GRAVITY_M_S2,
+    ISA_DENSITY_EXPONENT,
+    ISA_LAPSE_PER_M,
+    SEA_LEVEL_DENSITY_KG_M3,
+    TROPOPAUSE_M,
+    Airframe,
+    air_density_kg_m3,
+)
 
 
 class RigidBodyState(NamedTuple):
@@ -69,8 +82,11 @@ class RigidBodyState(NamedTuple):
     def rates_body_rad_s(self) -> tuple[float, float, float]:
         return self.rate_p_rad_s, self.rate_q_rad_s, self.rate_r_rad_s
 
-    def thrusts_n(self, airframe: Airframe) -> tuple[float, float, float, float]:
-        t = airframe.thrust_max_n
+    def thrusts_n(
+        self, airframe: Airframe, scale: float = 1.0
+    ) -> tuple[float, float, float, float]:
+        """Each rotor's thrust; ``scale`` is ``Airframe.thrust_scale`` (density, voltage)."""
+        t = airframe.thrust_max_n * scale
         return (
             t * self.rotor1 * self.rotor1,
             t * self.rotor2 * self.rotor2,
@@ -79,14 +95,12 @@ class RigidBodyState(NamedTuple):
         )
 
 
-StepFn = Callable[
-    [RigidBodyState, tuple[float, float, float, float], tuple[float, float, float], float],
-    RigidBodyState,
-]
+StepFn = Callable[..., RigidBodyState]
+"""``step(state, motor_cmd, wind_ned_m_s, ground_down_m, battery_v=voltage_max_v)``."""
 
 
-def make_step(af: Airframe, dt_s: float) -> StepFn:
-    """The pure step function ``(state, motor_cmd, wind_ned_m_s, ground_down_m) -> state``.
+def make_step(af: Airframe, dt_s: float, home_alt_m: float = 0.0) -> StepFn:
+    """The pure step function ``(state, motor_cmd, wind_ned_m_s, ground_down_m, battery_v)``.
 
     The airframe's constants are bound once, as locals of a closure, because attribute look-ups
     and keyword arguments would cost more than the physics itself at 400 Hz.
@@ -94,19 +108,35 @@ def make_step(af: Airframe, dt_s: float) -> StepFn:
     ``motor_cmd`` are the four motors' thrust fractions in [0, 1]; each rotor follows the
     speed that gives that thrust with a first-order lag. ``wind_ned_m_s`` is the air's velocity.
     ``ground_down_m`` is the NED down coordinate of the terrain under the vehicle: the vehicle
-    rests on it and cannot sink. Integration: semi-implicit Euler, exact rotation increment.
+    rests on it and cannot sink. ``battery_v`` is the pack's voltage under load (default: the
+    full pack's). ``home_alt_m`` is the altitude AMSL of the NED origin: the air's density at
+    the vehicle comes from it. Thrust, density and drag are the models described in
+    ``sitl.airframe``. Integration: semi-implicit Euler, exact rotation increment.
     """
     alpha = 1.0 - math.exp(-dt_s / af.motor_tau_s)
-    tmax = af.thrust_max_n
+    tmax_rho = af.thrust_max_n / SEA_LEVEL_DENSITY_KG_M3  # thrust per unit density at full speed
+    inv_vmax2 = 1.0 / (af.voltage_max_v * af.voltage_max_v)
+    vfull = af.voltage_max_v
     # Torques of the X frame: rotor i at body (x_i, y_i) lifts with T_i, so tau_x = -sum y_i T_i
     # and tau_y = sum x_i T_i; counter-clockwise rotors (1, 2) react with a clockwise (+yaw) torque.
     k = af.arm_m * math.sqrt(0.5)
     km = af.torque_per_thrust_m
     m = af.mass_kg
-    cxy, cz = af.drag_xy_n_s_m, af.drag_z_n_s_m
+    half_cda = 0.5 * af.drag_area_m2
+    # Momentum drag of rotor r: mdrag·√(ρ·A/4)·√T_r, and √T_r = ω_r·√(thrust at full speed).
+    k_mom = af.momentum_drag_coef * math.sqrt(0.25 * af.rotor_disc_area_m2)
     ixx, iyy, izz = af.ixx_kg_m2, af.iyy_kg_m2, af.izz_kg_m2
     weight = af.weight_n
-    g = GRAVITY_M_S2
+    dt_m = dt_s / m
+    g_dt = GRAVITY_M_S2 * dt_s
+    # The 1976 atmosphere, as airframe.air_density_kg_m3: the troposphere inlined, the
+    # function called above it.
+    r_e = EARTH_RADIUS_M
+    h_top = TROPOPAUSE_M
+    density_above = air_density_kg_m3
+    lapse = ISA_LAPSE_PER_M
+    rho0 = SEA_LEVEL_DENSITY_KG_M3
+    n_rho = ISA_DENSITY_EXPONENT
     sqrt, cos, sin, atan2 = math.sqrt, math.cos, math.sin, math.atan2
     new = tuple.__new__
     cls = RigidBodyState
@@ -116,6 +146,7 @@ def make_step(af: Airframe, dt_s: float) -> StepFn:
         motor_cmd: tuple[float, float, float, float],
         wind_ned_m_s: tuple[float, float, float],
         ground_down_m: float,
+        battery_v: float = vfull,
     ) -> RigidBodyState:
         (n, e, d, vn, ve, vd, qw, qx, qy, qz, p, q, r, w1, w2, w3, w4) = s
         u1, u2, u3, u4 = motor_cmd
@@ -124,20 +155,38 @@ def make_step(af: Airframe, dt_s: float) -> StepFn:
         w2 += ((sqrt(u2) if u2 < 1.0 else 1.0) if u2 > 0.0 else 0.0) * alpha - w2 * alpha
         w3 += ((sqrt(u3) if u3 < 1.0 else 1.0) if u3 > 0.0 else 0.0) * alpha - w3 * alpha
         w4 += ((sqrt(u4) if u4 < 1.0 else 1.0) if u4 > 0.0 else 0.0) * alpha - w4 * alpha
-        t1 = tmax * w1 * w1
-        t2 = tmax * w2 * w2
-        t3 = tmax * w3 * w3
-        t4 = tmax * w4 * w4
+        alt = home_alt_m - d
+        h = r_e * alt / (r_e + alt)  # geopotential
+        rho = rho0 * (1.0 - lapse * h) ** n_rho if h < h_top else density_above(alt)
+        tfull = tmax_rho * rho * battery_v * battery_v * inv_vmax2  # one rotor at full speed
+        t1 = tfull * w1 * w1
+        t2 = tfull * w2 * w2
+        t3 = tfull * w3 * w3
+        t4 = tfull * w4 * w4
         thrust = t1 + t2 + t3 + t4
 
-        # Translation: thrust along body -z, linear drag against the air, gravity.
-        zx = 2.0 * (qx * qz + qw * qy)
-        zy = 2.0 * (qy * qz - qw * qx)
-        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+        # Translation: thrust along body -z, drag against the air, gravity. The body axes in
+        # NED are the rotation matrix's columns (x: r00 r10 r20, y: r01 r11 r21, z: zx zy zz).
+        tx, ty, tz = qx + qx, qy + qy, qz + qz
+        xx, yy, zz2 = qx * tx, qy * ty, qz * tz
+        xy, xz, yz = qx * ty, qx * tz, qy * tz
+        wx, wy, wz = qw * tx, qw * ty, qw * tz
+        r00, r10, r20 = 1.0 - yy - zz2, xy + wz, xz - wy
+        r01, r11, r21 = xy - wz, 1.0 - xx - zz2, yz + wx
+        zx, zy, zz = xz + wy, yz - wx, 1.0 - xx - yy
         wn, we, wd = wind_ned_m_s
-        vn += (-thrust * zx - cxy * (vn - wn)) / m * dt_s
-        ve += (-thrust * zy - cxy * (ve - we)) / m * dt_s
-        vd += ((-thrust * zz - cz * (vd - wd)) / m + g) * dt_s
+        an, ae, ad = vn - wn, ve - we, vd - wd  # air-relative velocity, NED
+        bx = r00 * an + r10 * ae + r20 * ad  # ... in body axes
+        by = r01 * an + r11 * ae + r21 * ad
+        bz = zx * an + zy * ae + zz * ad
+        cd = half_cda * rho
+        fx = -cd * bx * (bx if bx > 0.0 else -bx)
+        fy = -cd * by * (by if by > 0.0 else -by)
+        fz = -cd * bz * (bz if bz > 0.0 else -bz) - thrust
+        mom = k_mom * sqrt(rho * tfull) * (w1 + w2 + w3 + w4)  # isotropic: N per m/s
+        vn += (r00 * fx + r01 * fy + zx * fz - mom * an) * dt_m
+        ve += (r10 * fx + r11 * fy + zy * fz - mom * ae) * dt_m
+        vd += (r20 * fx + r21 * fy + zz * fz - mom * ad) * dt_m + g_dt
         n += vn * dt_s
         e += ve * dt_s
         d += vd * dt_s
@@ -180,19 +229,32 @@ def make_step(af: Airframe, dt_s: float) -> StepFn:
 
 
 def specific_force_ned(
-    s: RigidBodyState, wind_ned_m_s: tuple[float, float, float], af: Airframe
+    s: RigidBodyState,
+    wind_ned_m_s: tuple[float, float, float],
+    af: Airframe,
+    home_alt_m: float = 0.0,
+    battery_v: float | None = None,
 ) -> tuple[float, float, float]:
-    """Non-gravitational acceleration (what an accelerometer measures), NED, m/s²."""
-    t1, t2, t3, t4 = s.thrusts_n(af)
-    thrust = t1 + t2 + t3 + t4
+    """Non-gravitational acceleration (what an accelerometer measures), NED, m/s²: the same
+    forces as ``make_step``'s, written plainly."""
+    alt = home_alt_m - s.pos_d_m
+    volts = af.voltage_max_v if battery_v is None else battery_v
+    rho = air_density_kg_m3(alt)
+    t1, t2, t3, t4 = s.thrusts_n(af, af.thrust_scale(alt, volts))
     qw, qx, qy, qz = s.quat
-    zx = 2.0 * (qx * qz + qw * qy)
-    zy = 2.0 * (qy * qz - qw * qx)
-    zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+    # Body axes in NED (columns of the rotation matrix).
+    x = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy))
+    y = (2 * (qx * qy - qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz + qw * qx))
+    z = (2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
+    air = tuple(v - w for v, w in zip(s.vel_ned_m_s, wind_ned_m_s, strict=True))
+    body = [sum(a * b for a, b in zip(axis, air, strict=True)) for axis in (x, y, z)]
+    f_body = [-0.5 * rho * af.drag_area_m2 * v * abs(v) for v in body]
+    f_body[2] -= t1 + t2 + t3 + t4
+    rotor_area = 0.25 * af.rotor_disc_area_m2
+    mom = sum(af.momentum_drag_coef * math.sqrt(rho * rotor_area * t) for t in (t1, t2, t3, t4))
     m = af.mass_kg
-    wn, we, wd = wind_ned_m_s
     return (
-        (-thrust * zx - af.drag_xy_n_s_m * (s.vel_n_m_s - wn)) / m,
-        (-thrust * zy - af.drag_xy_n_s_m * (s.vel_e_m_s - we)) / m,
-        (-thrust * zz - af.drag_z_n_s_m * (s.vel_d_m_s - wd)) / m,
+        (x[0] * f_body[0] + y[0] * f_body[1] + z[0] * f_body[2] - mom * air[0]) / m,
+        (x[1] * f_body[0] + y[1] * f_body[1] + z[1] * f_body[2] - mom * air[1]) / m,
+        (x[2] * f_body[0] + y[2] * f_body[1] + z[2] * f_body[2] - mom * air[2]) / m,
     )

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from avalanche import TerrainPlane
-from sitl.airframe import Airframe
+from sitl.airframe import SEA_LEVEL_DENSITY_KG_M3, Airframe, air_density_kg_m3
 from sitl.autopilot.control import euler_from_quat, quat_from_euler, thrust_axis
 from sitl.autopilot.core import Autopilot, Estimate
 from sitl.autopilot.modes import Severity
@@ -65,7 +65,8 @@ class Vehicle:
         self.noise = noise or NoiseModel()
         self.clock = SimClock(PHYSICS_RATE_HZ)
         dt = self.clock.dt_s
-        self._step = make_step(self.airframe, dt)
+        self.home_alt_m = home_alt_m
+        self._step = make_step(self.airframe, dt, home_alt_m)
         self.outer_every = self.clock.divisor(OUTER_RATE_HZ, "autopilot rate")
         self.sensor_every = self.clock.divisor(SENSOR_RATE_HZ, "sensor rate")
         # Terrain under the vehicle in NED down: d = c0 - gn·n - ge·e (the plane is linear).
@@ -157,11 +158,20 @@ class Vehicle:
                 dt = clock.dt_s * self.sensor_every
                 self.estimator.step(dt, clock.time_s, self.state.pos_ned_m)
                 self._update_wind(dt)
+                alt = self.home_alt_m - self.state.pos_d_m
+                af = self.airframe
                 self.battery = battery_step(
                     self.battery,
-                    self.state.thrusts_n(self.airframe),
+                    self.state.thrusts_n(af, af.thrust_scale(alt, self.battery.voltage_v)),
                     self.params["BATT_CAPACITY"],
                     dt,
+                    air_density_kg_m3(alt),
+                )
+                # The barometer's density ratio (ArduCopter's get_air_density_ratio), from the
+                # altitude the EKF believes.
+                baro_alt = self.home_alt_m - self.estimate.pos_ned_m[2]
+                self.autopilot.air_density_ratio = (
+                    air_density_kg_m3(baro_alt) / SEA_LEVEL_DENSITY_KG_M3
                 )
             self.estimate = self._estimate()
             self.autopilot.update(clock.time_s, self.estimate, self.battery)
@@ -173,7 +183,7 @@ class Vehicle:
             clock.tick = k + 1
             return
         ground = self._ground_c0 - self._ground_gn * s[0] - self._ground_ge * s[1]
-        new = self._step(s, cmd, self.wind_ned_m_s, ground)
+        new = self._step(s, cmd, self.wind_ned_m_s, ground, self.battery.voltage_v)
         if new[2] >= ground > s[2]:
             new = self._contact(s, new)
         self.state = new

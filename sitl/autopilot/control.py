@@ -221,6 +221,13 @@ class PositionState(NamedTuple):
     i_d: float = 0.0
     prev_en: float = 0.0
     prev_ee: float = 0.0
+    limit_n: float = 0.0
+    """The horizontal acceleration asked for when the lean angle limited it (else zero):
+    AC_PosControl's ``_limit_vector``, which holds the reference back (``hold_back_xy``)."""
+    limit_e: float = 0.0
+    pos_err_n: float = 0.0
+    """The horizontal position error (reference − estimate) of the last step."""
+    pos_err_e: float = 0.0
 
 
 def position_control(
@@ -273,14 +280,47 @@ def position_control(
     acd = min(max(acd, -0.75 * GRAVITY_M_S2), 0.75 * GRAVITY_M_S2)
     a_xy = math.hypot(acn, ace)
     a_xy_max = (GRAVITY_M_S2 - acd) * math.tan(gains.angle_max_rad)
+    limit_n = limit_e = 0.0
     if a_xy > a_xy_max:
+        limit_n, limit_e = acn, ace
         k = a_xy_max / a_xy
         acn, ace = acn * k, ace * k
         # Anti-windup (AC_PID_2D's limit): an integrator does not grow while the lean angle
         # limits the output, or the vehicle overshoots the speed it was accelerating to.
         if math.hypot(i_n, i_e) > math.hypot(state.i_n, state.i_e):
             i_n, i_e = state.i_n, state.i_e
-    return (acn, ace, acd), PositionState(i_n, i_e, i_d, en, ee)
+    return (acn, ace, acd), PositionState(i_n, i_e, i_d, en, ee, limit_n, limit_e, en_pos, ee_pos)
+
+
+def hold_back_xy(before: Reference, after: Reference, state: PositionState) -> Reference:
+    """The reference's horizontal step from ``before`` to ``after``, without what would carry
+    it further from a vehicle that the lean angle holds back.
+
+    ArduPilot's ``update_pos_vel_accel_xy`` and ``update_vel_accel_xy`` (AP_Math/control.cpp),
+    as AC_PosControl calls them with its ``_limit_vector`` (the acceleration asked for, where
+    the lean angle limited it, else zero), the position controller's error and the velocity
+    controller's error: while the limit is set, the position step is not taken if it points
+    along the limit and the position error already does, and the velocity step is not taken
+    if it points along the limit, the velocity error already does and the reference's
+    velocity does not point against the limit. The reference then waits for the vehicle
+    instead of running ahead of it (and the vehicle overshooting to catch it up).
+    """
+    ln, le = state.limit_n, state.limit_e
+    if ln == 0.0 and le == 0.0:
+        return after
+    dpn, dpe = after.pn - before.pn, after.pe - before.pe
+    if dpn * ln + dpe * le > 0.0 and state.pos_err_n * ln + state.pos_err_e * le > 0.0:
+        dpn = dpe = 0.0
+    dvn, dve = after.vn - before.vn, after.ve - before.ve
+    if (
+        dvn * ln + dve * le > 0.0
+        and state.prev_en * ln + state.prev_ee * le > 0.0
+        and before.vn * ln + before.ve * le >= 0.0
+    ):
+        dvn = dve = 0.0
+    return after._replace(
+        pn=before.pn + dpn, pe=before.pe + dpe, vn=before.vn + dvn, ve=before.ve + dve
+    )
 
 
 def thrust_vector_to_attitude(
@@ -390,7 +430,25 @@ InnerLoop = Callable[
 ]
 
 
-def make_inner_loop(gains: AttitudeGains, af: Airframe, spin_min: float, dt_s: float) -> InnerLoop:
+class MotorCompensation:
+    """The mixer's gain for the air's density and the pack's voltage: ArduPilot's
+    ``Thrust_Linearization::get_compensation_gain``, which ``AP_MotorsMatrix`` multiplies
+    into the roll, pitch, yaw and throttle thrusts before mixing them. The outer loop updates
+    it (``Autopilot.update``), the inner loop reads it every tick."""
+
+    __slots__ = ("gain",)
+
+    def __init__(self) -> None:
+        self.gain = 1.0
+
+
+def make_inner_loop(
+    gains: AttitudeGains,
+    af: Airframe,
+    spin_min: float,
+    dt_s: float,
+    compensation: MotorCompensation | None = None,
+) -> InnerLoop:
     """The 400 Hz attitude → rate → mixer loop, with its gains bound once.
 
     Returns ``inner(state, target, rate_state, armed) -> (motor_cmd, rate_state)``. The
@@ -398,7 +456,12 @@ def make_inner_loop(gains: AttitudeGains, af: Airframe, spin_min: float, dt_s: f
     axes; rates follow it through PIDs whose outputs are the mixer's roll/pitch/yaw commands
     (1.0 = half of every rotor's full thrust differentially). The mixer keeps each motor in
     [spin_min, 1], giving up yaw first, then collective thrust, to keep roll and pitch.
+
+    Thrust and the roll/pitch/yaw commands are in units of the rotors' rated thrust (sea
+    level, full pack); ``compensation.gain`` scales them all to what the motors must be asked
+    for in this air, on this pack, as ArduPilot's ``output_armed_stabilizing`` does.
     """
+    comp = compensation or MotorCompensation()
     kar, kap, kay = gains.ang_p
     prr, prp, pry = gains.rate_p
     irr, irp, iry = gains.rate_i
@@ -439,12 +502,13 @@ def make_inner_loop(gains: AttitudeGains, af: Airframe, spin_min: float, dt_s: f
         i_q = i_q if -imp < i_q < imp else (imp if i_q > 0.0 else -imp)
         i_r = rs[2] + iry * e_r * dt_s
         i_r = i_r if -imy < i_r < imy else (imy if i_r > 0.0 else -imy)
-        roll = prr * e_p + i_p - drr * (p - rs[3]) * rate_hz
-        pitch = prp * e_q + i_q - drp * (q - rs[4]) * rate_hz
-        yaw = pry * e_r + i_r - dry * (r - rs[5]) * rate_hz
+        g = comp.gain
+        roll = (prr * e_p + i_p - drr * (p - rs[3]) * rate_hz) * g
+        pitch = (prp * e_q + i_q - drp * (q - rs[4]) * rate_hz) * g
+        yaw = (pry * e_r + i_r - dry * (r - rs[5]) * rate_hz) * g
 
         # Mixer (QUAD/X): motor 1 FR, 2 RL, 3 FL, 4 RR; 1 and 2 counter-clockwise.
-        thr = thrust * thrust_scale
+        thr = thrust * thrust_scale * g
         rp1 = 0.5 * (pitch - roll)
         rp3 = 0.5 * (pitch + roll)
         rp2, rp4 = -rp1, -rp3

@@ -32,7 +32,7 @@ from sitl.autopilot.modes import (
     Severity,
 )
 from sitl.autopilot.params import ParamStore
-from sitl.battery import BatteryState
+from sitl.battery import INTERNAL_RESISTANCE_OHM, BatteryState
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,8 @@ CRASH_CHECK_ANGLE_MIN_DEG = 15.0
 CRASH_CHECK_SPEED_MAX_M_S = 10.0
 CRASH_CHECK_ACCEL_MAX_M_S2 = 3.0
 TAKEOFF_DONE_M = 0.5
+BATT_VOLT_FILT_HZ = 0.5
+"""Cut-off of the voltage compensation's filter (ArduPilot's AP_MOTORS_BATT_VOLT_FILT_HZ)."""
 
 
 class Estimate(NamedTuple):
@@ -140,6 +142,12 @@ class Autopilot:
         self.rtl_phase_time_s = 0.0
         self.rtl_d = 0.0
         self.battery = BatteryState()
+        self.air_density_ratio = 1.0
+        """The air's density over ISA sea level's, from the barometer (AP_AHRS's
+        get_air_density_ratio): the vehicle sets it."""
+        self.motor_comp = ctl.MotorCompensation()
+        self._batt_voltage_filt = 1.0
+        """Resting voltage over MOT_BAT_VOLT_MAX, low-passed at ``BATT_VOLT_FILT_HZ``."""
 
         self.pos_state = PositionState()
         self.rate_state = RateState()
@@ -192,7 +200,9 @@ class Autopilot:
             rate_imax=(p["ATC_RAT_RLL_IMAX"], p["ATC_RAT_PIT_IMAX"], p["ATC_RAT_YAW_IMAX"]),
             rate_max_rad_s=(math.radians(360.0), math.radians(360.0), yaw_max),
         )
-        self.inner = ctl.make_inner_loop(gains, self.af, p["MOT_SPIN_ARM"], self.physics_dt_s)
+        self.inner = ctl.make_inner_loop(
+            gains, self.af, p["MOT_SPIN_ARM"], self.physics_dt_s, self.motor_comp
+        )
         self._gains_dirty = False
 
     def limits(self, speed_xy_m_s: float | None = None) -> ctl.MotionLimits:
@@ -459,6 +469,7 @@ class Autopilot:
         self.battery = battery
         if self._gains_dirty:
             self._rebuild_gains()
+        self.motor_comp.gain = self.compensation_gain()
         if not self.armed:
             self.ref = Reference(*est.pos_ned_m)
             self.yaw_target_rad = est.yaw_rad
@@ -478,7 +489,9 @@ class Autopilot:
             self.rate_state = RateState()
             self.att_target = AttitudeTarget(*_yaw_quat(est.yaw_rad), 0.0)
             return
+        before = self.ref
         self._run_mode(now_s, est)
+        self.ref = ctl.hold_back_xy(before, self.ref, self.pos_state)
         self._yaw_step(est)
         dt = self.outer_dt_s
         if self.mode is Mode.STABILIZE:
@@ -498,6 +511,41 @@ class Autopilot:
             acc = (0.0, 0.0, acc[2])
         q, thrust = ctl.thrust_vector_to_attitude(acc, self.yaw_target_rad, self.af.mass_kg)
         self.att_target = AttitudeTarget(*q, thrust, self.yaw_rate_target_rad_s)
+
+    def compensation_gain(self) -> float:
+        """The mixer's gain for voltage and air density, as ArduPilot's Thrust_Linearization
+        (update_lift_max_from_batt_voltage, get_compensation_gain) computes it each loop;
+        each call advances the voltage's filter by one outer-loop step.
+
+        The pack's resting voltage (its voltage with the sag of the current removed, by the
+        internal resistance AP_BattMonitor's estimate converges to), constrained to
+        [MOT_BAT_VOLT_MIN, MOT_BAT_VOLT_MAX] and low-passed, over MOT_BAT_VOLT_MAX is v; the
+        motors' maximum lift on it is v² of the rated (ArduPilot's lift_max at MOT_THST_EXPO
+        1: this mixer outputs thrust, and a rotor's thrust at a command falls as the voltage
+        squared, ``sitl.airframe``). The gain is 1 / lift_max / ρ-ratio, the density ratio
+        constrained to 0.5..1.25 (and ignored outside 0.3..1.5), so that the thrust the
+        motors give is the thrust the controllers asked for. What it leaves (the sag itself,
+        ArduPilot's too) the vertical velocity integrator takes up.
+        """
+        p = self.params
+        v_max, v_min = p["MOT_BAT_VOLT_MAX"], p["MOT_BAT_VOLT_MIN"]
+        b = self.battery
+        resting = b.voltage_v + b.current_a * INTERNAL_RESISTANCE_OHM
+        if v_max <= 0.0 or v_min >= v_max or resting < 0.25 * v_min:
+            self._batt_voltage_filt = 1.0
+            lift_max = 1.0
+        else:
+            v_min = max(v_min, 0.6 * v_max)
+            v = min(max(resting, v_min), v_max) / v_max
+            dt = self.outer_dt_s
+            rc = 1.0 / (2.0 * math.pi * BATT_VOLT_FILT_HZ)
+            self._batt_voltage_filt += (v - self._batt_voltage_filt) * dt / (dt + rc)
+            lift_max = self._batt_voltage_filt * self._batt_voltage_filt
+        gain = 1.0 / lift_max
+        ratio = self.air_density_ratio
+        if 0.3 < ratio < 1.5:
+            gain /= min(max(ratio, 0.5), 1.25)
+        return gain
 
     def _crash_check(self, now_s: float, est: Estimate) -> None:
         v = est.vel_ned_m_s

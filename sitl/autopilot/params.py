@@ -42,6 +42,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ARMING_CHECK", 1, I32, 0, 1, "1: run the pre-arm checks; 0: skip them"),
     ParamSpec("DISARM_DELAY", 10, I8, 0, 127, "s landed and idle after arming before auto-disarm"),
     ParamSpec("MOT_SPIN_ARM", 0.10, R, 0.0, 0.2, "thrust fraction of armed, idle motors"),
+    # Voltage compensation of the thrust (0 disables it, ArduCopter's default); ArduPilot's
+    # SITL copter.parm enables it for its pack, and these are its recommendation for ours,
+    # 4.2 and 3.3 V a cell of the 4S pack.
+    ParamSpec("MOT_BAT_VOLT_MAX", 16.8, R, 0.0, 53.0, "V, voltage compensation's full pack"),
+    ParamSpec("MOT_BAT_VOLT_MIN", 13.2, R, 0.0, 42.0, "V, voltage compensation's lowest"),
     ParamSpec("ANGLE_MAX", 3000, I16, 1000, 8000, "cdeg, maximum lean angle"),
     ParamSpec("ATC_RAT_RLL_P", 0.135, R, 0.0, 1.0, "roll rate P: mixer units per rad/s"),
     ParamSpec("ATC_RAT_RLL_I", 0.135, R, 0.0, 2.0, "roll rate I: mixer units per rad"),

@@ -133,9 +133,16 @@ def test_guided_arm_and_takeoff(vehicle: Connected, alt_m: float) -> None:
 def test_position_setpoint_reached_and_at_rest(
     flying: Connected, target: tuple[float, float, float]
 ) -> None:
+    """Reached (within 1 m and at rest for a moment) within 25 s, and at rest there 5 s later.
+
+    The moment of rest is the overshoot's turn: the velocity integrator still holds the
+    cruise's drag, and unwinds as the vehicle comes back. ArduCopter 4.6.3's SITL on the same
+    30 m step (bench_conformance's position_step, 4 runs): 0.14–0.16 m/s 2 s after that moment,
+    0.04 m/s and 0.07 m off 5 s after; the bundled SITL: 0.17 m/s, then 0.035 m/s and 0.06 m.
+    """
     gs = flying.gs
     assert fly_to(gs, target, 25.0) <= 25.0
-    gs.sim_wait(2.0)
+    gs.sim_wait(5.0)
     assert math.dist(gs.local_ned(), target) < 1.0
     assert gs.speed() < 0.1
 
@@ -317,4 +324,6 @@ def test_speedup_10_flies_the_same_flight_as_speedup_1(launch: Launch) -> None:
     for key in ("overshoot_m", "north_7_5s", "east_7_5s", "down_7_5s"):
         assert fast[key] == pytest.approx(real_time[key], abs=0.02), key
     assert fast["reach_s"] < 8.0
-    assert 0.0 <= fast["overshoot_m"] < 0.5
+    # ArduCopter 4.6.3's SITL overshoots a 30 m position step by 0.60 m (bench_conformance);
+    # the bundled SITL this 20 m one by 0.56 m, its 30 m one by 0.75 m.
+    assert 0.0 <= fast["overshoot_m"] < 0.9

@@ -2,27 +2,32 @@
 
 The step-response bounds are what a drone developer would accept from a 2 kg search copter
 on ArduCopter's default tuning, chosen from measurements (seed 1, no wind, default
-parameters) with a margin of 20–40 %. Measured when written:
+parameters, home at 2600 m) with a margin of 20–40 %. Measured with the drag of ArduPilot's own
+SITL frame (``sitl.airframe``: 4.9 m/s² at 10 m/s, four times the linear drag these were first
+measured with):
 
 =================================  =========  ============  ==============
 step                               90 % rise  settle         overshoot
 =================================  =========  ============  ==============
-roll/pitch 5°, 10°, 20°            0.38 s     0.47 s (5 %)   0
-yaw 10°, 30°                       0.78 s     0.97 s (5 %)   0
-yaw rate 0.3–0.8 rad/s (GUIDED)    0.14 s     0.75 s (5 %)   26 %
-altitude +5 m / −5 m               3.9 s      5.1/5.4 s      1.5 cm
-altitude +20 m                     8.7 s      11.0 s         4 cm
-horizontal 10 m                    3.4 s      4.9 s          10 cm
-horizontal 30 m                    5.8 s      10.7 s         28 cm
-velocity 1 m/s                     0.94 s     0.94 s         4 cm/s
-velocity 3 m/s                     1.3 s      3.6 s          8 cm/s
-velocity 5 m/s                     2.0 s      4.3 s          6 cm/s
-climb/descent 1 m/s                1.0 s      1.0 s          0.5 cm/s
+roll/pitch 5°, 10°, 20°            0.38 s     0.46 s (5 %)   0
+yaw 10°, 30°                       0.74 s     0.95 s (5 %)   0
+yaw rate 0.3–0.8 rad/s (GUIDED)    0.14 s     0.76 s (5 %)   26 %
+altitude +5 m / −5 m               3.9 s      5.0/5.3 s      2 cm
+altitude +20 m                     8.7 s      10.8 s         6 cm
+horizontal 10 m                    3.5 s      7.8 s          31 cm
+horizontal 30 m                    5.8 s      11.8 s         75 cm
+velocity 1 m/s                     1.0 s      1.0 s          2 cm/s
+velocity 3 m/s                     1.4 s      1.7 s          6 cm/s
+velocity 5 m/s                     2.1 s      5.9 s          11 cm/s
+climb/descent 1 m/s                1.0 s      1.0 s          0.6 cm/s
 =================================  =========  ============  ==============
 
 Position settle: within 0.1 m; velocity settle: within 0.1 m/s. The horizontal and vertical
 steps are dominated by the reference shaping (WPNAV_ACCEL 2.5 m/s², PSC_JERK_XY 5 m/s³,
-WPNAV_ACCEL_Z 1 m/s²), as on ArduCopter, not by the loops.
+WPNAV_ACCEL_Z 1 m/s²), as on ArduCopter, not by the loops. What the drag adds is the time the
+horizontal velocity integrator (PSC_VELXY_I 1/s, no drag feed-forward, as ArduCopter's) takes
+to build up the cruise's drag and to unwind it: the vehicle lags the reference while it
+accelerates, and passes the goal by what the integrator still holds when it brakes.
 """
 
 import math
@@ -60,7 +65,8 @@ def flying(seed: int = 1, noise: NoiseModel | None = None) -> Vehicle:
     assert ap.arm(v.time_s).ok
     assert ap.takeoff(HOVER_ALT_M, v.time_s).ok
     v.run_for(15.0)
-    assert abs(-v.state.pos_d_m - HOVER_ALT_M) < 0.05
+    # Within the position band (in gusts the height moves by some centimetres).
+    assert abs(-v.state.pos_d_m - HOVER_ALT_M) < 0.1
     return v
 
 
@@ -294,12 +300,14 @@ def test_attitude_step(axis: int, deg: float, settle_max_s: float, rise_max_s: f
     euler[axis] = math.radians(deg)
     thrust = v.airframe.weight_n / (math.cos(euler[0]) * math.cos(euler[1]))
     target = ctl.AttitudeTarget(*ctl.quat_from_euler(*euler), thrust)
-    step = make_step(v.airframe, v.clock.dt_s)  # the vehicle's own physics, without its outer loop
+    # The vehicle's own physics (its altitude, its pack), without its outer loop.
+    step = make_step(v.airframe, v.clock.dt_s, v.home_alt_m)
+    volts = v.battery.voltage_v
     s, rs = v.state, ap.rate_state
     t, x = [], []
     for k in range(800):
         cmd, rs = ap.inner(s, target, rs, True)
-        s = step(s, cmd, (0.0, 0.0, 0.0), v.ground_down_m(s.pos_n_m, s.pos_e_m))
+        s = step(s, cmd, (0.0, 0.0, 0.0), v.ground_down_m(s.pos_n_m, s.pos_e_m), volts)
         t.append((k + 1) * v.clock.dt_s)
         x.append(math.degrees(ctl.euler_from_quat(s.quat)[axis]))
     r = response(np.array(t), np.array(x), 0.0, deg, 0.05 * abs(deg))
@@ -345,10 +353,10 @@ def test_altitude_step(alt_m: float, settle_max_s: float, overshoot_max_m: float
 @pytest.mark.parametrize(
     ("goal_ne", "settle_max_s", "overshoot_max_m"),
     [
-        ((10.0, 0.0), 6.0, 0.2),
-        ((0.0, -10.0), 6.0, 0.2),
-        ((30.0, 0.0), 13.0, 0.4),
-        ((0.0, 30.0), 13.0, 0.4),
+        ((10.0, 0.0), 9.5, 0.4),
+        ((0.0, -10.0), 9.5, 0.4),
+        ((30.0, 0.0), 14.5, 0.9),
+        ((0.0, 30.0), 14.5, 0.9),
     ],
 )
 def test_horizontal_position_step(
@@ -374,7 +382,7 @@ def test_horizontal_position_step(
         ((1.0, 0.0, 0.0), 1.5),
         ((3.0, 0.0, 0.0), 4.5),
         ((0.0, -3.0, 0.0), 4.5),
-        ((0.0, 5.0, 0.0), 5.5),
+        ((0.0, 5.0, 0.0), 7.0),
         ((0.0, 0.0, -1.0), 1.5),
         ((0.0, 0.0, 1.0), 1.5),
     ],
@@ -382,7 +390,7 @@ def test_horizontal_position_step(
 def test_velocity_step(vel_ned: tuple[float, float, float], settle_max_s: float) -> None:
     v = flying()
     axis = next(i for i, c in enumerate(vel_ned) if c)
-    t, x = record(v, 8.0, lambda s: s.vel_ned_m_s[axis], lambda v: send(v, 3527, vel=vel_ned))
+    t, x = record(v, 10.0, lambda s: s.vel_ned_m_s[axis], lambda v: send(v, 3527, vel=vel_ned))
     r = response(t, x, 0.0, vel_ned[axis], 0.1)
     assert r.settle_s <= settle_max_s
     assert r.overshoot <= 0.15
@@ -390,13 +398,17 @@ def test_velocity_step(vel_ned: tuple[float, float, float], settle_max_s: float)
 
 
 @pytest.mark.parametrize(
-    ("wind_m_s", "gust_m_s", "seed", "max_error_m"),
-    [(5.0, 0.0, 1, 0.1), (8.0, 1.5, 1, 0.4), (8.0, 1.5, 2, 0.4)],
+    ("wind_m_s", "gust_m_s", "seed", "max_error_m", "rms_error_m"),
+    [(5.0, 0.0, 1, 0.05, 0.01), (8.0, 1.5, 1, 1.6, 0.55), (8.0, 1.5, 2, 1.6, 0.55)],
 )
 def test_position_hold_in_wind(
-    wind_m_s: float, gust_m_s: float, seed: int, max_error_m: float
+    wind_m_s: float, gust_m_s: float, seed: int, max_error_m: float, rms_error_m: float
 ) -> None:
-    """Measured: 4 mm in a steady 5 m/s wind, 17 cm in 8 m/s with 1.5 m/s gusts."""
+    """Measured: 13 mm at most (5 mm RMS) in a steady 5 m/s wind; in 8 m/s with 1.5 m/s gusts
+    0.65 m and 1.31 m at most, 0.38 m and 0.43 m RMS (seeds 1, 2). A gust's force is the
+    drag's slope times the gust, 2·½ρ·CdA·v plus the momentum drag: 0.66 m/s² per m/s at
+    8 m/s, five times the linear drag's 0.125, which held within 17 cm."""
     v = flying(seed, NoiseModel(wind_speed_m_s=wind_m_s, wind_from_deg=45.0, gust_m_s=gust_m_s))
     _, err = record(v, 30.0, lambda s: math.dist(s.pos_ned_m, (0.0, 0.0, -HOVER_ALT_M)))
     assert err.max() < max_error_m
+    assert math.sqrt(float(np.mean(err**2))) < rms_error_m

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl.airframe import GRAVITY_M_S2, Airframe
+from sitl.airframe import GRAVITY_M_S2, Airframe, air_density_kg_m3
 from sitl.autopilot import control as ctl
 from sitl.autopilot.core import Autopilot
 from sitl.autopilot.params import ParamStore
@@ -69,12 +69,15 @@ def axis_angle(axis, angle: float):
 # --- hover ------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("home_alt_m", [0.0, 2600.0])
 @pytest.mark.parametrize("yaw_deg", [0.0, 45.0, -120.0])
 @pytest.mark.parametrize("mass_kg", [1.5, 2.0, 3.0])
-def test_hover_thrust_holds_position_and_attitude(yaw_deg: float, mass_kg: float) -> None:
+def test_hover_thrust_holds_position_and_attitude(
+    yaw_deg: float, mass_kg: float, home_alt_m: float
+) -> None:
     af = dataclasses.replace(AF, mass_kg=mass_kg)
-    step = make_step(af, DT_S)
-    h = af.hover_thrust_fraction
+    step = make_step(af, DT_S, home_alt_m)
+    h = af.hover_fraction_at(home_alt_m + 20.0, af.voltage_max_v)
     start = spun_up(RigidBodyState.at_rest((5.0, -3.0, -20.0), math.radians(yaw_deg)), h)
     states = run(step, start, (h, h, h, h), 10.0)
     end = states[-1]
@@ -83,7 +86,7 @@ def test_hover_thrust_holds_position_and_attitude(yaw_deg: float, mass_kg: float
     assert quat_angle(end.quat, start.quat) < 1e-9
     assert max(abs(r) for r in end.rates_body_rad_s) < 1e-9
     # What an accelerometer reads in a hover: exactly one g, upward.
-    fn, fe, fd = specific_force_ned(end, NO_WIND, af)
+    fn, fe, fd = specific_force_ned(end, NO_WIND, af, home_alt_m=home_alt_m)
     assert (fn, fe) == pytest.approx((0.0, 0.0), abs=1e-9)
     assert fd == pytest.approx(-GRAVITY_M_S2, rel=1e-9)
 
@@ -91,7 +94,7 @@ def test_hover_thrust_holds_position_and_attitude(yaw_deg: float, mass_kg: float
 @pytest.mark.parametrize("delta", [-0.05, 0.05])
 def test_collective_above_hover_climbs_and_below_sinks(delta: float) -> None:
     step = make_step(AF, DT_S)
-    h = AF.hover_thrust_fraction
+    h = AF.hover_fraction_at(50.0, AF.voltage_max_v)
     start = spun_up(RigidBodyState.at_rest((0.0, 0.0, -50.0)), h)
     end = run(step, start, (h + delta,) * 4, 2.0)[-1]
     climbed_m = start.pos_d_m - end.pos_d_m
@@ -105,7 +108,7 @@ def test_collective_above_hover_climbs_and_below_sinks(delta: float) -> None:
 
 @pytest.mark.parametrize("height_m", [5.0, 20.0, 80.0])
 def test_free_fall_follows_half_g_t_squared_until_the_ground(height_m: float) -> None:
-    af = dataclasses.replace(AF, drag_xy_n_s_m=0.0, drag_z_n_s_m=0.0)
+    af = dataclasses.replace(AF, drag_area_m2=0.0, momentum_drag_coef=0.0)
     step = make_step(af, DT_S)
     ground = 0.0
     state = RigidBodyState.at_rest((0.0, 0.0, ground - height_m))
@@ -127,10 +130,13 @@ def test_free_fall_follows_half_g_t_squared_until_the_ground(height_m: float) ->
 
 
 def test_free_fall_with_drag_tends_to_terminal_speed() -> None:
+    """Quadratic drag: v_t = √(2 m g / (ρ CdA)) at sea level, 16.8 m/s (more in
+    ``test_air``); rotors stopped, no momentum drag."""
     step = make_step(AF, DT_S)
-    state = RigidBodyState.at_rest((0.0, 0.0, -10_000.0))
-    end = run(step, state, (0.0,) * 4, 60.0)[-1]
-    terminal = AF.mass_kg * GRAVITY_M_S2 / AF.drag_z_n_s_m
+    state = RigidBodyState.at_rest((0.0, 0.0, 0.0))
+    end = run(step, state, (0.0,) * 4, 20.0)[-1]
+    rho = air_density_kg_m3(-end.pos_d_m)  # below sea level by now: denser
+    terminal = math.sqrt(2.0 * AF.mass_kg * GRAVITY_M_S2 / (rho * AF.drag_area_m2))
     assert end.vel_d_m_s == pytest.approx(terminal, rel=1e-3)
 
 

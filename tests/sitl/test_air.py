@@ -51,6 +51,8 @@ HOME_ALT_M = 2600.0
     # U.S. Standard Atmosphere 1976, Table I (geometric altitude): density, kg/m³.
     [
         (0.0, 1.2250),
+        (500.0, 1.1673),
+        (600.0, 1.1560),
         (1000.0, 1.1117),
         (2000.0, 1.0066),
         (2500.0, 0.95695),
@@ -62,6 +64,13 @@ HOME_ALT_M = 2600.0
 )
 def test_air_density_is_the_1976_standard_atmosphere(alt_m: float, rho: float) -> None:
     assert air_density_kg_m3(alt_m) == pytest.approx(rho, rel=2e-4)
+
+
+def test_air_density_at_ardupilots_reference_altitude() -> None:
+    """``SIM_Frame``'s drag test was flown at ``refAlt`` 593 m: 1.157 kg/m³, between the
+    table's 550 m (1.1616) and 600 m (1.1560)."""
+    assert air_density_kg_m3(AP_REF_ALT_M) == pytest.approx(1.157, abs=5e-4)
+    assert air_density_kg_m3(600.0) < air_density_kg_m3(AP_REF_ALT_M) < air_density_kg_m3(550.0)
 
 
 def test_air_density_at_the_default_home_is_under_the_sea_levels() -> None:
@@ -132,6 +141,55 @@ def test_drag_per_kilogram_is_ardupilots_default_frames(alt_m: float, speed_m_s:
         assert -fn_body * AF.mass_kg == pytest.approx(5.50, abs=0.005)
         assert ap_body == pytest.approx(8.26, abs=0.005)
         assert -fn == pytest.approx(4.94, abs=0.005)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_body_drag_opposes_the_air_and_grows_with_its_square(axis: int, sign: float) -> None:
+    """Level, rotors stopped (no thrust, so no momentum drag): along each body axis the drag
+    is −½ρ·CdA·v|v|, against the air-relative velocity; twice the speed, four times the drag;
+    and flying at v through still air is the same force as hovering in a wind of −v."""
+    rho = air_density_kg_m3(HOME_ALT_M)
+    s0 = RigidBodyState.at_rest((0.0, 0.0, 0.0))
+    forces = []
+    for speed in (3.0, 6.0, 12.0):
+        vel = [0.0, 0.0, 0.0]
+        vel[axis] = sign * speed
+        moving = s0._replace(vel_n_m_s=vel[0], vel_e_m_s=vel[1], vel_d_m_s=vel[2])
+        f = specific_force_ned(moving, NO_WIND, AF, home_alt_m=HOME_ALT_M)
+        wind = (-vel[0], -vel[1], -vel[2])
+        assert specific_force_ned(s0, wind, AF, home_alt_m=HOME_ALT_M) == pytest.approx(f)
+        others = [f[i] for i in range(3) if i != axis]
+        assert others == pytest.approx([0.0, 0.0], abs=1e-12)
+        assert f[axis] * sign < 0.0  # against the motion
+        expected = 0.5 * rho * AF.drag_area_m2 * speed * speed / AF.mass_kg
+        assert abs(f[axis]) == pytest.approx(expected, rel=1e-12)
+        forces.append(abs(f[axis]))
+    assert forces[1] / forces[0] == pytest.approx(4.0) and forces[2] / forces[1] == pytest.approx(
+        4.0
+    )
+
+
+def test_momentum_drag_is_linear_in_the_airspeed_and_grows_with_root_thrust() -> None:
+    """``SIM_Motor``'s momentum drag, alone (no body drag): −k√(ρA_r)√T_r·v per rotor, so
+    twice the airspeed twice the drag, four times the thrust twice the drag."""
+    no_body = dataclasses.replace(AF, drag_area_m2=0.0)
+    rho = air_density_kg_m3(HOME_ALT_M)
+
+    def drag(speed: float, fraction: float) -> float:
+        w = math.sqrt(fraction)
+        s = RigidBodyState.at_rest((0.0, 0.0, 0.0))._replace(
+            vel_e_m_s=speed, rotor1=w, rotor2=w, rotor3=w, rotor4=w
+        )
+        return specific_force_ned(s, NO_WIND, no_body, home_alt_m=HOME_ALT_M)[1]
+
+    h = AF.hover_fraction_at(HOME_ALT_M, AF.voltage_max_v)
+    assert drag(4.0, h) < 0.0
+    assert drag(8.0, h) == pytest.approx(2.0 * drag(4.0, h))
+    assert drag(4.0, h) == pytest.approx(2.0 * drag(4.0, h / 4.0))
+    rotor_thrust = AF.weight_n / 4.0
+    per_rotor = AF.momentum_drag_coef * math.sqrt(rho * AF.rotor_disc_area_m2 / 4.0 * rotor_thrust)
+    assert drag(4.0, h) == pytest.approx(-4.0 * per_rotor * 4.0 / AF.mass_kg)
 
 
 def test_free_fall_reaches_the_quadratic_terminal_speed() -> None:

@@ -139,6 +139,8 @@ class Autopilot:
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_phase_time_s = 0.0
         self.rtl_d = 0.0
+        self.brake_speed_m_s = 0.0
+        """The horizontal speed when the mode last changed (BRAKE's speed limit)."""
         self.battery = BatteryState()
 
         self.pos_state = PositionState()
@@ -270,6 +272,7 @@ class Autopilot:
         est = self.last_est
         if est is not None:
             self.yaw_target_rad = est.yaw_rad
+            self.brake_speed_m_s = math.hypot(est.vel_ned_m_s[0], est.vel_ned_m_s[1])
         if mode in {Mode.GUIDED, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}:
             self._hold_here()
         elif mode is Mode.RTL:
@@ -485,6 +488,10 @@ class Autopilot:
             # No pilot: throttle at zero, wings level.
             self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), 0.0)
             return
+        limits = self.limits()
+        if self.mode is Mode.BRAKE:
+            # ModeBrake::init's set_correction_speed_accel_xy: the same speed and deceleration.
+            limits = _brake_limits(limits, self.brake_speed_m_s)
         acc, self.pos_state = ctl.position_control(
             self.ref,
             est.pos_ned_m,
@@ -492,7 +499,7 @@ class Autopilot:
             self.pos_state,
             self.pos_gains,
             dt,
-            self.limits(),
+            limits,
         )
         if self.mode is Mode.ALT_HOLD:
             acc = (0.0, 0.0, acc[2])
@@ -590,7 +597,7 @@ class Autopilot:
             )
         elif mode in {Mode.LOITER, Mode.POSHOLD, Mode.BRAKE, Mode.ALT_HOLD}:
             if mode is Mode.BRAKE:
-                limits = _brake_limits(limits)
+                limits = _brake_limits(limits, self.brake_speed_m_s)
             self.ref = ctl.shape_reference(
                 self.ref, None, (0.0, 0.0, 0.0), limits, self.pos_gains.pos_xy_p, dt
             )
@@ -800,15 +807,25 @@ def _wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _brake_limits(limits: ctl.MotionLimits) -> ctl.MotionLimits:
-    """BRAKE stops as hard as the lean angle allows (ArduCopter's BRAKE_MODE_DECEL_RATE)."""
+BRAKE_MODE_DECEL_RATE_M_S2 = 7.5
+"""ArduCopter's BRAKE_MODE_DECEL_RATE (750 cm/s²): BRAKE's acceleration limit."""
+BRAKE_MODE_SPEED_Z_M_S = 2.5
+"""ArduCopter's BRAKE_MODE_SPEED_Z (250 cm/s): BRAKE's climb and descent limit."""
+
+
+def _brake_limits(limits: ctl.MotionLimits, speed_xy_m_s: float) -> ctl.MotionLimits:
+    """BRAKE's limits, as ArduCopter 4.6's ModeBrake::init sets them: the speed at entry and
+    BRAKE_MODE_DECEL_RATE (``set_max_speed_accel_xy``), BRAKE_MODE_SPEED_Z vertically, the
+    jerk left at PSC_JERK_XY / PSC_JERK_Z. The velocity shaper (``shape_vel_accel_xy``) then
+    asks for PSC_JERK_XY / BRAKE_MODE_DECEL_RATE of acceleration per m/s of speed: the speed
+    decays with a time constant of 1.5 s at the defaults, not as hard as the lean allows."""
     return ctl.MotionLimits(
-        limits.speed_xy_m_s,
-        limits.speed_up_m_s,
-        limits.speed_down_m_s,
-        max(limits.accel_xy_m_s2, 7.5),
-        limits.accel_z_m_s2,
-        max(limits.jerk_xy_m_s3, 15.0),
+        max(speed_xy_m_s, MIN_SPEED_M_S),
+        BRAKE_MODE_SPEED_Z_M_S,
+        BRAKE_MODE_SPEED_Z_M_S,
+        BRAKE_MODE_DECEL_RATE_M_S2,
+        BRAKE_MODE_DECEL_RATE_M_S2,
+        limits.jerk_xy_m_s3,
         limits.jerk_z_m_s3,
     )
 

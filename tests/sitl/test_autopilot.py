@@ -668,13 +668,15 @@ def test_low_battery_with_arducopters_defaults_only_warns() -> None:
 
 @pytest.mark.parametrize(
     ("action", "mode", "stop_within_m"),
-    [(1, Mode.RTL, 7.5), (2, Mode.LAND, 7.5), (3, Mode.RTL, 7.5), (4, Mode.BRAKE, 5.0)],
+    [(1, Mode.RTL, 7.5), (2, Mode.LAND, 7.5), (3, Mode.RTL, 7.5), (4, Mode.BRAKE, 10.0)],
 )
 def test_circle_fence_breach_triggers_the_action(
     action: int, mode: Mode, stop_within_m: float
 ) -> None:
     """Flying out at 5 m/s: RTL and LAND stop within WPNAV_ACCEL's braking distance (measured
-    6.4 m), BRAKE within its harder one (3.9 m)."""
+    6.4 m), BRAKE within its own: 9.0 m for its reference from 5 m/s (ArduCopter's speed
+    decay with a 1.5 s time constant, ``test_brake_decays_with_the_shapers_time_constant``),
+    9.6 m measured."""
     v = airborne(vehicle(FENCE_ENABLE=1, FENCE_RADIUS=30.0, FENCE_ACTION=action, WPNAV_SPEED=500))
     send(v, 3576, pos=(50.0, 0.0, -10.0))
     run_until(v, lambda v: v.autopilot.mode is not Mode.GUIDED, 30.0)

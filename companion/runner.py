@@ -52,6 +52,8 @@ CONNECT_TIMEOUT_S = 60.0
 DRAIN_S = 0.2
 SWITCH_INTERVAL_S = 0.0005
 """How often Python hands the GIL between threads in a paced flight (the default is 5 ms)."""
+STREAM_RETRY_S = 1.0
+"""Wall seconds between requests for the streams while the vehicle's clock is unknown."""
 LATE_PERIODS = 1.5
 """A tick run this many control periods after its time is late."""
 LATE_REPORT_S = 10.0
@@ -270,6 +272,7 @@ def run_mission(
         def on_frame(ts_ns: int) -> None:
             t = ts_ns / 1e9
             link.telemetry.time_s = max(link.telemetry.time_s, t)
+            link.telemetry.clock_known = True
             if link.telemetry.heartbeat_seen or t > 0:
                 tick_until(t)
             link.timesync_reply(ts_ns)
@@ -279,6 +282,7 @@ def run_mission(
 
     last_rx = time.monotonic()
     started = last_rx
+    asked_streams = -math.inf
     try:
         while not mission.done:
             n = link.poll(0.1)
@@ -316,8 +320,19 @@ def run_mission(
                 mission.fail(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST, RTL)
                 mission.end_now(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST)
                 break
-            if not lockstep and link.telemetry.heartbeat_seen:
+            if not lockstep and link.telemetry.clock_known:
                 tick_until(link.telemetry.time_s)
+            elif (
+                not lockstep
+                and link.telemetry.heartbeat_seen
+                and now - asked_streams >= STREAM_RETRY_S
+            ):
+                # Heard, but nothing has carried the vehicle's clock yet (ArduCopter streams
+                # nothing timed until asked): no tick can be timed, so none runs; the requests
+                # for the streams are repeated on the wall clock until they are answered.
+                asked_streams = now
+                mission.ask_for_streams()
+                link.flush()
     finally:
         realtime.normal()  # the report and the plots are no control loop
         bar.close()

@@ -54,6 +54,9 @@ READING_MAX_LEAD_S = 0.5
 """A reading stamped this far ahead of the vehicle's clock is on a clock of its own: passed on
 at once (for the mission to refuse), never left to block the readings behind it."""
 DATAGRAM_BYTES = 1400
+UNTIMED_LOG_MAX = 20000
+"""Messages held for the tlog until the vehicle's clock is known (a parameter download is about
+1,400); beyond that they are written with the clock as it is."""
 
 
 class LinkError(CompanionError):
@@ -135,6 +138,10 @@ class Telemetry:
 
     time_s: float = 0.0
     """The vehicle's clock: latest time_boot_ms seen, seconds."""
+    clock_known: bool = False
+    """A message carrying the vehicle's clock has arrived (until then ``time_s`` is 0, not the
+    vehicle's time). ArduCopter sends nothing with a time_boot_ms until it is asked for a
+    stream: its heartbeats, acknowledgements and parameters carry no time."""
     heartbeat_seen: bool = False
     receiver_seen: bool = False
     """The ARVA receiver (component 158) has sent a heartbeat or a reading."""
@@ -289,6 +296,7 @@ class TelemetryDecoder:
         tb = getattr(msg, "time_boot_ms", None)
         if tb is not None and comp == AUTOPILOT_COMPID:
             tm.time_s = max(tm.time_s, tb / 1000.0)
+            tm.clock_known = True
         if mtype == "HEARTBEAT":
             if comp == ARVA_COMPID:
                 tm.receiver_seen = True
@@ -466,6 +474,8 @@ class VehicleLink:
         """UDP: the one address talked to (:mod:`companion.peer`); None for TCP or serial."""
         self._out: list[bytes] = []
         self._out_len = 0
+        self._untimed: list[bytes] = []
+        """What came and went before the vehicle's clock was known, for the tlog."""
 
     @property
     def telemetry(self) -> Telemetry:
@@ -490,8 +500,27 @@ class VehicleLink:
         return int(self.conn.fd) if getattr(self.conn, "fd", None) is not None else -1
 
     def _log(self, raw: bytes) -> None:
-        if self.tlog is not None:
-            self.tlog.write(int(self.telemetry.time_s * 1e6), raw)
+        """Write to the tlog on the vehicle's clock.
+
+        Until a message has carried that clock there is no time to stamp with: what comes and
+        goes before (heartbeats, the stream requests and their answers, parameters) is held and
+        written at the first time the vehicle gives, so that the log never starts at 0 s and
+        then jumps to the vehicle's uptime.
+        """
+        if self.tlog is None:
+            return
+        if not self.telemetry.clock_known and len(self._untimed) < UNTIMED_LOG_MAX:
+            self._untimed.append(raw)
+            return
+        self._write_untimed()
+        self.tlog.write(int(self.telemetry.time_s * 1e6), raw)
+
+    def _write_untimed(self) -> None:
+        if self.tlog is not None and self._untimed:
+            stamp = int(self.telemetry.time_s * 1e6)
+            for raw in self._untimed:
+                self.tlog.write(stamp, raw)
+        self._untimed.clear()
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Queue a message for ``flush`` (one datagram per tick, not one per message)."""
@@ -551,6 +580,7 @@ class VehicleLink:
 
     def close(self) -> None:
         self.flush()
+        self._write_untimed()
         if self.udp is not None and self.udp.foreign:
             log.warning(
                 "%d datagrams from addresses other than the vehicle's were ignored",

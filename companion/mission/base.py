@@ -83,7 +83,9 @@ class MissionBase:
         self.mission_start_s: float | None = None
         self.mission_end_s: float | None = None
         self.last_heartbeat_s = -math.inf
-        self.attempts = 0
+        self.streams_asked = False
+        self.home_asked_s = -math.inf
+        """When HOME_POSITION was last asked for (vehicle time)."""
         self.contacts: dict[int, Contact] = {}
         self.supervisor = Supervisor()
         self.last_sent: State | None = None
@@ -139,7 +141,6 @@ class MissionBase:
         self.record.transitions.append((now_s, self.phase.value, phase.value, why))
         self.phase = phase
         self.phase_since_s = now_s
-        self.attempts = 0
         if self.done:
             self._announce_end()
         self._changed()

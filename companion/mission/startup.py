@@ -34,6 +34,8 @@ from companion.vehicle import GUIDED, LAND, RTL, ArvaReading
 
 log = logging.getLogger("companion.mission")
 
+HOME_RETRY_S = 2.0
+"""HOME_POSITION is asked for again this often (vehicle seconds) until it comes."""
 WARM_UP_ABOVE_M = 2.0
 """Detection radii are computed on the ground up to this far above the pattern's height."""
 
@@ -41,10 +43,12 @@ WARM_UP_ABOVE_M = 2.0
 class StartupPhases(MissionBase):
     """See the module doc."""
 
-    def _tick_connect(self, now_s: float, readings: list[ArvaReading]) -> None:
-        link = self.link
-        if not link.telemetry.heartbeat_seen:
-            return
+    def ask_for_streams(self) -> None:
+        """Ask the autopilot for the telemetry the mission flies on, at its rates.
+
+        ArduCopter streams little by default (its ``SRn_*`` rates) and nothing that carries its
+        clock: until it has been asked, the companion does not know the vehicle's time.
+        """
         rate = self.config.control_rate_hz
         for msg_id, hz in (
             (mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0),
@@ -54,16 +58,46 @@ class StartupPhases(MissionBase):
             (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
             (mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5),
             (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 5.0),
+            # Whether the EKF uses GPS: ArduCopter sends it only in its EXTRA3 stream, which
+            # is off on a port nobody configured.
+            (mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 1.0),
         ):
-            link.request_interval(msg_id, hz)
+            self.link.request_interval(msg_id, hz)
+        self.streams_asked = True
+
+    def _tick_connect(self, now_s: float, readings: list[ArvaReading]) -> None:
+        link = self.link
+        if not link.telemetry.heartbeat_seen:
+            return
+        if not link.telemetry.clock_known:
+            # Nothing is timed before the vehicle's clock is known (``now_s`` is not the
+            # vehicle's time yet): ask for the streams that carry it, and wait for them. The
+            # runner asks again each wall second until they come.
+            if not self.streams_asked:
+                self.ask_for_streams()
+            return
+        self.ask_for_streams()
         link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        self.home_asked_s = now_s
         link.request_parameters()
-        self._goto(Phase.WAIT_HEALTHY, now_s, "heartbeat")
+        self._goto(Phase.WAIT_HEALTHY, now_s, "heartbeat, vehicle clock")
+
+    def _health(self) -> list[tuple[str, bool]]:
+        """What a search needs before take-off, each by the name said when it is missing."""
+        tm = self.link.telemetry
+        return [
+            ("GPS fix", tm.gps_fix >= 3),
+            ("EKF position (EKF_STATUS_REPORT)", tm.ekf_ok),
+            ("position (LOCAL_POSITION_NED)", tm.pos_ned_m is not None),
+            ("home position", tm.origin is not None),
+            ("ARVA receiver (component 158) heard", tm.receiver_seen),
+        ]
 
     def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
         origin = tm.origin
-        if tm.position_ok and tm.ekf_ok and origin is not None and tm.receiver_seen:
+        missing = [what for what, ok in self._health() if not ok]
+        if not missing and origin is not None:
             area, terrain = self.config.area.resolve(origin)
             self.site = Site(origin, area, terrain)
             # The whole plan, made and checked on the ground: nothing to compute in the air. A
@@ -116,20 +150,11 @@ class StartupPhases(MissionBase):
             self.link.set_mode(GUIDED)
         elif now_s - self.phase_since_s > HEALTHY_TIMEOUT_S:
             # A search without a working transceiver would only pretend to search.
-            missing = [
-                what
-                for what, ok in (
-                    ("GPS fix", tm.gps_fix >= 3),
-                    ("EKF position (EKF_STATUS_REPORT)", tm.ekf_ok),
-                    ("position (LOCAL_POSITION_NED)", tm.pos_ned_m is not None),
-                    ("home position", origin is not None),
-                    ("ARVA receiver (component 158) heard", tm.receiver_seen),
-                )
-                if not ok
-            ]
             self._error(now_s, f"not taking off: no {', no '.join(missing)}")
-        elif now_s - self.phase_since_s > 2.0 * (self.attempts + 1):
-            self.attempts += 1
+        elif origin is None and now_s - self.home_asked_s >= HOME_RETRY_S:
+            # Timed from the last request, so that a jump of the vehicle's clock (a link that
+            # was silent) asks once, not once a tick until a count catches up.
+            self.home_asked_s = now_s
             self.link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 
     def _error(self, now_s: float, why: str) -> None:
@@ -206,6 +231,11 @@ class StartupPhases(MissionBase):
     def _tick_takeoff(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
         if tm.pos_ned_m is None or tm.home_ned_m is None:
+            # Checked before arming; a vehicle that stops saying where it is does not climb
+            # unwatched forever.
+            if now_s - self.phase_since_s > TAKEOFF_TIMEOUT_S:
+                what = "position (LOCAL_POSITION_NED)" if tm.pos_ned_m is None else "home position"
+                self._error(now_s, f"take-off not seen: no {what}")
             return
         alt = tm.home_ned_m[2] - tm.pos_ned_m[2]
         result = self.link.command_result(mavlink.MAV_CMD_NAV_TAKEOFF)

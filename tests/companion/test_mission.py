@@ -122,6 +122,59 @@ def test_connect_waits_for_the_autopilot_then_asks_for_streams_and_parameters(
     assert all(r.msg.target_system == 1 for r in vehicle.commands())
 
 
+def test_nothing_is_timed_before_the_vehicles_clock_is_known(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """As ArduCopter: heartbeats only (no time_boot_ms) until a stream is asked for, its
+    clock already at 55 s. The mission asks for the streams (EKF_STATUS_REPORT among them:
+    ArduCopter sends it only in a stream nobody turned on) and starts timing its phases only
+    at the vehicle's first time, not at 0 s."""
+    mission = Mission(search_config(), link)
+    vehicle.heartbeat()
+    vehicle.deliver()
+    mission.tick(0.0)
+    mission.tick(0.04)
+    vehicle.receive()
+    assert mission.phase is Phase.CONNECT
+    hz = intervals_hz(vehicle)
+    assert hz[mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT] == pytest.approx(1.0)
+    assert hz[mavlink.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(50.0)
+    assert vehicle.of_type("PARAM_REQUEST_LIST") == []
+    vehicle.time_s = 55.0
+    fly(mission, vehicle, in_phase(Phase.WAIT_HEALTHY), max_s=1.0)
+    t, _, _, why = transition(mission, Phase.WAIT_HEALTHY)
+    assert t > 55.0 and "clock" in why
+    assert len(vehicle.of_type("PARAM_REQUEST_LIST")) == 1
+
+
+def test_a_jump_of_the_vehicles_clock_asks_for_home_once(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """A vehicle without a home, silent for 55 s (an outage, or a clock first known late):
+    HOME_POSITION is asked for again once, not once a tick until a count catches up."""
+    vehicle.home = None
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, in_phase(Phase.WAIT_HEALTHY), max_s=1.0)
+    vehicle.time_s = 55.0
+    fly(mission, vehicle, None, max_s=0.7)
+    asked = [r for r in vehicle.commands(mavlink.MAV_CMD_REQUEST_MESSAGE) if r.t_s >= 55.0]
+    assert len(asked) == 1
+
+
+def test_a_take_off_without_positions_ends_and_names_them(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """Armed and taking off, the vehicle stops sending LOCAL_POSITION_NED: the take-off
+    times out with the reason, instead of waiting unwatched for ever."""
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, in_phase(Phase.TAKEOFF), max_s=10.0)
+    vehicle.local_position = lambda: None  # type: ignore[method-assign]
+    link.telemetry.pos_ned_m = None
+    fly(mission, vehicle, lambda m: m.phase is not Phase.TAKEOFF, max_s=90.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error == "take-off not seen: no position (LOCAL_POSITION_NED)"
+
+
 @pytest.mark.parametrize(
     ("gps_fix", "home", "healthy"),
     [(3, HOME, True), (2, HOME, False), (0, HOME, False), (3, None, False)],
@@ -141,8 +194,12 @@ def test_guided_is_asked_for_only_with_a_3d_fix_and_a_home(
     else:
         assert mission.phase is Phase.WAIT_HEALTHY
         assert modes == [] and vehicle.commands(ARM) == []
-        # It keeps asking for the home position meanwhile.
-        assert len(vehicle.commands(mavlink.MAV_CMD_REQUEST_MESSAGE)) >= 3
+        # It keeps asking for the home position meanwhile, every 2 s, while it has none.
+        asked = [r.t_s for r in vehicle.commands(mavlink.MAV_CMD_REQUEST_MESSAGE)]
+        if home is None:
+            assert len(asked) == 5 and min(np.diff(asked)) >= 2.0 - 1e-6
+        else:
+            assert len(asked) == 1
 
 
 def test_a_vehicle_that_never_gets_healthy_is_an_error_without_arming(

@@ -17,6 +17,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.tlog import TlogError, TlogWriter, read_tlog, replay
+from companion.vehicle import VehicleLink
+from tests.companion.scripted import ScriptedVehicle
 
 START_US = 1_765_000_000_000_000  # the run's start, Unix microseconds
 START_S = START_US / 1e6
@@ -272,3 +274,54 @@ def test_replay_of_a_bad_file_is_a_tlog_error(tmp_path: pathlib.Path) -> None:
     with pytest.raises(TlogError, match="empty file"):
         replay(path, sent.append, sleep=FakeClock().sleep)
     assert sent == []
+
+
+def test_what_comes_before_the_vehicles_clock_is_stamped_at_its_first_time(
+    tmp_path: pathlib.Path,
+) -> None:
+    """ArduCopter's heartbeats, acknowledgements and parameters carry no time, and it sends
+    nothing timed until asked for a stream: those first messages (and what the companion sent
+    meanwhile) go into the log at the vehicle's first time, 55 s after its boot, not at 0 s
+    followed by a jump."""
+    path = tmp_path / "flight.tlog"
+    tlog = TlogWriter(path, START_US)
+    link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog)
+    vehicle = ScriptedVehicle.on(link)
+    try:
+        vehicle.heartbeat()
+        vehicle.send(mavlink.MAVLink_param_value_message(b"GUID_TIMEOUT", 3.0, 9, 1400, 0))
+        vehicle.deliver()
+        link.heartbeat()
+        link.flush()
+        vehicle.time_s = 54.907
+        vehicle.attitude()
+        vehicle.deliver()
+    finally:
+        vehicle.close()
+        link.close()
+        tlog.close()
+    logged = list(read_tlog(path))
+    assert [m.msg.get_type() for m in logged] == [
+        "HEARTBEAT",
+        "PARAM_VALUE",
+        "HEARTBEAT",
+        "ATTITUDE",
+    ]
+    assert [m.timestamp_s - START_S for m in logged] == pytest.approx([54.907] * 4, abs=1e-6)
+
+
+def test_a_log_of_a_vehicle_that_never_gave_its_clock_is_still_written(
+    tmp_path: pathlib.Path,
+) -> None:
+    path = tmp_path / "flight.tlog"
+    tlog = TlogWriter(path, START_US)
+    link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog)
+    vehicle = ScriptedVehicle.on(link)
+    try:
+        vehicle.heartbeat()
+        vehicle.deliver()
+    finally:
+        vehicle.close()
+        link.close()
+        tlog.close()
+    assert [m.msg.get_type() for m in read_tlog(path)] == ["HEARTBEAT"]

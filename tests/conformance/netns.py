@@ -31,6 +31,8 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 DEFAULT_BINARY = REPO.parent / "shared" / "ardupilot" / "arducopter"
 HOME = (47.4210, 10.9850, 2600.0, 0.0)
 """The default avalanche's home (configs/world.yaml): lat, lon, alt AMSL, heading."""
+STOP_GRACE_S = 45.0
+"""Wall seconds a driver interrupted by the user may take to stop what it started."""
 
 
 def binary() -> pathlib.Path:
@@ -112,9 +114,25 @@ def finish(proc: subprocess.Popen[str], timeout_s: float) -> subprocess.Complete
         cmd = " ".join(str(a) for a in proc.args)  # type: ignore[union-attr]
         err += f"\nkilled after {timeout_s:.0f} s of wall time: {cmd}"
     except BaseException:
-        kill(proc)
+        # Ctrl-C (or a failing caller): the process is in a session of its own, so nothing
+        # else tells it. It is asked to stop what it started, then its whole group is killed.
+        stop(proc)
         raise
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def stop(proc: subprocess.Popen[str], grace_s: float = STOP_GRACE_S) -> None:
+    """SIGTERM a process started by :func:`popen` and give it ``grace_s`` of wall time to stop
+    what it started (a driver stops its vehicle, receiver and companion), then SIGKILL its
+    whole process group, whatever is left of it."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.communicate(timeout=grace_s)
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    kill(proc)
 
 
 def kill(proc: subprocess.Popen[str]) -> None:

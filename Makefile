@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit calibration conformance bench clean
+.PHONY: demo test lint typecheck unit calibration conformance bench arducopter-mission clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -38,6 +38,16 @@ conformance: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
+
+# Whole searches by `companion fly` on ArduPilot's ArduCopter 4.6.3 SITL with the attached
+# receiver, beside the bundled SITL on the same worlds, as written and with ArduCopter SITL's
+# senses (issue 8's acceptance; about 5 minutes). Needs the binary (../shared/ardupilot/arducopter
+# or $$ARDUCOPTER_SITL) and root for a loopback-only network namespace. Timing-sensitive (the
+# binary runs free at 5x), so not in `make test`: ARDUCOPTER_MISSION=1 runs its pytest there.
+# MISSION_WORLDS=small,default,ideal adds the ideal profile.
+MISSION_WORLDS ?= small,default
+arducopter-mission: $(STAMP)
+	$(BIN)/python -m tests.conformance.arducopter_mission --worlds $(MISSION_WORLDS)
 
 clean:
 	rm -rf $(VENV) runs .mypy_cache .ruff_cache .pytest_cache

@@ -163,7 +163,7 @@ def rebuild(
             )
         )
     if truth_path is not None:
-        victims = list(with_truth(victims, load_truth(truth_path)))
+        victims = list(with_truth(victims, load_truth(truth_path, home)))
     pts = np.array([p[1:] for p in f.track]) if f.track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
     flown = flown_coverage(

@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from avalanche import Geodetic, Parallelogram
+from avalanche import Geodetic, Parallelogram, ned_from_geodetic
 from companion import exports
 from companion.errors import CompanionError
 from companion.flown import Hole
@@ -125,13 +125,23 @@ class TruthError(CompanionError):
     """The truth file is missing or malformed."""
 
 
-def load_truth(path: pathlib.Path) -> dict[int, Vec3]:
-    """Channel → true position (NED) from the simulator's truth.json."""
+def load_truth(path: pathlib.Path, origin: Geodetic | None = None) -> dict[int, Vec3]:
+    """Channel → true position (NED) from the simulator's truth.json.
+
+    With ``origin`` (the geodetic point of the frame the estimates are in: the vehicle's home)
+    the positions are the transmitters' latitude, longitude and altitude in that frame. The
+    file's ``pos_ned_m`` are about the *world's* home, which a vehicle need not share to the
+    centimetre: ArduCopter's SITL puts its home 0.10 m above the ``--home`` altitude, and the
+    comparison in the world's frame read that as 0.10 m of vertical error."""
     try:
         data = json.loads(path.read_text())
         out: dict[int, Vec3] = {}
         for t in data["transmitters"]:
-            n, e, d = (float(c) for c in t["pos_ned_m"])
+            if origin is not None and all(k in t for k in ("lat_deg", "lon_deg", "alt_m")):
+                at = Geodetic(float(t["lat_deg"]), float(t["lon_deg"]), float(t["alt_m"]))
+                n, e, d = ned_from_geodetic(origin, at)
+            else:
+                n, e, d = (float(c) for c in t["pos_ned_m"])
             out[int(t["channel"])] = (n, e, d)
     except FileNotFoundError:
         raise TruthError(f"{path}: no such file") from None

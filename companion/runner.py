@@ -378,7 +378,8 @@ def build_report(
     )
     if truth_path is not None:
         try:
-            victims = with_truth(victims, load_truth(truth_path))
+            origin = mission.site.origin if mission.site else None
+            victims = with_truth(victims, load_truth(truth_path, origin))
             nav = load_nav_errors(truth_path.parent / NAV_ERROR_FILE)
             if nav is not None:
                 found_at = [v.time_found_s for v in mission.victims]

@@ -162,6 +162,19 @@ def test_a_truth_for_other_channels_leaves_those_victims_unevaluated(
             assert v["truth_ned_m"] is None and v["error_m"] is None
 
 
+def test_the_truth_is_compared_in_the_frame_of_the_vehicles_home(truth_file: pathlib.Path) -> None:
+    """A vehicle's home need not be the world's to the centimetre (ArduCopter's SITL sits 0.10 m
+    above its --home altitude): the truth then comes from its latitude, longitude and altitude
+    in the estimates' frame, not from its NED about the world's home."""
+    world_frame = load_truth(truth_file)
+    same = load_truth(truth_file, HOME)
+    shifted = load_truth(truth_file, Geodetic(HOME.lat_deg, HOME.lon_deg, HOME.alt_m + 0.1))
+    assert world_frame.keys() == same.keys() == shifted.keys()
+    for channel, (n, e, d) in world_frame.items():
+        assert same[channel] == pytest.approx((n, e, d), abs=1e-6)
+        assert shifted[channel] == pytest.approx((n, e, d + 0.1), abs=1e-6)
+
+
 @pytest.mark.parametrize(
     "content",
     [

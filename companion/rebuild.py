@@ -62,6 +62,10 @@ class _Flight:
     disarmed_s: float | None = None
     first_setpoint: tuple[float, float] | None = None
     outcome: str | None = None
+    origin: Geodetic | None = None
+    """The frame's origin as the companion took it for its site: the first one known (the
+    companion takes its site as soon as the vehicle is healthy; a later HOME_POSITION, or the
+    home that arming moves, gives an origin a few millimetres off)."""
 
 
 def _read(path: pathlib.Path) -> _Flight:
@@ -81,6 +85,8 @@ def _read(path: pathlib.Path) -> _Flight:
             if r.has_signal:
                 f.readings.setdefault(r.channel, []).append(r)
         f.decoder.readings.clear()
+        if f.origin is None and tm.origin is not None:
+            f.origin = tm.origin
         mtype = msg.get_type()
         if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
             if tm.armed and f.armed_s is None:
@@ -138,7 +144,7 @@ def rebuild(
     """The flight's report, plot data and home, from its tlog."""
     f = _read(path)
     tm = f.decoder.telemetry
-    home = tm.origin
+    home = f.origin or tm.origin
     if home is None:
         raise RebuildError(f"{path}: no HOME_POSITION in the log: not a flight of this companion")
     area, terrain = config.area.resolve(home)

@@ -171,7 +171,7 @@ class AutoMission:
             here = est.pos_ned_m
             self.target = (here[0], here[1], min(d, here[2]))
             if ap.landed:
-                ap.start_takeoff(self.target)
+                ap.start_takeoff(self.target, now_s)
             self.stage = Stage.GO
         elif it.command == NAV_RETURN_TO_LAUNCH:
             ap.start_rtl(now_s)

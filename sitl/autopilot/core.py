@@ -14,7 +14,7 @@ from collections.abc import Callable
 from enum import Enum
 from typing import NamedTuple
 
-from sitl.airframe import Airframe
+from sitl.airframe import GRAVITY_M_S2, Airframe
 from sitl.autopilot import control as ctl
 from sitl.autopilot.auto import AutoMission, MissionItem
 from sitl.autopilot.control import AttitudeTarget, PositionState, RateState, Reference
@@ -51,6 +51,10 @@ CRASH_CHECK_ACCEL_MAX_M_S2 = 3.0
 TAKEOFF_DONE_M = 0.5
 BATT_VOLT_FILT_HZ = 0.5
 """Cut-off of the voltage compensation's filter (ArduPilot's AP_MOTORS_BATT_VOLT_FILT_HZ)."""
+ARMING_DELAY_S = 2.0
+"""ArduCopter's ARMING_DELAY_SEC: the motors stay stopped this long after arming."""
+TAKEOFF_CLIMB_FRACTION = 0.1
+"""The take-off's ground run ends at this fraction of WPNAV_SPEED_UP of climb (auto_takeoff_run)."""
 
 
 class Estimate(NamedTuple):
@@ -134,6 +138,8 @@ class Autopilot:
         self.guided_time_s = 0.0
         self.guided_timed_out = False
         self.taking_off = False
+        self.takeoff_start_s = 0.0
+        """When the take-off began (its ground run: spool-up, then the throttle ramp)."""
         self.speed_override_m_s: dict[SpeedType, float] = {}
         """DO_CHANGE_SPEED's speeds, until the next mode change."""
         self.yaw_target_rad = 0.0
@@ -352,11 +358,15 @@ class Autopilot:
         self.say(Severity.INFO, f"Disarming motors{': ' + reason if reason else ''}")
         return ACCEPTED
 
-    def start_takeoff(self, target_ned_m: tuple[float, float, float]) -> None:
-        """Leave the ground for ``target_ned_m`` (GUIDED's NAV_TAKEOFF, AUTO's take-off)."""
+    def start_takeoff(self, target_ned_m: tuple[float, float, float], now_s: float) -> None:
+        """Leave the ground for ``target_ned_m`` (GUIDED's NAV_TAKEOFF, AUTO's take-off).
+
+        As ArduCopter's auto_takeoff_run, the vehicle stays landed (ON_GROUND) through its
+        ground run (``_takeoff_ground_run``) and climbs from where it leaves the ground.
+        A take-off asked for again during the ground run carries on with it."""
+        if not (self.taking_off and self.landed):
+            self.takeoff_start_s = now_s
         self.taking_off = True
-        self.landed = False
-        self.landed_state = LandedState.TAKEOFF
         self.pos_target = target_ned_m
         self.vel_target = (0.0, 0.0, 0.0)
 
@@ -379,7 +389,7 @@ class Autopilot:
         if est is None:
             return self.refuse("Takeoff: no position estimate")
         self.guided = None
-        self.start_takeoff((est.pos_ned_m[0], est.pos_ned_m[1], self.home_ned_m[2] - alt_m))
+        self.start_takeoff((est.pos_ned_m[0], est.pos_ned_m[1], self.home_ned_m[2] - alt_m), now_s)
         self.say(Severity.INFO, f"Takeoff to {alt_m:.1f} m")
         return ACCEPTED
 
@@ -391,8 +401,11 @@ class Autopilot:
         self.guided_time_s = now_s
         self.guided_timed_out = False
         if self.taking_off and target.kind is not TargetKind.STOP:
+            # The take-off is over; during its ground run (ArduCopter's pos_control_run on a
+            # landed vehicle) the vehicle stays on the ground.
             self.taking_off = False
-            self.landed_state = LandedState.IN_AIR
+            if not self.landed:
+                self.landed_state = LandedState.IN_AIR
         self._apply_guided(target)
         if target.yaw_rad is not None:
             self.yaw_target_rad = target.yaw_rad
@@ -485,6 +498,9 @@ class Autopilot:
         if not self.armed:
             return
         self._failsafes(now_s, est)
+        if self.landed and self.taking_off:
+            self._takeoff_ground_run(now_s, est)
+            return
         if self.landed and not self.taking_off:
             # On the ground, motors at idle: nothing to control, nothing to wind up.
             self.ref = Reference(*est.pos_ned_m)
@@ -553,6 +569,45 @@ class Autopilot:
         if 0.3 < ratio < 1.5:
             gain /= min(max(ratio, 0.5), 1.25)
         return gain
+
+    def _takeoff_ground_run(self, now_s: float, est: Estimate) -> None:
+        """A take-off's time on the ground, as ArduCopter 4.6's: the motors stay stopped for
+        ARMING_DELAY_SEC after arming (no interlock) and spool up over MOT_SPOOL_TIME; then
+        auto_takeoff_run raises the throttle from zero by 1 / TKOFF_SLEW_TIME a second, wings
+        level and the position controller reset, until the vehicle climbs at a tenth of
+        WPNAV_SPEED_UP or the throttle reaches TKOFF_THR_MAX. Only then is it no longer
+        landed: the climb to the target starts from the state it is in, with the acceleration
+        the throttle gives it, as init_z_controller's does.
+
+        (ArduCopter also ends the ramp at half of WPNAV_ACCEL_Z of measured acceleration, a
+        fraction of a second earlier; the estimate here has no acceleration.)"""
+        p = self.params
+        spooled_s = max(self.armed_time_s + ARMING_DELAY_S, self.takeoff_start_s)
+        spooled_s += p["MOT_SPOOL_TIME"]
+        throttle = min(max(now_s - spooled_s, 0.0) / p["TKOFF_SLEW_TIME"], 1.0)
+        thrust_n = throttle * 4.0 * self.af.thrust_max_n
+        climb = -est.vel_ned_m_s[2]
+        self.ref = Reference(*est.pos_ned_m, 0.0, 0.0, est.vel_ned_m_s[2])
+        self.rate_state = RateState()
+        self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), thrust_n, 0.0)
+        if now_s < spooled_s:
+            self.pos_state = PositionState()
+            return
+        self.pos_state = PositionState()
+        limits = self.limits()
+        if throttle >= p["TKOFF_THR_MAX"] or climb >= TAKEOFF_CLIMB_FRACTION * limits.speed_up_m_s:
+            self.landed = False
+            self.landed_state = LandedState.TAKEOFF
+            self.ground_since_s = None
+            # The climb starts from the acceleration the ramp's thrust gives (down positive),
+            # as init_z_controller starts from the measured one: the reference's, which the
+            # shaper then brings to the climb's within the jerk limit. (ArduCopter's
+            # acceleration loop takes the throttle's excess into its integrator and unwinds it
+            # within a fraction of a second; this controller has no acceleration loop, and
+            # a velocity integrator holding it unwinds over seconds, overshooting the height.)
+            hold = GRAVITY_M_S2 - thrust_n / self.af.mass_kg
+            az = limits.accel_z_m_s2
+            self.ref = self.ref._replace(ad=min(max(hold, -az), az))
 
     def _crash_check(self, now_s: float, est: Estimate) -> None:
         v = est.vel_ned_m_s

@@ -47,6 +47,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     # 4.2 and 3.3 V a cell of the 4S pack.
     ParamSpec("MOT_BAT_VOLT_MAX", 16.8, R, 0.0, 53.0, "V, voltage compensation's full pack"),
     ParamSpec("MOT_BAT_VOLT_MIN", 13.2, R, 0.0, 42.0, "V, voltage compensation's lowest"),
+    ParamSpec("MOT_SPOOL_TIME", 0.5, R, 0.05, 2.0, "s, motors' spool-up from stopped to flying"),
+    ParamSpec("TKOFF_SLEW_TIME", 2.0, R, 0.25, 5.0, "s, take-off throttle ramp from 0 to 1"),
+    ParamSpec("TKOFF_THR_MAX", 0.9, R, 0.0, 1.0, "take-off throttle that ends the ramp anyway"),
     ParamSpec("ANGLE_MAX", 3000, I16, 1000, 8000, "cdeg, maximum lean angle"),
     ParamSpec("ATC_RAT_RLL_P", 0.135, R, 0.0, 1.0, "roll rate P: mixer units per rad/s"),
     ParamSpec("ATC_RAT_RLL_I", 0.135, R, 0.0, 2.0, "roll rate I: mixer units per rad"),

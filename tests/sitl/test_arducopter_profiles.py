@@ -1,4 +1,5 @@
-"""Motion profiles ArduCopter 4.6 flies, against analytic cases: BRAKE's speed decay.
+"""Motion profiles ArduCopter 4.6 flies, against analytic cases: BRAKE's speed decay, the
+take-off's ground run.
 
 Each follows from ArduCopter's source and its parameters (named as ArduCopter names them);
 the conformance benchmark (``benchmarks/bench_conformance.py``) compares the same responses
@@ -13,8 +14,8 @@ import pytest
 from avalanche import TerrainPlane
 from sitl.autopilot import control as ctl
 from sitl.autopilot import guided
-from sitl.autopilot.core import BRAKE_MODE_DECEL_RATE_M_S2, _brake_limits
-from sitl.autopilot.modes import Mode
+from sitl.autopilot.core import ARMING_DELAY_S, BRAKE_MODE_DECEL_RATE_M_S2, _brake_limits
+from sitl.autopilot.modes import LandedState, Mode
 from sitl.autopilot.params import ParamStore
 from sitl.vehicle import GPS_FIX_AFTER_S, Vehicle
 
@@ -125,3 +126,68 @@ def test_brake_from_10_m_s_stops_as_arducopter_does() -> None:
     assert v.state.pos_n_m - n0 == pytest.approx(20.4, abs=1.5)
     assert slowest > -0.3
     assert abs(v.state.vel_n_m_s) < 0.1 and v.time_s - t0 > t90
+
+
+# --- the take-off's ground run ---------------------------------------------------------------
+
+
+def test_takeoff_stays_on_the_ground_through_the_throttle_ramp() -> None:
+    """NAV_TAKEOFF right after arming: the motors wait ARMING_DELAY_SEC (2 s), spool up for
+    MOT_SPOOL_TIME (0.5 s), then the throttle rises by 1/TKOFF_SLEW_TIME (0.5) a second; the
+    vehicle lifts once the thrust passes its weight, at the hover throttle: 2 + 0.5 +
+    2·hover s after the command. Until it climbs it is landed (ON_GROUND)."""
+    v = vehicle()
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    assert ap.takeoff(10.0, v.time_s).ok
+    lift_s = ARMING_DELAY_S + 0.5 + 2.0 * hover_throttle(v)
+    t0 = v.time_s
+    while v.time_s - t0 < lift_s - 0.05:
+        v.tick()
+        assert height(v) < 0.01
+        assert ap.landed and ap.landed_state is LandedState.ON_GROUND
+    t = until(v, lambda v: ap.landed_state is LandedState.TAKEOFF, 2.0)
+    # It leaves the ground at the hover throttle and is no longer landed once it climbs at a
+    # tenth of WPNAV_SPEED_UP (0.25 m/s), a fraction of a second later.
+    assert v.time_s - t0 == pytest.approx(lift_s + 0.2, abs=0.2)
+    assert t < 0.5 and not ap.landed
+    until(v, lambda v: abs(height(v) - 10.0) < 0.5, 15.0)
+
+
+def test_a_takeoff_long_after_arming_only_spools_up_and_ramps() -> None:
+    v = vehicle()
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    v.run_for(5.0)
+    assert ap.takeoff(10.0, v.time_s).ok
+    t = until(v, lambda v: height(v) > 0.01, 5.0)
+    assert t == pytest.approx(0.5 + 2.0 * hover_throttle(v) + RISE_1CM_S, abs=0.1)
+
+
+def test_the_ramp_ends_at_tkoff_thr_max() -> None:
+    """With TKOFF_THR_MAX below the hover throttle the ramp stops there (2 + 0.5 + 2·0.3 s)
+    without the vehicle having moved: it is then flying, and its controllers lift it."""
+    v = vehicle(TKOFF_THR_MAX=0.3)
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    assert ap.takeoff(10.0, v.time_s).ok
+    t = until(v, lambda v: not ap.landed, 5.0)
+    assert t == pytest.approx(ARMING_DELAY_S + 0.5 + 0.6, abs=0.05)
+    assert height(v) < 0.01
+    until(v, lambda v: abs(height(v) - 10.0) < 0.5, 15.0)
+
+
+def test_a_takeoff_asked_again_during_the_ground_run_carries_on() -> None:
+    v = vehicle()
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    assert ap.takeoff(10.0, v.time_s).ok
+    v.run_for(2.8)
+    assert ap.takeoff(10.0, v.time_s).ok  # a retry whose answer was lost
+    t = until(v, lambda v: height(v) > 0.01, 3.0)
+    lift_s = ARMING_DELAY_S + 0.5 + 2.0 * hover_throttle(v) + RISE_1CM_S
+    assert 2.8 + t == pytest.approx(lift_s, abs=0.1)

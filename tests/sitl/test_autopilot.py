@@ -178,7 +178,9 @@ def test_takeoff_only_when_armed_in_guided() -> None:
     # Armed in GUIDED: up it goes.
     assert ap.set_mode(Mode.GUIDED, v.time_s).ok
     assert ap.takeoff(10.0, v.time_s).ok
-    assert ap.landed_state is LandedState.TAKEOFF
+    # On the ground through the spool-up and the throttle ramp, as ArduCopter reports it.
+    assert ap.landed_state is LandedState.ON_GROUND
+    run_until(v, lambda v: ap.landed_state is LandedState.TAKEOFF, 5.0)
     t = run_until(v, lambda v: abs(height(v) - 10.0) < 0.5, 20.0)
     assert t < 10.0
     run_until(v, lambda v: ap.landed_state is LandedState.IN_AIR, 5.0)
@@ -639,7 +641,7 @@ def test_low_battery_failsafe(param: str, action_param: dict, action: Mode, text
 def test_low_battery_voltage_failsafe_waits_for_the_timer() -> None:
     """As ArduPilot's AP_BattMonitor: the voltage must stay low for BATT_LOW_TIMER seconds."""
     v = airborne(vehicle(BATT_FS_LOW_ACT=2))
-    v.params.set("BATT_LOW_VOLT", round(v.battery.voltage_v - 0.005, 3))
+    v.params.set("BATT_LOW_VOLT", round(v.battery.voltage_v - 0.001, 3))
     start = v.time_s
     run_until(v, lambda v: v.autopilot.mode is Mode.RTL, 30.0)
     # The voltage goes below within a second (it sags as charge is drawn), then 10 s more.

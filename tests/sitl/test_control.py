@@ -64,7 +64,13 @@ def flying(seed: int = 1, noise: NoiseModel | None = None) -> Vehicle:
     assert ap.set_mode(Mode.GUIDED, v.time_s).ok
     assert ap.arm(v.time_s).ok
     assert ap.takeoff(HOVER_ALT_M, v.time_s).ok
-    v.run_for(15.0)
+    v.run_for(17.0)  # the take-off's ground run (about 3.4 s), the climb
+    # The climb's last centimetres settle slowly (the vertical integrator takes the take-off's
+    # thrust over); gusts keep moving it: until it is at the hover height, or 15 s more.
+    for _ in range(v.clock.ticks(15.0)):
+        if abs(-v.state.pos_d_m - HOVER_ALT_M) < 0.01:
+            break
+        v.tick()
     # Within the position band (in gusts the height moves by some centimetres).
     assert abs(-v.state.pos_d_m - HOVER_ALT_M) < 0.1
     return v

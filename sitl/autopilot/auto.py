@@ -50,6 +50,9 @@ TERRAIN_FRAMES = {10, 11}
 WAYPOINT_RADIUS_M = 2.0
 """ArduCopter's WPNAV_RADIUS default (200 cm)."""
 TAKEOFF_REACHED_M = 0.5
+LEG_ARRIVED_M = 0.05
+LEG_ARRIVED_M_S = 0.1
+"""A leg's target has arrived at its waypoint: this close to it, this slow."""
 MAX_DO_COMMANDS_PER_STEP = 50
 
 
@@ -201,7 +204,7 @@ class AutoMission:
             return
         it = self.items[self.index] if self.index < len(self.items) else None
         if self.stage is Stage.GO and it is not None and self.target is not None:
-            if self._reached(it, est):
+            if self._reached(it, est, ap.ref):
                 if it.command == NAV_LAND:
                     self.stage = Stage.LAND
                 elif it.command in (NAV_WAYPOINT, NAV_LOITER_TIME) and it.params[0] > 0:
@@ -215,12 +218,19 @@ class AutoMission:
             ap.ref, self.target, (0.0, 0.0, 0.0), limits, ap.pos_gains.pos_xy_p, ap.outer_dt_s
         )
 
-    def _reached(self, it: MissionItem, est: "Estimate") -> bool:
+    def _reached(self, it: MissionItem, est: "Estimate", ref: ctl.Reference) -> bool:
+        """Whether the item's destination is reached: for a take-off, its height; for a
+        waypoint, as AC_WPNav's ``reached_wp_destination``: the leg's target has arrived at
+        the waypoint (it ends there, at rest) and the vehicle is within WPNAV_RADIUS."""
         target = self.target
         assert target is not None
         if it.command == NAV_TAKEOFF:
             return abs(est.pos_ned_m[2] - target[2]) < TAKEOFF_REACHED_M
-        return math.dist(est.pos_ned_m, target) < WAYPOINT_RADIUS_M
+        arrived = (
+            math.dist(ref.pos_ned_m, target) < LEG_ARRIVED_M
+            and math.hypot(ref.vn, ref.ve, ref.vd) < LEG_ARRIVED_M_S
+        )
+        return arrived and math.dist(est.pos_ned_m, target) < WAYPOINT_RADIUS_M
 
     @property
     def landing(self) -> bool:

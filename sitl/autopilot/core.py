@@ -590,10 +590,9 @@ class Autopilot:
         self.ref = Reference(*est.pos_ned_m, 0.0, 0.0, est.vel_ned_m_s[2])
         self.rate_state = RateState()
         self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), thrust_n, 0.0)
-        if now_s < spooled_s:
-            self.pos_state = PositionState()
-            return
         self.pos_state = PositionState()
+        if now_s < spooled_s:
+            return
         limits = self.limits()
         if throttle >= p["TKOFF_THR_MAX"] or climb >= TAKEOFF_CLIMB_FRACTION * limits.speed_up_m_s:
             self.landed = False

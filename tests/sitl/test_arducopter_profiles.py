@@ -14,7 +14,12 @@ import pytest
 from avalanche import TerrainPlane
 from sitl.autopilot import control as ctl
 from sitl.autopilot import guided
-from sitl.autopilot.core import ARMING_DELAY_S, BRAKE_MODE_DECEL_RATE_M_S2, _brake_limits
+from sitl.autopilot.core import (
+    ARMING_DELAY_S,
+    BRAKE_MODE_DECEL_RATE_M_S2,
+    Autopilot,
+    _brake_limits,
+)
 from sitl.autopilot.modes import LandedState, Mode
 from sitl.autopilot.params import ParamStore
 from sitl.vehicle import GPS_FIX_AFTER_S, Vehicle
@@ -48,6 +53,14 @@ def hover_throttle(v: Vehicle) -> float:
 RISE_1CM_S = 0.2
 """From the hover throttle to 1 cm up: the thrust's excess grows at g·0.5/hover ≈ 11 m/s³
 (h = j·t³/6: 0.18 s), and the motors lag a little."""
+
+
+def armed_in_guided(v: Vehicle) -> Autopilot:
+    """``v`` in GUIDED and armed, on the ground: its autopilot."""
+    ap = v.autopilot
+    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
+    assert ap.arm(v.time_s).ok
+    return ap
 
 
 def until(v: Vehicle, cond, timeout_s: float) -> float:
@@ -95,9 +108,7 @@ def test_brake_from_10_m_s_stops_as_arducopter_does() -> None:
     in all), it stops within about 20.4 m (ArduCopter 4.6.3's SITL: 3.06 s, 20.6 m) and does
     not come back."""
     v = vehicle()
-    ap = v.autopilot
-    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
-    assert ap.arm(v.time_s).ok
+    ap = armed_in_guided(v)
     assert ap.takeoff(10.0, v.time_s).ok
     until(v, lambda v: abs(height(v) - 10.0) < 0.05 and not ap.taking_off, 30.0)
     target = guided.decode_local(
@@ -137,9 +148,7 @@ def test_takeoff_stays_on_the_ground_through_the_throttle_ramp() -> None:
     vehicle lifts once the thrust passes its weight, at the hover throttle: 2 + 0.5 +
     2·hover s after the command. Until it climbs it is landed (ON_GROUND)."""
     v = vehicle()
-    ap = v.autopilot
-    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
-    assert ap.arm(v.time_s).ok
+    ap = armed_in_guided(v)
     assert ap.takeoff(10.0, v.time_s).ok
     lift_s = ARMING_DELAY_S + 0.5 + 2.0 * hover_throttle(v)
     t0 = v.time_s
@@ -157,9 +166,7 @@ def test_takeoff_stays_on_the_ground_through_the_throttle_ramp() -> None:
 
 def test_a_takeoff_long_after_arming_only_spools_up_and_ramps() -> None:
     v = vehicle()
-    ap = v.autopilot
-    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
-    assert ap.arm(v.time_s).ok
+    ap = armed_in_guided(v)
     v.run_for(5.0)
     assert ap.takeoff(10.0, v.time_s).ok
     t = until(v, lambda v: height(v) > 0.01, 5.0)
@@ -170,9 +177,7 @@ def test_the_ramp_ends_at_tkoff_thr_max() -> None:
     """With TKOFF_THR_MAX below the hover throttle the ramp stops there (2 + 0.5 + 2·0.3 s)
     without the vehicle having moved: it is then flying, and its controllers lift it."""
     v = vehicle(TKOFF_THR_MAX=0.3)
-    ap = v.autopilot
-    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
-    assert ap.arm(v.time_s).ok
+    ap = armed_in_guided(v)
     assert ap.takeoff(10.0, v.time_s).ok
     t = until(v, lambda v: not ap.landed, 5.0)
     assert t == pytest.approx(ARMING_DELAY_S + 0.5 + 0.6, abs=0.05)
@@ -182,9 +187,7 @@ def test_the_ramp_ends_at_tkoff_thr_max() -> None:
 
 def test_a_takeoff_asked_again_during_the_ground_run_carries_on() -> None:
     v = vehicle()
-    ap = v.autopilot
-    assert ap.set_mode(Mode.GUIDED, v.time_s).ok
-    assert ap.arm(v.time_s).ok
+    ap = armed_in_guided(v)
     assert ap.takeoff(10.0, v.time_s).ok
     v.run_for(2.8)
     assert ap.takeoff(10.0, v.time_s).ok  # a retry whose answer was lost

@@ -6,9 +6,10 @@ The commands a search team's ground station sends (QGroundControl, MAVProxy ``wp
 command                      flown as
 ===========================  ==============================================================
 NAV_TAKEOFF (22)             climb to its altitude (on the ground: take off; item 0 is home)
-NAV_WAYPOINT (16)            fly to it at WPNAV_SPEED, reached within WAYPOINT_RADIUS_M,
-                             then hold for param1 s; lat/lon 0 is here, altitude 0 the
-                             current one
+NAV_WAYPOINT (16)            fly to it on an S-curve leg (:mod:`sitl.autopilot.scurve`),
+                             reached within WPNAV_RADIUS, then hold for param1 s; with no
+                             hold and a waypoint next, through it, rounding the corner;
+                             lat/lon 0 is here, altitude 0 the current one
 NAV_LOITER_TIME (19)         fly to it, then hold for param1 s
 NAV_RETURN_TO_LAUNCH (20)    RTL's climb, return, loiter and land, as the RTL mode
 NAV_LAND (21)                fly to it (lat/lon 0: here) at the current altitude, then land
@@ -25,7 +26,6 @@ home in the relative frames (3, 6) and above mean sea level in the global ones (
 terrain frames (10, 11) are taken as relative (there is no terrain database here).
 """
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 from avalanche import Geodetic, ned_from_geodetic
 from sitl.autopilot import control as ctl
+from sitl.autopilot import scurve
 from sitl.autopilot.modes import Severity
 
 if TYPE_CHECKING:
@@ -47,12 +48,12 @@ DO_CHANGE_SPEED = 178
 NAV_COMMANDS = {NAV_WAYPOINT, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_LAND, NAV_TAKEOFF}
 ABSOLUTE_FRAMES = {0, 5}
 TERRAIN_FRAMES = {10, 11}
-WAYPOINT_RADIUS_M = 2.0
-"""ArduCopter's WPNAV_RADIUS default (200 cm)."""
+LEG_COMMANDS = {NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LAND}
+"""Flown as a leg to their position (NAV_LAND only where it has one)."""
+THROUGH_TO = {NAV_WAYPOINT, NAV_LOITER_TIME}
+"""A waypoint without a hold is flown through (not stopped at) when one of these is next
+(ModeAuto ``set_next_wp``; before a landing, RTL or take-off it stops)."""
 TAKEOFF_REACHED_M = 0.5
-LEG_ARRIVED_M = 0.05
-LEG_ARRIVED_M_S = 0.1
-"""A leg's target has arrived at its waypoint: this close to it, this slow."""
 MAX_DO_COMMANDS_PER_STEP = 50
 
 
@@ -110,6 +111,8 @@ class AutoMission:
         self.index = 1
         self.stage = Stage.DONE
         self.target: tuple[float, float, float] | None = None
+        self.nav: scurve.WaypointNav | None = None
+        """The waypoint controller while legs follow each other (None before the first)."""
         self.hold_until_s = 0.0
         self.events: list[tuple[str, int]] = []
         """("current", seq) and ("reached", seq), for the Simulation to send."""
@@ -166,10 +169,8 @@ class AutoMission:
             self.index += 1
 
     def _begin_nav(self, ap: "Autopilot", it: MissionItem, est: "Estimate", now_s: float) -> None:
-        n, e, _ = ap.ref.pos_ned_m
-        if it.ne_m is not None:
-            n, e = it.ne_m
         if it.command == NAV_TAKEOFF:
+            self.nav = None
             d = self._down(ap, it, est)
             here = est.pos_ned_m
             self.target = (here[0], here[1], min(d, here[2]))
@@ -177,13 +178,41 @@ class AutoMission:
                 ap.start_takeoff(self.target, now_s)
             self.stage = Stage.GO
         elif it.command == NAV_RETURN_TO_LAUNCH:
+            self.nav = None
             ap.start_rtl(now_s)
             self.stage = Stage.RTL
         elif it.command == NAV_LAND and it.ne_m is None:
+            self.nav = None
             self.stage = Stage.LAND
         else:
-            self.target = (n, e, self._down(ap, it, est))
+            self.target = self._destination(ap, it, est, ap.ref.pos_ned_m[:2])
+            self._fly_leg(ap, it, est, self.target)
             self.stage = Stage.GO
+
+    def _destination(
+        self, ap: "Autopilot", it: MissionItem, est: "Estimate", here_ne: tuple[float, ...]
+    ) -> tuple[float, float, float]:
+        n, e = it.ne_m if it.ne_m is not None else (here_ne[0], here_ne[1])
+        return (n, e, self._down(ap, it, est))
+
+    def _fly_leg(
+        self, ap: "Autopilot", it: MissionItem, est: "Estimate", dest: tuple[float, float, float]
+    ) -> None:
+        """The leg to ``dest``: on from the last leg's waypoint, or from where the reference
+        would stop; through ``dest`` if no hold and a waypoint follow (``set_next_wp``)."""
+        lim = ap.nav_limits()
+        if self.nav is None:
+            start = ctl.stopping_point(ap.ref, ap.limits(), ap.pos_gains.pos_xy_p)
+            self.nav = scurve.WaypointNav(lim, start)
+        self.nav.set_destination(dest, lim)
+        nxt = self._next_nav(self.index + 1)
+        through = it.command == NAV_WAYPOINT and it.params[0] <= 0.0
+        if through and nxt is not None and nxt.command in THROUGH_TO:
+            at_dest = est._replace(pos_ned_m=dest)  # the next item's defaults are dest's
+            self.nav.set_next(self._destination(ap, nxt, at_dest, dest[:2]))
+
+    def _next_nav(self, start: int) -> MissionItem | None:
+        return next((it for it in self.items[start:] if it.command in NAV_COMMANDS), None)
 
     def _next(self, ap: "Autopilot", now_s: float) -> None:
         self.events.append(("reached", self.items[self.index].seq))
@@ -203,34 +232,35 @@ class AutoMission:
             ap.land_step(est, limits)
             return
         it = self.items[self.index] if self.index < len(self.items) else None
+        if self.stage is Stage.GO and it is not None and it.command in LEG_COMMANDS:
+            self._leg_step(ap, now_s, est, it)
+            return
         if self.stage is Stage.GO and it is not None and self.target is not None:
-            if self._reached(it, est, ap.ref):
-                if it.command == NAV_LAND:
-                    self.stage = Stage.LAND
-                elif it.command in (NAV_WAYPOINT, NAV_LOITER_TIME) and it.params[0] > 0:
-                    self.stage = Stage.HOLD
-                    self.hold_until_s = now_s + it.params[0]
-                else:
-                    self._next(ap, now_s)
+            if abs(est.pos_ned_m[2] - self.target[2]) < TAKEOFF_REACHED_M:  # take-off
+                self._next(ap, now_s)
         elif self.stage is Stage.HOLD and now_s >= self.hold_until_s:
             self._next(ap, now_s)
         ap.ref = ctl.shape_reference(
             ap.ref, self.target, (0.0, 0.0, 0.0), limits, ap.pos_gains.pos_xy_p, ap.outer_dt_s
         )
 
-    def _reached(self, it: MissionItem, est: "Estimate", ref: ctl.Reference) -> bool:
-        """Whether the item's destination is reached: for a take-off, its height; for a
-        waypoint, as AC_WPNav's ``reached_wp_destination``: the leg's target has arrived at
-        the waypoint (it ends there, at rest) and the vehicle is within WPNAV_RADIUS."""
-        target = self.target
-        assert target is not None
-        if it.command == NAV_TAKEOFF:
-            return abs(est.pos_ned_m[2] - target[2]) < TAKEOFF_REACHED_M
-        arrived = (
-            math.dist(ref.pos_ned_m, target) < LEG_ARRIVED_M
-            and math.hypot(ref.vn, ref.ve, ref.vd) < LEG_ARRIVED_M_S
-        )
-        return arrived and math.dist(est.pos_ned_m, target) < WAYPOINT_RADIUS_M
+    def _leg_step(self, ap: "Autopilot", now_s: float, est: "Estimate", it: MissionItem) -> None:
+        """Along the leg's S-curve; at its waypoint (``reached_wp_destination``) on to what
+        the item does there: land, hold, or the next item."""
+        nav = self.nav
+        assert nav is not None
+        p, v, a = nav.advance(ap.outer_dt_s, est.pos_ned_m, est.vel_ned_m_s, ap.pos_gains.pos_xy_p)
+        ap.ref = ctl.Reference(*p, *v, *a)
+        if not nav.reached:
+            return
+        if it.command == NAV_LAND:
+            self.nav = None
+            self.stage = Stage.LAND
+        elif it.params[0] > 0:
+            self.stage = Stage.HOLD
+            self.hold_until_s = now_s + it.params[0]
+        else:
+            self._next(ap, now_s)
 
     @property
     def landing(self) -> bool:

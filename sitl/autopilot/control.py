@@ -81,6 +81,29 @@ def _approach(value: float, target: float, max_step: float) -> float:
     return target
 
 
+def stopping_distance(speed: float, p: float, accel_max: float) -> float:
+    """How far the square-root controller takes to stop from ``speed`` (AP_Math's
+    ``stopping_distance``: the inverse of :func:`sqrt_controller`)."""
+    if accel_max <= 0.0 or p <= 0.0:
+        return 0.0
+    if speed < accel_max / p:
+        return speed / p
+    return 0.5 * accel_max / (p * p) + speed * speed / (2.0 * accel_max)
+
+
+def stopping_point(
+    ref: Reference, limits: MotionLimits, pos_p: float
+) -> tuple[float, float, float]:
+    """Where the reference would come to rest (AC_PosControl ``get_stopping_point_xy``/``_z``)."""
+    speed = math.hypot(ref.vn, ref.ve)
+    n, e = ref.pn, ref.pe
+    if speed > 1e-6:
+        k = stopping_distance(speed, pos_p, limits.accel_xy_m_s2) / speed
+        n, e = n + ref.vn * k, e + ref.ve * k
+    d = ref.pd + math.copysign(stopping_distance(abs(ref.vd), pos_p, limits.accel_z_m_s2), ref.vd)
+    return n, e, d
+
+
 def shape_reference(
     ref: Reference,
     pos_target_ned: tuple[float, float, float] | None,

@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from sitl.airframe import GRAVITY_M_S2, Airframe
 from sitl.autopilot import control as ctl
+from sitl.autopilot import scurve
 from sitl.autopilot.auto import AutoMission, MissionItem
 from sitl.autopilot.control import AttitudeTarget, PositionState, RateState, Reference
 from sitl.autopilot.fence import FenceLimits, breach
@@ -147,6 +148,8 @@ class Autopilot:
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_phase_time_s = 0.0
         self.rtl_d = 0.0
+        self.rtl_nav: scurve.WaypointNav | None = None
+        """RTL's climb and return legs (AC_WPNav), from the start of an RTL."""
         self.brake_speed_m_s = 0.0
         """The horizontal speed when the mode last changed (BRAKE's speed limit)."""
         self.battery = BatteryState()
@@ -233,6 +236,20 @@ class Autopilot:
         if speed_xy_m_s is None:
             self._limits = limits
         return limits
+
+    def nav_limits(self, speed_xy_m_s: float | None = None) -> scurve.NavLimits:
+        """What AUTO's and RTL's S-curve legs are planned within (AC_WPNav)."""
+        lim = self.limits(speed_xy_m_s)
+        p = self.params
+        return scurve.NavLimits(
+            speed_xy_m_s=lim.speed_xy_m_s,
+            speed_up_m_s=lim.speed_up_m_s,
+            speed_down_m_s=lim.speed_down_m_s,
+            accel_xy_m_s2=lim.accel_xy_m_s2,
+            accel_z_m_s2=lim.accel_z_m_s2,
+            jerk_m_s3=p["WPNAV_JERK"],
+            radius_m=p["WPNAV_RADIUS"] / 100.0,
+        )
 
     # --- messages -----------------------------------------------------------------------
 
@@ -374,6 +391,7 @@ class Autopilot:
         """RTL's climb, return, loiter and land from the start (the mode, or AUTO's item)."""
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_phase_time_s = now_s
+        self.rtl_nav = None
 
     def takeoff(self, alt_m: float, now_s: float) -> Outcome:
         """MAV_CMD_NAV_TAKEOFF in GUIDED: climb to ``alt_m`` above home."""
@@ -730,27 +748,35 @@ class Autopilot:
             self.say(Severity.WARNING, "Guided: setpoint timeout, braking")
 
     def rtl_step(self, now_s: float, est: Estimate, limits: ctl.MotionLimits) -> None:
+        """RTL as ArduCopter's ModeRTL: an S-curve climb from where the vehicle would stop
+        to RTL_ALT (or the current height, if higher) that turns into the S-curve return at
+        RTL_SPEED (0: WPNAV_SPEED) as a corner (``climb_start`` sets the return as the next
+        destination), RTL_LOIT_TIME above home, then the final descent or the landing."""
         p = self.params
-        dt = self.outer_dt_s
         home = self.home_ned_m
-        rtl_d = home[2] - max(p["RTL_ALT"] / 100.0, home[2] - est.pos_ned_m[2])
-        speed = p["RTL_SPEED"] / 100.0 or None
-        lim = self.limits(speed)
+        nav_lim = self.nav_limits(p["RTL_SPEED"] / 100.0 or None)
         phase = self.rtl_phase
-        if phase is RtlPhase.CLIMB:
-            self.pos_target = (self.ref.pn, self.ref.pe, rtl_d)
-            if abs(est.pos_ned_m[2] - rtl_d) < 1.0:
+        if phase is RtlPhase.CLIMB and self.rtl_nav is None:
+            start = ctl.stopping_point(self.ref, limits, self.pos_gains.pos_xy_p)
+            self.rtl_d = home[2] - max(p["RTL_ALT"] / 100.0, home[2] - est.pos_ned_m[2])
+            self.rtl_nav = scurve.WaypointNav(nav_lim, start)
+            self.rtl_nav.set_destination((start[0], start[1], self.rtl_d), nav_lim)
+            self.rtl_nav.set_next((home[0], home[1], self.rtl_d))  # climb into the return
+        if phase in (RtlPhase.CLIMB, RtlPhase.RETURN):
+            nav = self.rtl_nav
+            assert nav is not None
+            pos, vel, acc = nav.advance(
+                self.outer_dt_s, est.pos_ned_m, est.vel_ned_m_s, self.pos_gains.pos_xy_p
+            )
+            self.ref = Reference(*pos, *vel, *acc)
+            if nav.reached and phase is RtlPhase.CLIMB:
+                nav.set_destination((home[0], home[1], self.rtl_d), nav_lim)
                 self._rtl_next(RtlPhase.RETURN, now_s)
-                self.rtl_d = rtl_d
-        elif phase is RtlPhase.RETURN:
-            self.pos_target = (home[0], home[1], self.rtl_d)
-            if math.hypot(est.pos_ned_m[0] - home[0], est.pos_ned_m[1] - home[1]) < 2.0 and (
-                math.hypot(est.vel_ned_m_s[0], est.vel_ned_m_s[1]) < 0.5
-            ):
+            elif nav.reached:
+                self.pos_target = (home[0], home[1], self.rtl_d)
                 self._rtl_next(RtlPhase.LOITER, now_s)
-        elif (
-            phase is RtlPhase.LOITER and now_s - self.rtl_phase_time_s >= p["RTL_LOIT_TIME"] / 1000
-        ):
+            return
+        if phase is RtlPhase.LOITER and now_s - self.rtl_phase_time_s >= p["RTL_LOIT_TIME"] / 1000:
             final = p["RTL_ALT_FINAL"] / 100.0
             self._rtl_next(RtlPhase.FINAL if final > 0 else RtlPhase.LAND, now_s)
             if final > 0:
@@ -759,7 +785,12 @@ class Autopilot:
             self.land_step(est, limits)
             return
         self.ref = ctl.shape_reference(
-            self.ref, self.pos_target, (0.0, 0.0, 0.0), lim, self.pos_gains.pos_xy_p, dt
+            self.ref,
+            self.pos_target,
+            (0.0, 0.0, 0.0),
+            limits,
+            self.pos_gains.pos_xy_p,
+            self.outer_dt_s,
         )
 
     def _rtl_next(self, phase: RtlPhase, now_s: float) -> None:

@@ -534,8 +534,10 @@ def test_rtl_climbs_returns_home_and_lands(
     assert alt[homing] > return_alt - 1.0
     assert np.all(np.diff(alt[:homing]) > -0.01)
     assert alt.max() < return_alt + 0.3
-    # The return is flown at that altitude, then it lands at home and disarms.
-    cruise = alt[homing : np.argmax(dist < 2.0)]
+    # The return is flown at that altitude once past the corner the climb turns into
+    # (ArduCopter's climb_start: the return is the climb's next waypoint, within
+    # WPNAV_RADIUS), then it lands at home and disarms.
+    cruise = alt[np.argmax(dist < far - 5.0) : np.argmax(dist < 2.0)]
     assert np.all(np.abs(cruise - return_alt) < 0.5)
     assert dist[-1] < 0.5
     assert height(v) == pytest.approx(0.0, abs=1e-9)

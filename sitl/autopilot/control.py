@@ -234,6 +234,10 @@ class PositionGains:
     vel_z_p: float
     vel_z_i: float
     angle_max_rad: float
+    vel_xy_filt_e_hz: float = 0.0
+    """AC_PID_2D's input filter on the velocity error (PSC_VELXY_FLTE; 0: none)."""
+    vel_xy_filt_d_hz: float = 0.0
+    """AC_PID_2D's filter on the error's derivative (PSC_VELXY_FLTD; 0: none)."""
 
 
 class PositionState(NamedTuple):
@@ -251,6 +255,11 @@ class PositionState(NamedTuple):
     pos_err_n: float = 0.0
     """The horizontal position error (reference − estimate) of the last step."""
     pos_err_e: float = 0.0
+    d_n: float = 0.0
+    """The velocity error's filtered derivative (AC_PID_2D's ``_derivative``)."""
+    d_e: float = 0.0
+    primed: bool = False
+    """Whether the filters have a previous error (after a reset they start from the error)."""
 
 
 def position_control(
@@ -289,12 +298,20 @@ def position_control(
     vce = ref.ve + ce
     vcd = ref.vd + cd
     en, ee, ed = vcn - vel_ned[0], vce - vel_ned[1], vcd - vel_ned[2]
+    dn = de = 0.0
+    if state.primed:  # AC_PID_2D::update_all: P, I and D act on the filtered error
+        ke, kd = (
+            _lowpass_alpha(gains.vel_xy_filt_e_hz, dt_s),
+            _lowpass_alpha(gains.vel_xy_filt_d_hz, dt_s),
+        )
+        en = state.prev_en + (en - state.prev_en) * ke
+        ee = state.prev_ee + (ee - state.prev_ee) * ke
+        dn = state.d_n + ((en - state.prev_en) / dt_s - state.d_n) * kd
+        de = state.d_e + ((ee - state.prev_ee) / dt_s - state.d_e) * kd
     imax = gains.vel_xy_imax
     i_n = min(max(state.i_n + gains.vel_xy_i * en * dt_s, -imax), imax)
     i_e = min(max(state.i_e + gains.vel_xy_i * ee * dt_s, -imax), imax)
     i_d = min(max(state.i_d + gains.vel_z_i * ed * dt_s, -0.5 * GRAVITY_M_S2), 0.5 * GRAVITY_M_S2)
-    dn = (en - state.prev_en) / dt_s
-    de = (ee - state.prev_ee) / dt_s
     acn = ref.an + gains.vel_xy_p * en + i_n + gains.vel_xy_d * dn
     ace = ref.ae + gains.vel_xy_p * ee + i_e + gains.vel_xy_d * de
     acd = ref.ad + gains.vel_z_p * ed + i_d
@@ -312,7 +329,16 @@ def position_control(
         # limits the output, or the vehicle overshoots the speed it was accelerating to.
         if math.hypot(i_n, i_e) > math.hypot(state.i_n, state.i_e):
             i_n, i_e = state.i_n, state.i_e
-    return (acn, ace, acd), PositionState(i_n, i_e, i_d, en, ee, limit_n, limit_e, en_pos, ee_pos)
+    state = PositionState(i_n, i_e, i_d, en, ee, limit_n, limit_e, en_pos, ee_pos, dn, de, True)
+    return (acn, ace, acd), state
+
+
+def _lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
+    """ArduPilot's first-order low-pass coefficient (``calc_lowpass_alpha_dt``); 1: none."""
+    if cutoff_hz <= 0.0:
+        return 1.0
+    rc = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return dt_s / (dt_s + rc)
 
 
 def hold_back_xy(before: Reference, after: Reference, state: PositionState) -> Reference:
@@ -423,6 +449,11 @@ class AttitudeGains:
     rate_d: tuple[float, float, float]
     rate_imax: tuple[float, float, float]
     rate_max_rad_s: tuple[float, float, float]
+    input_tc_s: float = 0.0
+    """ATC_INPUT_TC: the time constant the attitude target is shaped with (0: not shaped,
+    ArduCopter's ATC_RATE_FF_ENAB 0: the target is taken as it comes)."""
+    accel_max_rad_s2: tuple[float, float] = (0.0, 0.0)
+    """ATC_ACCEL_R/P_MAX: the shaped target's angular acceleration limit, roll and pitch."""
 
 
 class AttitudeTarget(NamedTuple):
@@ -445,6 +476,16 @@ class RateState(NamedTuple):
     prev_p: float = 0.0
     prev_q: float = 0.0
     prev_r: float = 0.0
+    sw: float = 0.0
+    """The shaped attitude target (AC_AttitudeControl's ``_attitude_target``), scalar first;
+    all zero: not yet set (it starts from the vehicle's attitude)."""
+    sx: float = 0.0
+    sy: float = 0.0
+    sz: float = 0.0
+    wx: float = 0.0
+    """The shaped target's angular velocity, body axes (``_ang_vel_target``): fed forward."""
+    wy: float = 0.0
+    wz: float = 0.0
 
 
 InnerLoop = Callable[
@@ -483,6 +524,15 @@ def make_inner_loop(
     Thrust and the roll/pitch/yaw commands are in units of the rotors' rated thrust (sea
     level, full pack); ``compensation.gain`` scales them all to what the motors must be asked
     for in this air, on this pack, as ArduPilot's ``output_armed_stabilizing`` does.
+
+    With ``gains.input_tc_s`` the target is first shaped as AC_AttitudeControl does with
+    ATC_RATE_FF_ENAB (``input_thrust_vector_heading``, ``input_shaping_angle``): a shaped
+    target turns toward the commanded one at the square-root controller's rate of gain
+    1 / ATC_INPUT_TC, its angular acceleration limited to ATC_ACCEL_*_MAX; the angle loop
+    tracks the shaped target, and its angular velocity is fed forward to the rate loop. The
+    vehicle then follows a command with about ATC_INPUT_TC of lag instead of the angle loop's
+    1 / ATC_ANG_*_P. Roll and pitch only: the heading is taken as commanded (with its rate
+    fed forward), as without shaping.
     """
     comp = compensation or MotorCompensation()
     kar, kap, kay = gains.ang_p
@@ -495,6 +545,9 @@ def make_inner_loop(
     rate_hz = 1.0 / dt_s
     headroom = 1.0 - spin_min
     new = tuple.__new__
+    tc = gains.input_tc_s
+    shape_k = 1.0 / tc if tc > 0.0 else 0.0
+    amr, amp = gains.accel_max_rad_s2
 
     def inner(
         s: RigidBodyState, t: AttitudeTarget, rs: RateState, armed: bool
@@ -504,6 +557,36 @@ def make_inner_loop(
         qw, qx, qy, qz = s[6], s[7], s[8], s[9]
         p, q, r = s[10], s[11], s[12]
         tw, tx, ty, tz, thrust, yaw_ff = t
+        ffx = ffy = 0.0
+        ffz = yaw_ff
+        if shape_k > 0.0:
+            sw, sx, sy, sz, wx, wy, wz = rs[6], rs[7], rs[8], rs[9], rs[10], rs[11], rs[12]
+            if sw == 0.0 and sx == 0.0 and sy == 0.0 and sz == 0.0:
+                sw, sx, sy, sz = qw, qx, qy, qz
+            # the command relative to the shaped target (S⁻¹ ⊗ T), as a rotation vector
+            ew = sw * tw + sx * tx + sy * ty + sz * tz
+            sgn = 2.0 if ew >= 0.0 else -2.0
+            ax = sgn * (sw * tx - sx * tw - sy * tz + sz * ty)
+            ay = sgn * (sw * ty + sx * tz - sy * tw - sz * tx)
+            az = sgn * (sw * tz - sx * ty + sy * tx - sz * tw)
+            wx = _shape_rate(wx, _sqrt_step(ax, shape_k, amr, dt_s), amr * dt_s, mr)
+            wy = _shape_rate(wy, _sqrt_step(ay, shape_k, amp, dt_s), amp * dt_s, mp)
+            # Yaw is not shaped: the shaped target turns with the command's heading at once
+            # (this airframe's yaw, rotor torque through the rate loop, is not ArduCopter's).
+            wz = az / dt_s
+            hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * wz * dt_s
+            sw, sx, sy, sz = (
+                sw - sx * hx - sy * hy - sz * hz,
+                sx + sw * hx + sy * hz - sz * hy,
+                sy + sw * hy + sz * hx - sx * hz,
+                sz + sw * hz + sx * hy - sy * hx,
+            )
+            n = 1.0 / math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
+            sw, sx, sy, sz = sw * n, sx * n, sy * n, sz * n
+            tw, tx, ty, tz = sw, sx, sy, sz
+            ffx, ffy = wx, wy
+        else:
+            sw = sx = sy = sz = wx = wy = wz = 0.0
         # e = q⁻¹ ⊗ target: the rotation still to go, in body axes.
         ew = qw * tw + qx * tx + qy * ty + qz * tz
         ex = qw * tx - qx * tw - qy * tz + qz * ty
@@ -512,11 +595,11 @@ def make_inner_loop(
         if ew < 0.0:
             ex, ey, ez = -ex, -ey, -ez
         # Conditionals rather than min()/max(): this runs 400 times a simulated second.
-        rc_p = 2.0 * kar * ex
+        rc_p = 2.0 * kar * ex + ffx
         rc_p = rc_p if -mr < rc_p < mr else (mr if rc_p > 0.0 else -mr)
-        rc_q = 2.0 * kap * ey
+        rc_q = 2.0 * kap * ey + ffy
         rc_q = rc_q if -mp < rc_q < mp else (mp if rc_q > 0.0 else -mp)
-        rc_r = 2.0 * kay * ez + yaw_ff
+        rc_r = 2.0 * kay * ez + ffz
         rc_r = rc_r if -my < rc_r < my else (my if rc_r > 0.0 else -my)
         e_p, e_q, e_r = rc_p - p, rc_q - q, rc_r - r
         i_p = rs[0] + irr * e_p * dt_s
@@ -552,6 +635,25 @@ def make_inner_loop(
         lo = lo if lo < m4 else m4
         shift = 1.0 - hi if hi > 1.0 else (spin_min - lo if lo < spin_min else 0.0)
         cmd = (m1 + shift, m2 + shift, m3 + shift, m4 + shift)
-        return cmd, new(RateState, (i_p, i_q, i_r, p, q, r))
+        state = (i_p, i_q, i_r, p, q, r, sw, sx, sy, sz, wx, wy, wz)
+        return cmd, new(RateState, state)
 
     return inner
+
+
+def _sqrt_step(error: float, p: float, accel_max: float, dt_s: float) -> float:
+    """ArduPilot's ``sqrt_controller`` with its time step: never past the error in one step."""
+    rate = sqrt_controller(error, p, accel_max)
+    limit = abs(error) / dt_s
+    return rate if -limit < rate < limit else (limit if rate > 0.0 else -limit)
+
+
+def _shape_rate(current: float, wanted: float, step: float, rate_max: float) -> float:
+    """``input_shaping_ang_vel``: toward ``wanted`` by at most ``step``, within the rate limit."""
+    if step > 0.0:
+        wanted = (
+            wanted
+            if current - step < wanted < current + step
+            else (current + step if wanted > current else current - step)
+        )
+    return wanted if -rate_max < wanted < rate_max else (rate_max if wanted > 0.0 else -rate_max)

@@ -196,6 +196,8 @@ class Autopilot:
             vel_xy_p=p["PSC_VELXY_P"],
             vel_xy_i=p["PSC_VELXY_I"],
             vel_xy_d=p["PSC_VELXY_D"],
+            vel_xy_filt_e_hz=p["PSC_VELXY_FLTE"],
+            vel_xy_filt_d_hz=p["PSC_VELXY_FLTD"],
             vel_xy_imax=p["PSC_VELXY_IMAX"] / 100.0,
             pos_z_p=p["PSC_POSZ_P"],
             vel_z_p=p["PSC_VELZ_P"],
@@ -210,6 +212,11 @@ class Autopilot:
             rate_d=(p["ATC_RAT_RLL_D"], p["ATC_RAT_PIT_D"], 0.0),
             rate_imax=(p["ATC_RAT_RLL_IMAX"], p["ATC_RAT_PIT_IMAX"], p["ATC_RAT_YAW_IMAX"]),
             rate_max_rad_s=(math.radians(360.0), math.radians(360.0), yaw_max),
+            input_tc_s=p["ATC_INPUT_TC"] if p["ATC_RATE_FF_ENAB"] else 0.0,
+            accel_max_rad_s2=(
+                math.radians(p["ATC_ACCEL_R_MAX"] / 100.0),
+                math.radians(p["ATC_ACCEL_P_MAX"] / 100.0),
+            ),
         )
         self.inner = ctl.make_inner_loop(
             gains, self.af, p["MOT_SPIN_ARM"], self.physics_dt_s, self.motor_comp

@@ -299,7 +299,11 @@ def test_position_control_never_asks_for_more_than_the_lean_angle(angle_max_deg:
     ],
 )
 def test_attitude_step(axis: int, deg: float, settle_max_s: float, rise_max_s: float) -> None:
-    """An attitude command held for 2 s on the inner loop (attitude → rate → mixer → physics)."""
+    """An attitude command held for 2 s on the inner loop (attitude → rate → mixer → physics).
+
+    Roll and pitch follow ArduCopter's shaped target (ATC_INPUT_TC 0.15 s, its rate fed
+    forward): a 0.3 s rise and about 5 % of overshoot (6 % allowed), where the angle loop
+    alone rose in 0.4 s without; yaw is not shaped."""
     v = flying()
     ap = v.autopilot
     euler = [0.0, 0.0, 0.0]
@@ -319,7 +323,7 @@ def test_attitude_step(axis: int, deg: float, settle_max_s: float, rise_max_s: f
     r = response(np.array(t), np.array(x), 0.0, deg, 0.05 * abs(deg))
     assert r.rise_s <= rise_max_s
     assert r.settle_s <= settle_max_s
-    assert r.overshoot <= 0.05 * abs(deg)
+    assert r.overshoot <= 0.06 * abs(deg)
     assert abs(r.final_error) <= 0.01 * abs(deg)
 
 

@@ -548,6 +548,13 @@ def make_inner_loop(
     tc = gains.input_tc_s
     shape_k = 1.0 / tc if tc > 0.0 else 0.0
     amr, amp = gains.accel_max_rad_s2
+    amr = amr if amr > 0.0 else math.inf
+    amp = amp if amp > 0.0 else math.inf
+    # Where the shaping's square-root controller is linear (and, with shape_k·dt < 1, never
+    # past the error in one step).
+    lin_r = amr / (shape_k * shape_k) if shape_k > 0.0 else 0.0
+    lin_p = amp / (shape_k * shape_k) if shape_k > 0.0 else 0.0
+    step_r, step_p = amr * dt_s, amp * dt_s
 
     def inner(
         s: RigidBodyState, t: AttitudeTarget, rs: RateState, armed: bool
@@ -569,8 +576,14 @@ def make_inner_loop(
             ax = sgn * (sw * tx - sx * tw - sy * tz + sz * ty)
             ay = sgn * (sw * ty + sx * tz - sy * tw - sz * tx)
             az = sgn * (sw * tz - sx * ty + sy * tx - sz * tw)
-            wx = _shape_rate(wx, _sqrt_step(ax, shape_k, amr, dt_s), amr * dt_s, mr)
-            wy = _shape_rate(wy, _sqrt_step(ay, shape_k, amp, dt_s), amp * dt_s, mp)
+            # input_shaping_angle; inline where the square-root controller is linear (this
+            # runs 400 times a simulated second)
+            dx = ax * shape_k if -lin_r < ax < lin_r else _sqrt_step(ax, shape_k, amr, dt_s)
+            dy = ay * shape_k if -lin_p < ay < lin_p else _sqrt_step(ay, shape_k, amp, dt_s)
+            wx = dx if wx - step_r < dx < wx + step_r else (wx + step_r if dx > wx else wx - step_r)
+            wy = dy if wy - step_p < dy < wy + step_p else (wy + step_p if dy > wy else wy - step_p)
+            wx = wx if -mr < wx < mr else (mr if wx > 0.0 else -mr)
+            wy = wy if -mp < wy < mp else (mp if wy > 0.0 else -mp)
             # Yaw is not shaped: the shaped target turns with the command's heading at once
             # (this airframe's yaw, rotor torque through the rate loop, is not ArduCopter's).
             wz = az / dt_s
@@ -646,14 +659,3 @@ def _sqrt_step(error: float, p: float, accel_max: float, dt_s: float) -> float:
     rate = sqrt_controller(error, p, accel_max)
     limit = abs(error) / dt_s
     return rate if -limit < rate < limit else (limit if rate > 0.0 else -limit)
-
-
-def _shape_rate(current: float, wanted: float, step: float, rate_max: float) -> float:
-    """``input_shaping_ang_vel``: toward ``wanted`` by at most ``step``, within the rate limit."""
-    if step > 0.0:
-        wanted = (
-            wanted
-            if current - step < wanted < current + step
-            else (current + step if wanted > current else current - step)
-        )
-    return wanted if -rate_max < wanted < rate_max else (rate_max if wanted > 0.0 else -rate_max)

@@ -256,6 +256,7 @@ class Autopilot:
             accel_z_m_s2=lim.accel_z_m_s2,
             jerk_m_s3=p["WPNAV_JERK"],
             radius_m=p["WPNAV_RADIUS"] / 100.0,
+            input_tc_s=p["ATC_INPUT_TC"],
         )
 
     # --- messages -----------------------------------------------------------------------

@@ -33,8 +33,6 @@ from enum import Enum
 
 Vec = tuple[float, float, float]
 
-INPUT_TC_S = 0.15
-"""ArduCopter's ATC_INPUT_TC default: the attitude input's time constant, which sets the snap."""
 SNAP_MARGIN = 0.5
 """AC_WPNav halves the snap the attitude controller could follow."""
 TRACK_SCALER_MARGIN = 0.05
@@ -204,10 +202,13 @@ class NavLimits:
     jerk_m_s3: float
     radius_m: float
     """WPNAV_RADIUS: how close the corner's apex (or a stop) must come to the waypoint."""
+    input_tc_s: float = 0.15
+    """ATC_INPUT_TC (ArduCopter's default 0.15 s): the attitude input's time constant, which
+    sets the snap (floored at 0.1 s, as AC_WPNav does)."""
 
     @property
     def snap_m_s4(self) -> float:
-        return SNAP_MARGIN * self.jerk_m_s3 * math.pi / (2.0 * INPUT_TC_S)
+        return SNAP_MARGIN * self.jerk_m_s3 * math.pi / (2.0 * max(self.input_tc_s, 0.1))
 
     @property
     def corner_accel_m_s2(self) -> float:

@@ -13,7 +13,8 @@ NAV_WAYPOINT (16)            fly to it on an S-curve leg (:mod:`sitl.autopilot.s
 NAV_LOITER_TIME (19)         fly to it, then hold for param1 s
 NAV_RETURN_TO_LAUNCH (20)    RTL's climb, return, loiter and land, as the RTL mode
 NAV_LAND (21)                fly to it (lat/lon 0: here) at the current altitude, then land
-DO_CHANGE_SPEED (178)        the speed its type names (as MAV_CMD_DO_CHANGE_SPEED), at once
+DO_CHANGE_SPEED (178)        the speed its type names (as MAV_CMD_DO_CHANGE_SPEED), as the
+                             navigation item before it starts (AP_Mission's DO commands)
 anything else                skipped, with a STATUSTEXT
 ===========================  ==============================================================
 
@@ -113,6 +114,8 @@ class AutoMission:
         self.target: tuple[float, float, float] | None = None
         self.nav: scurve.WaypointNav | None = None
         """The waypoint controller while legs follow each other (None before the first)."""
+        self.done_do: set[int] = set()
+        """Indices of the DO commands already run (each runs once a start of AUTO)."""
         self.hold_until_s = 0.0
         self.events: list[tuple[str, int]] = []
         """("current", seq) and ("reached", seq), for the Simulation to send."""
@@ -135,6 +138,8 @@ class AutoMission:
 
     def start(self, ap: "Autopilot", now_s: float) -> None:
         self.index = 1
+        self.done_do = set()
+        self.nav = None
         self._begin(ap, now_s)
 
     # --- items -----------------------------------------------------------------------------
@@ -147,7 +152,10 @@ class AutoMission:
         return self.origin_alt_m - it.alt_m
 
     def _begin(self, ap: "Autopilot", now_s: float) -> None:
-        """Start the item at ``index``, running DO commands at once."""
+        """Start the item at ``index``: a navigation command, with the DO commands that follow
+        it run at once (AP_Mission starts a nav command's DO commands as the nav command
+        starts: a DO_CHANGE_SPEED after a waypoint sets the speed of the leg to it and on);
+        DO commands before the first navigation command run as the mission starts."""
         est = ap.last_est
         assert est is not None
         for _ in range(MAX_DO_COMMANDS_PER_STEP):
@@ -158,15 +166,28 @@ class AutoMission:
                 self.events.append(("current", self.current_seq))
                 return
             it = self.items[self.index]
-            self.events.append(("current", it.seq))
             if it.command in NAV_COMMANDS:
+                self.events.append(("current", it.seq))
+                self._run_do_commands(ap, self.index + 1)
                 self._begin_nav(ap, it, est, now_s)
                 return
+            if self.index not in self.done_do:
+                self._run_do_commands(ap, self.index)
+            self.index += 1
+
+    def _run_do_commands(self, ap: "Autopilot", start: int) -> None:
+        """The DO commands from ``start`` up to the next navigation command, each once."""
+        for k in range(start, min(len(self.items), start + MAX_DO_COMMANDS_PER_STEP)):
+            it = self.items[k]
+            if it.command in NAV_COMMANDS:
+                return
+            if k in self.done_do:
+                continue
+            self.done_do.add(k)
             if it.command == DO_CHANGE_SPEED:
                 ap.change_speed(it.params[0], it.params[1])
             else:
                 ap.say(Severity.WARNING, f"Auto: skipping unsupported command {it.command}")
-            self.index += 1
 
     def _begin_nav(self, ap: "Autopilot", it: MissionItem, est: "Estimate", now_s: float) -> None:
         if it.command == NAV_TAKEOFF:

@@ -244,14 +244,20 @@ class Autopilot:
             self._limits = limits
         return limits
 
-    def nav_limits(self, speed_xy_m_s: float | None = None) -> scurve.NavLimits:
-        """What AUTO's and RTL's S-curve legs are planned within (AC_WPNav)."""
-        lim = self.limits(speed_xy_m_s)
+    def nav_limits(self, rtl: bool = False) -> scurve.NavLimits:
+        """What AUTO's and RTL's S-curve legs are planned within (AC_WPNav). RTL's are its
+        parameters' (RTL_SPEED, else WPNAV_SPEED; WPNAV_SPEED_UP / _DN), whatever
+        DO_CHANGE_SPEED set before (ModeRTL's ``wp_and_spline_init(RTL_SPEED)``)."""
         p = self.params
+        lim = self.limits()
+        up, down, speed = lim.speed_up_m_s, lim.speed_down_m_s, lim.speed_xy_m_s
+        if rtl:
+            speed = (p["RTL_SPEED"] or p["WPNAV_SPEED"]) / 100.0
+            up, down = p["WPNAV_SPEED_UP"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0
         return scurve.NavLimits(
-            speed_xy_m_s=lim.speed_xy_m_s,
-            speed_up_m_s=lim.speed_up_m_s,
-            speed_down_m_s=lim.speed_down_m_s,
+            speed_xy_m_s=speed,
+            speed_up_m_s=up,
+            speed_down_m_s=down,
             accel_xy_m_s2=lim.accel_xy_m_s2,
             accel_z_m_s2=lim.accel_z_m_s2,
             jerk_m_s3=p["WPNAV_JERK"],
@@ -762,7 +768,7 @@ class Autopilot:
         destination), RTL_LOIT_TIME above home, then the final descent or the landing."""
         p = self.params
         home = self.home_ned_m
-        nav_lim = self.nav_limits(p["RTL_SPEED"] / 100.0 or None)
+        nav_lim = self.nav_limits(rtl=True)
         phase = self.rtl_phase
         if phase is RtlPhase.CLIMB and self.rtl_nav is None:
             start = ctl.stopping_point(self.ref, limits, self.pos_gains.pos_xy_p)

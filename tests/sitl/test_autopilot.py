@@ -822,7 +822,7 @@ def test_auto_flies_the_uploaded_mission_and_lands_at_home() -> None:
     assert ap.set_mode(Mode.GUIDED, v.time_s).ok and ap.arm(v.time_s).ok
     assert ap.set_mode(Mode.AUTO, v.time_s).ok
     reached: list[int] = []
-    top = 0.0
+    top = top_rtl = 0.0
     passed_first = passed_second = False
     for _ in range(v.clock.ticks(120.0)):
         v.tick()
@@ -832,14 +832,44 @@ def test_auto_flies_the_uploaded_mission_and_lands_at_home() -> None:
         n, e, d = v.state.pos_ned_m
         passed_first |= math.dist((n, e, d), (30.0, 0.0, -10.0)) < 2.0
         passed_second |= math.dist((n, e, d), (30.0, 30.0, -15.0)) < 2.0
-        top = max(top, math.hypot(v.state.vel_n_m_s, v.state.vel_e_m_s))
+        hspeed = math.hypot(v.state.vel_n_m_s, v.state.vel_e_m_s)
+        if ap.auto.current_seq < 5:
+            top = max(top, hspeed)
+        else:
+            top_rtl = max(top_rtl, hspeed)
         if not ap.armed:
             break
     assert passed_first and passed_second
     assert reached == [1, 3, 4]  # navigation items, as ArduPilot (not DO_CHANGE_SPEED)
     assert top < 4.0 * 1.05  # DO_CHANGE_SPEED 4 m/s, not WPNAV_SPEED's 10
+    assert top_rtl > 5.0  # RTL at RTL_SPEED or WPNAV_SPEED, whatever the mission set before
     assert not ap.armed and math.hypot(*v.state.pos_ned_m[:2]) < 1.0  # landed home, disarmed
     assert "Land complete" in texts(v)
+
+
+def test_do_change_speed_sets_the_leg_it_follows_and_the_next_ones() -> None:
+    """AP_Mission runs the DO commands after a navigation command as that command starts: a
+    DO_CHANGE_SPEED after a waypoint flown through (no hold) sets the speed of the leg to it
+    and of the legs after it, not one leg late."""
+    v = airborne(vehicle())
+    ap = v.autopilot
+    mission = [
+        _item(0, auto.NAV_WAYPOINT, (0.0, 0.0), 0.0),
+        _item(1, auto.NAV_WAYPOINT, (20.0, 0.0), 10.0),  # flown through
+        _item(2, auto.DO_CHANGE_SPEED, p1=1.0, p2=3.0),
+        _item(3, auto.NAV_WAYPOINT, (80.0, 0.0), 10.0),
+        _item(4, auto.NAV_WAYPOINT, (80.0, 10.0), 10.0, p1=1.0),
+    ]
+    ap.set_mission(mission, HOME_ALT_M)
+    assert ap.set_mode(Mode.AUTO, v.time_s).ok
+    top: dict[int, float] = {}
+    for _ in range(v.clock.ticks(90.0)):
+        v.tick()
+        assert ap.auto is not None
+        seq = ap.auto.current_seq
+        top[seq] = max(top.get(seq, 0.0), math.hypot(v.state.vel_n_m_s, v.state.vel_e_m_s))
+    assert "Mission complete" in texts(v)
+    assert top[1] < 3.0 * 1.05 and 2.5 < top[3] < 3.0 * 1.05  # not WPNAV_SPEED's 10 m/s
 
 
 def test_auto_refuses_what_arducopter_refuses() -> None:

@@ -144,9 +144,10 @@ class AutoMission:
 
     # --- items -----------------------------------------------------------------------------
 
-    def _down(self, ap: "Autopilot", it: MissionItem, est: "Estimate") -> float:
+    def _down(self, ap: "Autopilot", it: MissionItem, current_d: float) -> float:
+        """The item's altitude as local down; ``current_d`` where it keeps the current one."""
         if it.alt_m is None:
-            return est.pos_ned_m[2]
+            return current_d
         if it.relative:
             return ap.home_ned_m[2] - it.alt_m
         return self.origin_alt_m - it.alt_m
@@ -192,7 +193,7 @@ class AutoMission:
     def _begin_nav(self, ap: "Autopilot", it: MissionItem, est: "Estimate", now_s: float) -> None:
         if it.command == NAV_TAKEOFF:
             self.nav = None
-            d = self._down(ap, it, est)
+            d = self._down(ap, it, est.pos_ned_m[2])
             here = est.pos_ned_m
             self.target = (here[0], here[1], min(d, here[2]))
             if ap.landed:
@@ -206,19 +207,19 @@ class AutoMission:
             self.nav = None
             self.stage = Stage.LAND
         else:
-            self.target = self._destination(ap, it, est, ap.ref.pos_ned_m[:2])
-            self._fly_leg(ap, it, est, self.target)
+            here = (ap.ref.pn, ap.ref.pe, est.pos_ned_m[2])
+            self.target = self._destination(ap, it, here)
+            self._fly_leg(ap, it, self.target)
             self.stage = Stage.GO
 
     def _destination(
-        self, ap: "Autopilot", it: MissionItem, est: "Estimate", here_ne: tuple[float, ...]
+        self, ap: "Autopilot", it: MissionItem, here: tuple[float, float, float]
     ) -> tuple[float, float, float]:
-        n, e = it.ne_m if it.ne_m is not None else (here_ne[0], here_ne[1])
-        return (n, e, self._down(ap, it, est))
+        """Where the item flies to; what it leaves out is ``here``'s (north, east, down)."""
+        n, e = it.ne_m if it.ne_m is not None else (here[0], here[1])
+        return (n, e, self._down(ap, it, here[2]))
 
-    def _fly_leg(
-        self, ap: "Autopilot", it: MissionItem, est: "Estimate", dest: tuple[float, float, float]
-    ) -> None:
+    def _fly_leg(self, ap: "Autopilot", it: MissionItem, dest: tuple[float, float, float]) -> None:
         """The leg to ``dest``: on from the last leg's waypoint, or from where the reference
         would stop; through ``dest`` if no hold and a waypoint follow (``set_next_wp``)."""
         lim = ap.nav_limits()
@@ -229,8 +230,7 @@ class AutoMission:
         nxt = self._next_nav(self.index + 1)
         through = it.command == NAV_WAYPOINT and it.params[0] <= 0.0
         if through and nxt is not None and nxt.command in THROUGH_TO:
-            at_dest = est._replace(pos_ned_m=dest)  # the next item's defaults are dest's
-            self.nav.set_next(self._destination(ap, nxt, at_dest, dest[:2]))
+            self.nav.set_next(self._destination(ap, nxt, dest))
 
     def _next_nav(self, start: int) -> MissionItem | None:
         return next((it for it in self.items[start:] if it.command in NAV_COMMANDS), None)

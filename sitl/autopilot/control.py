@@ -485,7 +485,6 @@ class RateState(NamedTuple):
     wx: float = 0.0
     """The shaped target's angular velocity, body axes (``_ang_vel_target``): fed forward."""
     wy: float = 0.0
-    wz: float = 0.0
 
 
 InnerLoop = Callable[
@@ -567,7 +566,7 @@ def make_inner_loop(
         ffx = ffy = 0.0
         ffz = yaw_ff
         if shape_k > 0.0:
-            sw, sx, sy, sz, wx, wy, wz = rs[6], rs[7], rs[8], rs[9], rs[10], rs[11], rs[12]
+            sw, sx, sy, sz, wx, wy = rs[6], rs[7], rs[8], rs[9], rs[10], rs[11]
             if sw == 0.0 and sx == 0.0 and sy == 0.0 and sz == 0.0:
                 sw, sx, sy, sz = qw, qx, qy, qz
             # the command relative to the shaped target (S⁻¹ ⊗ T), as a rotation vector
@@ -586,8 +585,7 @@ def make_inner_loop(
             wy = wy if -mp < wy < mp else (mp if wy > 0.0 else -mp)
             # Yaw is not shaped: the shaped target turns with the command's heading at once
             # (this airframe's yaw, rotor torque through the rate loop, is not ArduCopter's).
-            wz = az / dt_s
-            hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * wz * dt_s
+            hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * az
             sw, sx, sy, sz = (
                 sw - sx * hx - sy * hy - sz * hz,
                 sx + sw * hx + sy * hz - sz * hy,
@@ -599,7 +597,7 @@ def make_inner_loop(
             tw, tx, ty, tz = sw, sx, sy, sz
             ffx, ffy = wx, wy
         else:
-            sw = sx = sy = sz = wx = wy = wz = 0.0
+            sw = sx = sy = sz = wx = wy = 0.0
         # e = q⁻¹ ⊗ target: the rotation still to go, in body axes.
         ew = qw * tw + qx * tx + qy * ty + qz * tz
         ex = qw * tx - qx * tw - qy * tz + qz * ty
@@ -648,7 +646,7 @@ def make_inner_loop(
         lo = lo if lo < m4 else m4
         shift = 1.0 - hi if hi > 1.0 else (spin_min - lo if lo < spin_min else 0.0)
         cmd = (m1 + shift, m2 + shift, m3 + shift, m4 + shift)
-        state = (i_p, i_q, i_r, p, q, r, sw, sx, sy, sz, wx, wy, wz)
+        state = (i_p, i_q, i_r, p, q, r, sw, sx, sy, sz, wx, wy)
         return cmd, new(RateState, state)
 
     return inner

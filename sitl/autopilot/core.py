@@ -223,14 +223,12 @@ class Autopilot:
         )
         self._gains_dirty = False
 
-    def limits(self, speed_xy_m_s: float | None = None) -> ctl.MotionLimits:
-        if speed_xy_m_s is None and not self._gains_dirty and self._limits is not None:
+    def limits(self) -> ctl.MotionLimits:
+        if not self._gains_dirty and self._limits is not None:
             return self._limits
         p = self.params
         limits = ctl.MotionLimits(
-            speed_xy_m_s=speed_xy_m_s
-            or self.speed_override_m_s.get(SpeedType.GROUND)
-            or p["WPNAV_SPEED"] / 100.0,
+            speed_xy_m_s=self.speed_override_m_s.get(SpeedType.GROUND) or p["WPNAV_SPEED"] / 100.0,
             speed_up_m_s=self.speed_override_m_s.get(SpeedType.CLIMB)
             or p["WPNAV_SPEED_UP"] / 100.0,
             speed_down_m_s=self.speed_override_m_s.get(SpeedType.DESCENT)
@@ -240,8 +238,7 @@ class Autopilot:
             jerk_xy_m_s3=p["PSC_JERK_XY"],
             jerk_z_m_s3=p["PSC_JERK_Z"],
         )
-        if speed_xy_m_s is None:
-            self._limits = limits
+        self._limits = limits
         return limits
 
     def nav_limits(self, rtl: bool = False) -> scurve.NavLimits:
@@ -768,11 +765,11 @@ class Autopilot:
         destination), RTL_LOIT_TIME above home, then the final descent or the landing."""
         p = self.params
         home = self.home_ned_m
-        nav_lim = self.nav_limits(rtl=True)
         phase = self.rtl_phase
         if phase is RtlPhase.CLIMB and self.rtl_nav is None:
             start = ctl.stopping_point(self.ref, limits, self.pos_gains.pos_xy_p)
             self.rtl_d = home[2] - max(p["RTL_ALT"] / 100.0, home[2] - est.pos_ned_m[2])
+            nav_lim = self.nav_limits(rtl=True)
             self.rtl_nav = scurve.WaypointNav(nav_lim, start)
             self.rtl_nav.set_destination((start[0], start[1], self.rtl_d), nav_lim)
             self.rtl_nav.set_next((home[0], home[1], self.rtl_d))  # climb into the return
@@ -784,7 +781,7 @@ class Autopilot:
             )
             self.ref = Reference(*pos, *vel, *acc)
             if nav.reached and phase is RtlPhase.CLIMB:
-                nav.set_destination((home[0], home[1], self.rtl_d), nav_lim)
+                nav.set_destination((home[0], home[1], self.rtl_d), nav.lim)
                 self._rtl_next(RtlPhase.RETURN, now_s)
             elif nav.reached:
                 self.pos_target = (home[0], home[1], self.rtl_d)

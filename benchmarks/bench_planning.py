@@ -54,6 +54,7 @@ def _planning(area: Parallelogram, config: SearchConfig) -> dict[str, float]:
         "area_m2": area.area_m2,
         "lines": pat.n_lines,
         "grid_points": len(traj.grid_s_m),
+        "solved_grid_points": traj.solved_points,
         "pattern_ms": pattern_s * 1e3,
         "toppra_ms": toppra_s * 1e3,
         "total_ms": (pattern_s + toppra_s) * 1e3,
@@ -140,7 +141,8 @@ def _print(results: dict[str, Any]) -> None:
         print(
             f"{name:>12}: {r['area_m2'] / 1e4:6.1f} ha, {r['lines']} lines, "
             f"{r['path_length_m']:7.0f} m; pattern {r['pattern_ms']:5.1f} ms + TOPPRA "
-            f"{r['toppra_ms']:5.1f} ms ({r['grid_points']} grid points) = {r['total_ms']:5.1f} ms "
+            f"{r['toppra_ms']:5.1f} ms ({r['solved_grid_points']} of {r['grid_points']} grid "
+            f"points solved) = {r['total_ms']:5.1f} ms "
             f"= {r['total_per_control_period']:.2f} control periods of {period:.0f} ms; "
             f"duration {r['toppra_duration_s']:.0f} s vs length/speed {r['lower_bound_s']:.0f} s "
             f"(×{r['duration_over_bound']:.2f})"

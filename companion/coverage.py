@@ -202,18 +202,22 @@ class PatternPath:
             len(self.segments) - 1,
         )
         out = np.zeros((s.shape[0], 3))
+        # The samples of each segment, found in one sort (not a mask per segment: a long path
+        # has hundreds of segments and tens of thousands of samples).
+        by_segment = np.argsort(idx, kind="stable")
+        bounds = np.searchsorted(idx[by_segment], np.arange(len(self.segments) + 1))
         for i, seg in enumerate(self.segments):
-            mask = idx == i
-            if not mask.any():
+            if bounds[i] == bounds[i + 1]:
                 continue
-            u = s[mask] - self.starts_m[i]
+            rows = by_segment[bounds[i] : bounds[i + 1]]
+            u = s[rows] - self.starts_m[i]
             if isinstance(seg, LineSegment):
                 p0 = np.asarray(seg.start_ne_m)
                 t = (np.asarray(seg.end_ne_m) - p0) / seg.length_m
                 if order == 0:
-                    out[mask, :2] = p0 + u[:, None] * t
+                    out[rows, :2] = p0 + u[:, None] * t
                 elif order == 1:
-                    out[mask, :2] = t
+                    out[rows, :2] = t
                 # order 2: zero on a line
             else:
                 sign = 1.0 if seg.sweep_rad >= 0.0 else -1.0
@@ -221,21 +225,25 @@ class PatternPath:
                 theta = seg.start_angle_rad + sign * u / r
                 c, sn = np.cos(theta), np.sin(theta)
                 if order == 0:
-                    out[mask, 0] = seg.centre_ne_m[0] + r * c
-                    out[mask, 1] = seg.centre_ne_m[1] + r * sn
+                    out[rows, 0] = seg.centre_ne_m[0] + r * c
+                    out[rows, 1] = seg.centre_ne_m[1] + r * sn
                 elif order == 1:
-                    out[mask, 0] = -sign * sn
-                    out[mask, 1] = sign * c
+                    out[rows, 0] = -sign * sn
+                    out[rows, 1] = sign * c
                 else:
-                    out[mask, 0] = -c / r
-                    out[mask, 1] = -sn / r
+                    out[rows, 0] = -c / r
+                    out[rows, 1] = -sn / r
         out[:, 2] = self.down_grad_n * out[:, 0] + self.down_grad_e * out[:, 1]
         if order == 0:
             out[:, 2] += self.down0_m
         return out
 
     def breakpoints_m(
-        self, max_arc_step_rad: float, line_step_m: float, junction_gap_m: float = 1e-3
+        self,
+        max_arc_step_rad: float,
+        line_step_m: float,
+        junction_gap_m: float = 1e-3,
+        line_end_zone_m: float = math.inf,
     ) -> FloatArray:
         """A grid of ``s`` for the planner, metres: lines split at most ``line_step_m`` apart,
         arcs at most ``max_arc_step_rad`` of turn apart.
@@ -243,6 +251,10 @@ class PatternPath:
         The curvature jumps where a line meets an arc, and a grid point there would see only
         one side of it (the planner checks each interval at both of its ends): each junction
         gets two points ``junction_gap_m`` apart instead, one on either side.
+
+        ``line_end_zone_m``: a line longer than twice this keeps the ``line_step_m`` grid only
+        within this distance of either end, and none in between (for a planner whose solution
+        is known to be constant there).
         """
         pts = [0.0]
         n = len(self.segments)
@@ -253,6 +265,8 @@ class PatternPath:
             else:
                 k = max(1, math.ceil(abs(seg.sweep_rad) / max_arc_step_rad - 1e-9))
             inner = np.linspace(s0, s1, k + 1)[1:-1].tolist()
+            if isinstance(seg, LineSegment) and seg.length_m > 2.0 * line_end_zone_m:
+                inner = [s for s in inner if min(s - s0, s1 - s) <= line_end_zone_m]
             gap = 0.5 * junction_gap_m if seg.length_m > 4.0 * junction_gap_m else 0.0
             if i > 0 and gap > 0.0:
                 pts.append(s0 + gap)
@@ -316,8 +330,13 @@ def _densify(track_ne_m: FloatArray, spacing_m: float) -> FloatArray:
 def _distances_to(points_ne_m: FloatArray, track_ne_m: FloatArray, bound_m: float) -> FloatArray:
     """Horizontal distance from each point to the nearest point of a densified polyline
     (``inf`` beyond ``bound_m``), metres; at most ``_DENSIFY_M / 2`` more than the truth."""
-    tree = cKDTree(_densify(track_ne_m, _DENSIFY_M))
-    dist, _ = tree.query(points_ne_m, distance_upper_bound=bound_m)
+    return _nearest_m(points_ne_m, _densify(track_ne_m, _DENSIFY_M), bound_m)
+
+
+def _nearest_m(points_ne_m: FloatArray, cloud_ne_m: FloatArray, bound_m: float) -> FloatArray:
+    """Horizontal distance from each point to the nearest of ``cloud_ne_m`` (``inf`` beyond
+    ``bound_m``), metres."""
+    dist, _ = cKDTree(cloud_ne_m).query(points_ne_m, distance_upper_bound=bound_m)
     return np.asarray(dist, dtype=float)
 
 
@@ -579,7 +598,10 @@ def _worst_gap(
     A point whose along-line distance from both side edges exceeds ``T + (S/2)·|cot α|``
     (``T``: the tangent cap) lies at most ``S/2 < range`` across from the straight part of its
     nearest line, so only the corners and two bands along the side edges need checking, on
-    the 2 m grid (``inf``: farther than range + spacing).
+    the 2 m grid (``inf``: farther than range + spacing). Only the path's points near the side
+    edges can be that close to a checked point: one within ``D`` of it lies at most
+    ``D / sin α`` farther along the lines from the side edge (the rest are left out of the
+    search, which gives the same distances).
     """
     cot_alpha = math.sqrt(max(1.0 - frame.sin_alpha**2, 0.0)) / frame.sin_alpha
     band = tangent_cap_m + 0.5 * spacing_m * cot_alpha + COVERAGE_GRID_M
@@ -589,7 +611,17 @@ def _worst_gap(
             _side_bands_ne_m(frame.p0, frame.line_vec, frame.side_vec, band, COVERAGE_GRID_M),
         ]
     )
-    dist = _distances_to(check, path.sample_ne_m(_DENSIFY_M), range_m + spacing_m)
+    bound = range_m + spacing_m
+    cloud = _densify(path.sample_ne_m(_DENSIFY_M), _DENSIFY_M)
+    # Each point's distance along the lines from the start side edge (oblique coordinates).
+    line_n, line_e = frame.line_vec
+    side_n, side_e = frame.side_vec
+    length = float(np.hypot(line_n, line_e))
+    rel = cloud - frame.p0
+    along = (rel[:, 0] * side_e - rel[:, 1] * side_n) / (line_n * side_e - line_e * side_n)
+    reach = (band + bound / frame.sin_alpha) / length
+    near = (along <= reach) | (along >= 1.0 - reach)
+    dist = _nearest_m(check, cloud[near] if near.any() else cloud, bound)
     worst = int(np.argmax(dist))
     return float(dist[worst]), check[worst]
 

@@ -57,7 +57,13 @@ arcs, with a point at every junction of a line and an arc. TOPPRA meets its limi
 points; between them its constant path acceleration is exact on lines, and on arcs the
 direction turns by at most ``ARC_GRID_RAD``, which moves a velocity or acceleration component
 by under 1 % of its limit (acceleration: at most ``0.75·ARC_GRID_RAD²`` = 0.75 %) — inside
-the share kept back for tracking, so sampled TOPPRA states meet the full limits too.
+the share kept back for tracking, so sampled TOPPRA states meet the full limits too. A long
+line keeps its grid only near its ends (:func:`_cruise_zone_m`): in between, where every
+constraint is constant, the time-optimal speed is the line's speed limit, and grid points
+there would repeat it (TOPPRA's cost is per grid point: on the default pattern this halves
+it). The timing keeps the full grid, each skipped point at its cruise's speed: the same
+numbers as TOPPRA on the full grid (checked after solving: if a skipped middle is not at the
+limit, the full grid is solved instead).
 
 Frames: local NED metres; ``F`` is NED yawed about the down axis by ``frame_yaw_rad``
 (radians, clockwise from north seen from above).
@@ -191,7 +197,8 @@ class PathTrajectory:
     speed ds/dt at each grid point; ``grid_t_s``: the time at each grid point, seconds (the
     path acceleration is constant between grid points, as in TOPPRA's
     ``ParametrizeConstAccel``). ``frame_yaw_rad``: the frame F of the module doc, radians.
-    ``planning_time_s``: how long planning took (``perf_counter``; for the benchmark only).
+    ``planning_time_s``: how long planning took (``perf_counter``) and ``solved_points``: how
+    many grid points TOPPRA solved (both for the benchmark only).
     """
 
     path: PatternPath
@@ -200,6 +207,7 @@ class PathTrajectory:
     grid_t_s: tuple[float, ...]
     frame_yaw_rad: float
     planning_time_s: float
+    solved_points: int
 
     @property
     def duration_s(self) -> float:
@@ -257,6 +265,7 @@ def plan_trajectory(
     step_m: float | None = None,
     speed_share: float = TOPPRA_SPEED_SHARE,
     accel_share: float = TOPPRA_ACCEL_SHARE,
+    skip_cruise: bool = True,
 ) -> PathTrajectory:
     """Time the whole pattern path with TOPPRA, from rest to rest.
 
@@ -269,6 +278,8 @@ def plan_trajectory(
             ``<= accel_share·vertical_accel``.
         step_m: grid spacing on lines, metres (default: the pattern's waypoint step).
         speed_share, accel_share: the shares of the limits TOPPRA may use, in (0, 1].
+        skip_cruise: leave the middles of long lines, where the speed is at its limit, out of
+            TOPPRA's grid (module doc); ``False``: the full grid, which gives the same timing.
 
     Raises:
         TrajectoryError: TOPPRA found no timing.
@@ -278,8 +289,46 @@ def plan_trajectory(
             raise ValueError(f"{name} must be in (0, 1], got {share}")
     t0 = time.perf_counter()
     frame_yaw = pattern.line_yaw_rad - 0.25 * math.pi
-    grid = pattern.path.breakpoints_m(ARC_GRID_RAD, pattern.step_m if step_m is None else step_m)
+    step = pattern.step_m if step_m is None else step_m
     lim = _axis_limits(limits, speed_share, accel_share)
+    path = _FramePath(pattern.path, frame_yaw)
+    zone = _cruise_zone_m(pattern.path, lim, step) if skip_cruise else math.inf
+    grid = pattern.path.breakpoints_m(ARC_GRID_RAD, step, line_end_zone_m=zone)
+    sd = _toppra_speeds(path, grid, lim)
+    solved = grid.size
+    if skip_cruise:
+        full = pattern.path.breakpoints_m(ARC_GRID_RAD, step)
+        if sd is not None and _cruises(path, grid, sd, lim, step):
+            # The full grid, each skipped point at the speed of the cruise it lies in.
+            sd = sd[np.searchsorted(grid, full, side="right") - 1]
+        else:
+            # Not at the speed limit somewhere between two lines' end zones: the full grid.
+            logger.debug("TOPPRA: a line does not cruise beyond %.1f m of its ends", zone)
+            sd = _toppra_speeds(path, full, lim)
+            solved += full.size
+        grid = full
+    if sd is None or not np.all(np.isfinite(sd)):
+        raise TrajectoryError(f"TOPPRA found no timing for the {pattern.length_m:.0f} m path")
+    sd = np.maximum(sd, 0.0)
+    denom = sd[:-1] + sd[1:]
+    if np.any(denom <= 0.0):
+        raise TrajectoryError("TOPPRA's timing stops inside the path")
+    t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid) / denom)])
+    elapsed = time.perf_counter() - t0
+    logger.debug("TOPPRA: %d grid points solved, %.1f s, %.1f ms", solved, t[-1], elapsed * 1e3)
+    return PathTrajectory(
+        path=pattern.path,
+        grid_s_m=tuple(grid.tolist()),
+        grid_sd_m_s=tuple(sd.tolist()),
+        grid_t_s=tuple(t.tolist()),
+        frame_yaw_rad=frame_yaw,
+        planning_time_s=elapsed,
+        solved_points=solved,
+    )
+
+
+def _toppra_speeds(path: _FramePath, grid: FloatArray, lim: _AxisLimits) -> FloatArray | None:
+    """TOPPRA's path speed at each grid point, from rest to rest (``None``: no timing)."""
     constraints = [
         toppra.constraint.JointVelocityConstraint(np.column_stack([lim.v_min, lim.v_max])),
         toppra.constraint.JointAccelerationConstraint(
@@ -289,30 +338,51 @@ def plan_trajectory(
     ]
     instance = toppra.algorithm.TOPPRA(
         constraints,
-        _FramePath(pattern.path, frame_yaw),
+        path,
         gridpoints=grid,
         solver_wrapper="seidel",
         parametrizer="ParametrizeConstAccel",
     )
     result = instance.compute_parameterization(0.0, 0.0)
     sd = None if result is None else result[1]
-    if sd is None or not np.all(np.isfinite(sd)):
-        raise TrajectoryError(f"TOPPRA found no timing for the {pattern.length_m:.0f} m path")
-    sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
-    denom = sd[:-1] + sd[1:]
-    if np.any(denom <= 0.0):
-        raise TrajectoryError("TOPPRA's timing stops inside the path")
-    t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid) / denom)])
-    elapsed = time.perf_counter() - t0
-    logger.debug("TOPPRA: %d grid points, %.1f s, %.1f ms", grid.size, t[-1], elapsed * 1e3)
-    return PathTrajectory(
-        path=pattern.path,
-        grid_s_m=tuple(grid.tolist()),
-        grid_sd_m_s=tuple(sd.tolist()),
-        grid_t_s=tuple(t.tolist()),
-        frame_yaw_rad=frame_yaw,
-        planning_time_s=elapsed,
-    )
+    return None if sd is None else np.asarray(sd, dtype=float)
+
+
+def _cruise_zone_m(path: PatternPath, lim: _AxisLimits, step_m: float) -> float:
+    """How far from a line's ends TOPPRA's grid must reach, metres (module doc, TOPPRA's grid).
+
+    On a line every constraint is constant, so the time-optimal speed rises at the line's
+    largest path acceleration to the line's speed limit and stays there until it must brake:
+    a grid point in between would only repeat that limit. From rest, the rise takes at most
+    ``v²/(2a)``, with ``v`` the largest path speed any direction allows (the horizontal box's
+    diagonal) and ``a`` the smallest path acceleration any line's direction allows
+    (a horizontal axis, or the vertical limit over the terrain's steepest slope); two grid
+    steps more cover the grid's own rounding.
+    """
+    v = math.hypot(lim.v_max[0], lim.v_max[1])
+    slope = math.hypot(path.down_grad_n, path.down_grad_e)
+    a = min(lim.a_max[0], lim.a_max[2] / slope if slope > 0.0 else math.inf)
+    return v * v / (2.0 * a) + 2.0 * step_m
+
+
+def _cruises(
+    path: _FramePath, grid: FloatArray, sd: FloatArray, lim: _AxisLimits, step_m: float
+) -> bool:
+    """Whether TOPPRA's speed is at the speed limit at both ends of every interval longer than
+    a line step (the middles of long lines the grid skips), to 1e-6 of it (TOPPRA's solver
+    stays about 1e-9 inside its limits)."""
+    ds = np.diff(grid)
+    for i in np.flatnonzero(ds > step_m * (1.0 + 1e-9)):
+        mid = 0.5 * (grid[i] + grid[i + 1])
+        d = path(mid, 1)
+        cap = min(
+            (hi / dk if dk > 0.0 else lo / dk)
+            for dk, lo, hi in zip(d, lim.v_min, lim.v_max, strict=True)
+            if dk != 0.0
+        )
+        if min(sd[i], sd[i + 1]) < cap * (1.0 - 1e-6):
+            return False
+    return True
 
 
 # ---------------------------------------------------------------------------------------------

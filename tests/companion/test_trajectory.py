@@ -140,6 +140,29 @@ def test_toppra_samples_respect_the_limits(
     assert end.pos_ned_m == pytest.approx(traj.path.eval(traj.length_m)[0])
 
 
+@pytest.mark.parametrize(
+    ("corners", "terrain"),
+    [
+        (DEFAULT_CORNERS, None),
+        (rotated(30.0), None),
+        (rotated(-20.0, 80.0), None),
+        (DEFAULT_CORNERS, TerrainPlane(HOME_ALT_M, grad_n=0.2, grad_e=0.1)),
+        (DEFAULT_CORNERS, TerrainPlane(HOME_ALT_M, grad_n=0.8)),
+    ],
+)
+def test_toppra_leaves_out_the_cruise_of_the_lines_and_times_the_path_the_same(
+    corners: list[list[float]], terrain: TerrainPlane | None
+) -> None:
+    pattern = make_pattern(corners, terrain)
+    fast = plan_trajectory(pattern, LIMITS)
+    full = plan_trajectory(pattern, LIMITS, skip_cruise=False)
+    assert fast.solved_points < 0.7 * full.solved_points
+    # The same numbers, to the last bit: a faster plan changes no flight.
+    assert fast.grid_s_m == full.grid_s_m
+    assert fast.grid_sd_m_s == full.grid_sd_m_s
+    assert fast.grid_t_s == full.grid_t_s
+
+
 def test_toppra_on_a_slope_is_limited_by_the_climb_and_descent_rates() -> None:
     # A 39° slope up to the north: the joins climb it, the leg home descends it, both limited
     # by the vertical speeds (at TOPPRA's share of them) rather than the horizontal one.

@@ -6,6 +6,8 @@ byte. With a speed-up they run paced against the wall clock, the SITL also sendi
 station on UDP 14550, for watching in QGroundControl or MAVProxy.
 """
 
+from __future__ import annotations
+
 import logging
 import os
 import pathlib
@@ -14,14 +16,16 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from avalanche import signing
 from companion.child import die_with_parent
 from companion.config import SearchConfig
-from companion.resume import STATE_FILE
-from companion.runner import LINK_TIMEOUT_S, ProgressSink, RunResult, finish, run_mission
 from companion.tlog import TlogWriter
 from companion.vehicle import COMPANION_COMPID, VehicleLink
+
+if TYPE_CHECKING:
+    from companion.runner import ProgressSink, RunResult
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +113,11 @@ def simulate(
         return lines[-1] if lines else f"the SITL exited with code {code}"
 
     try:
+        # The flight's modules (the mission, TOPPRA, the fits) take over a second to import:
+        # after the SITL is started, so that both programs start up at once.
+        from companion.resume import STATE_FILE  # noqa: PLC0415
+        from companion.runner import LINK_TIMEOUT_S, finish, run_mission  # noqa: PLC0415
+
         mission = run_mission(
             req.config,
             link,

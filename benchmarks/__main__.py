@@ -1,8 +1,31 @@
-"""``python -m benchmarks``: every figure the README quotes, measured on this machine."""
+"""``python -m benchmarks``: the figures issue 10 sets goals for, measured on this machine in
+one run, printed as ratios against their goals (then everything as JSON)."""
 
 import json
+import os
+import platform
+from typing import Any
 
-from benchmarks import bench_campaign, bench_mission, bench_planning, bench_vehicle
+from benchmarks import bench_campaign, bench_mission, bench_planning, bench_startup, bench_vehicle
+
+
+def _summary(r: dict[str, Any]) -> list[str]:
+    v, p, m, s, c = r["vehicle"], r["planning"], r["mission"], r["startup"], r["campaign"]
+    ratios = [run["sim_per_wall"] for run in m["runs"]]
+    return [
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}",
+        f"vehicle alone: {v['hover']['sim_per_wall']:.0f}x real time hovering, "
+        f"{v['pattern']['sim_per_wall']:.0f}x flying setpoints (goal 500x)",
+        f"mission (companion sim --fast): {min(ratios):.1f}-{max(ratios):.1f}x real time "
+        f"(goal 200x)",
+        f"planning: default area {p['default_area']['total_per_control_period']:.2f} control "
+        f"periods (goal 0.25), 10x area {p['area_x10']['total_per_control_period']:.2f} (goal 1)",
+        f"start-up: first heartbeat {s['sitl_first_heartbeat_s']['median']:.2f} s (goal 1.2), "
+        f"take-off {s['sim_takeoff_s']['median']:.2f} s (goal 3)",
+        f"campaign of {c['runs']}: two workers {c['two_over_one']:.2f}x one worker's throughput "
+        f"(goal 1.85x)",
+    ]
 
 
 def main() -> None:
@@ -10,8 +33,10 @@ def main() -> None:
         "vehicle": bench_vehicle.run(),
         "planning": bench_planning.run(),
         "mission": bench_mission.run(),
-        "campaign": bench_campaign.run(),
+        "startup": bench_startup.run(),
+        "campaign": bench_campaign.scaling(),
     }
+    print("\n".join(_summary(results)))
     print(json.dumps(results, indent=2))
 
 

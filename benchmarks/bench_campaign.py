@@ -4,10 +4,16 @@ Run ``python -m benchmarks.bench_campaign``. Flies a campaign of small-world mis
 worker process (so every run reuses it) and reports the worker's resident memory after
 each run (resident, after a garbage collection), the growth from the second run to the last
 (the first warms caches: imports, matplotlib's fonts), and runs per wall minute.
+
+``python -m benchmarks.bench_campaign --scaling``: the same 20 runs on one worker and then
+on two, and the ratio of their throughputs (issue 10's goal: at least 1.85 on two cores).
+Each run is two processes (the companion and its SITL) that take turns in lockstep, so one
+run keeps about one core busy.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import pathlib
 import tempfile
@@ -20,14 +26,27 @@ DATA = pathlib.Path(__file__).resolve().parents[1] / "tests" / "e2e" / "data"
 RUNS = 8
 
 
-def run(runs: int = RUNS) -> dict[str, Any]:
+SCALING_RUNS = 20
+
+
+def _campaign(runs: int, workers: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The summary and runtime.json of a small-world campaign."""
     config = load_search_config(DATA / "small_search.yaml")
     with tempfile.TemporaryDirectory() as tmp:
         out = pathlib.Path(tmp)
         summary = run_campaign(
-            config, runs=runs, seed=1, out_dir=out, world_path=DATA / "small_world.yaml", workers=1
+            config,
+            runs=runs,
+            seed=1,
+            out_dir=out,
+            world_path=DATA / "small_world.yaml",
+            workers=workers,
         )
-        runtime = json.loads((out / "runtime.json").read_text())
+        return summary, json.loads((out / "runtime.json").read_text())
+
+
+def run(runs: int = RUNS) -> dict[str, Any]:
+    summary, runtime = _campaign(runs, workers=1)
     (rss,) = runtime["worker_rss_mb"].values()
     return {
         "runs": runs,
@@ -39,8 +58,26 @@ def run(runs: int = RUNS) -> dict[str, Any]:
     }
 
 
+def scaling(runs: int = SCALING_RUNS) -> dict[str, Any]:
+    """Throughput of one worker and of two on the same campaign, and their ratio."""
+    out: dict[str, Any] = {"runs": runs}
+    for workers in (1, 2):
+        summary, runtime = _campaign(runs, workers)
+        out[f"workers_{workers}"] = {
+            "wall_s": runtime["wall_s"],
+            "runs_per_minute": round(60.0 * runs / runtime["wall_s"], 2),
+            "recall": summary["recall"],
+            "worker_rss_mb_after_each_run": list(runtime["worker_rss_mb"].values()),
+        }
+    out["two_over_one"] = round(out["workers_1"]["wall_s"] / out["workers_2"]["wall_s"], 3)
+    return out
+
+
 def main() -> None:
-    print(json.dumps(run(), indent=2))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scaling", action="store_true", help="one worker against two")
+    args = parser.parse_args()
+    print(json.dumps(scaling() if args.scaling else run(), indent=2))
 
 
 if __name__ == "__main__":

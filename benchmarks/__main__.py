@@ -9,12 +9,23 @@ from typing import Any
 from benchmarks import bench_campaign, bench_mission, bench_planning, bench_startup, bench_vehicle
 
 
+def _cpu() -> str:
+    """The processor's model name (Linux), else the architecture."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.machine()
+
+
 def _summary(r: dict[str, Any]) -> list[str]:
     v, p, m, s, c = r["vehicle"], r["planning"], r["mission"], r["startup"], r["campaign"]
     ratios = [run["sim_per_wall"] for run in m["runs"]]
     return [
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}",
+        f"machine: {_cpu()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         f"vehicle alone: {v['hover']['sim_per_wall']:.0f}x real time hovering, "
         f"{v['pattern']['sim_per_wall']:.0f}x flying setpoints (goal 500x)",
         f"mission (companion sim --fast): {min(ratios):.1f}-{max(ratios):.1f}x real time "

@@ -29,6 +29,10 @@ RECEIVER_CLOCK     ``clock_strikes`` readings in a row older than              R
                    the vehicle's clock
 =================  ==========================================================  ===========
 
+A TRACKING fault while the vehicle leans at least :data:`LEAN_LIMIT_SHARE` of the autopilot's
+lean limit (ANGLE_MAX, from the parameters it sent) says so: the vehicle has no authority left,
+as in a wind stronger than it can fly against.
+
 Positions older than ``position_max_age_s`` (lost on the link) are not compared: a stale
 position measures the link, not the vehicle. A link out altogether is not a departure of the
 vehicle: the mission holds for it (:mod:`companion.mission.linkhold`) and then calls
@@ -50,6 +54,8 @@ ON_GROUND = 1
 CRASH_TEXT_WITHIN_S = 5.0
 """A "Crash:" STATUSTEXT this recent explains a disarm (ArduCopter sends it just before)."""
 MODE_NAMES = {GUIDED: "GUIDED", RTL: "RTL", LAND: "LAND"}
+LEAN_LIMIT_SHARE = 0.9
+"""A TRACKING fault leaning at least this share of ANGLE_MAX says the vehicle is at its limit."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,28 @@ class Departure:
     fault: Fault
     why: str
     action: int | None
+
+
+def _at_lean_limit(tm: Telemetry) -> str:
+    """Why a vehicle may fall behind, if its attitude says so: leaning at the limit the
+    autopilot allows, it has no authority left, as in a wind stronger than it can fly against.
+    ``""`` when not, or when the limit is not known. The limit: ArduCopter 4.6's ANGLE_MAX
+    (centidegrees; 3000 on its SITL), or ATC_ANGLE_MAX (degrees), its name in later versions."""
+    if tm.params.get("ATC_ANGLE_MAX", 0.0) > 0.0:
+        name, limit_deg = "ATC_ANGLE_MAX", tm.params["ATC_ANGLE_MAX"]
+    elif tm.params.get("ANGLE_MAX", 0.0) > 0.0:
+        name, limit_deg = "ANGLE_MAX", tm.params["ANGLE_MAX"] / 100.0
+    else:
+        return ""
+    _, qx, qy, _ = tm.attitude
+    # The body's down axis against the vertical: cos(lean) = 1 - 2 (qx² + qy²).
+    lean_deg = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
+    if lean_deg < LEAN_LIMIT_SHARE * limit_deg:
+        return ""
+    return (
+        f", leaning {lean_deg:.0f}° of the {limit_deg:.0f}° it may ({name}): no authority"
+        " left, as in more wind than it can fly against"
+    )
 
 
 class Supervisor:
@@ -196,7 +224,7 @@ class Supervisor:
         return Departure(
             Fault.TRACKING,
             f"off the setpoint by {off_h:.1f} m across, {off_v:.1f} m up/down, "
-            f"{off_vel:.1f} m/s for {b.sustain_s:g} s",
+            f"{off_vel:.1f} m/s for {b.sustain_s:g} s{_at_lean_limit(tm)}",
             RTL,
         )
 

@@ -17,7 +17,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.mission import Fault, Mission, Outcome, Phase
 from companion.outcome import EXIT_CODES
 from companion.runner import Lateness, finish
-from companion.vehicle import VehicleLink
+from companion.supervise import Supervisor
+from companion.trajectory import State
+from companion.vehicle import Telemetry, VehicleLink
 from tests.companion.scripted import (
     GUIDED,
     LAND,
@@ -139,6 +141,43 @@ def test_a_vehicle_that_stops_following_its_setpoints_is_sent_home(
     assert modes_sent(vehicle, t0) == [RTL]
     fly(mission, vehicle, lambda m: m.done, max_s=120.0)
     assert not vehicle.armed and math.hypot(*vehicle.pos_ned_m[:2]) < 1.0
+
+
+@pytest.mark.parametrize(
+    ("lean_deg", "params", "says"),
+    [
+        (29.0, {"ANGLE_MAX": 3000.0}, "leaning 29° of the 30° it may (ANGLE_MAX)"),
+        (29.0, {"ATC_ANGLE_MAX": 30.0}, "leaning 29° of the 30° it may (ATC_ANGLE_MAX)"),
+        (15.0, {"ANGLE_MAX": 3000.0}, None),
+        (29.0, {}, None),
+    ],
+)
+def test_a_vehicle_left_behind_at_its_lean_limit_is_said_to_be_out_of_authority(
+    lean_deg: float, params: dict[str, float], says: str | None
+) -> None:
+    # 10 m behind its setpoint in a storm: leaning 29° of ArduCopter's 30° (ANGLE_MAX 3000
+    # cdeg in 4.6, ATC_ANGLE_MAX in degrees later) it cannot catch up, and the fault says so;
+    # at 15°, or with the limit unknown, the fault says only what it measured.
+    half = math.radians(lean_deg) / 2.0
+    tm = Telemetry(
+        armed=True,
+        custom_mode=GUIDED,
+        pos_ned_m=(0.0, 0.0, -10.0),
+        position_time_s=0.0,
+        attitude=(math.cos(half), 0.0, math.sin(half), 0.0),
+        params=params,
+    )
+    supervisor = Supervisor()
+    setpoint = State((10.0, 0.0, -10.0), (5.0, 0.0, 0.0))
+    departures = []
+    for k in range(31):
+        tm.time_s = tm.position_time_s = 0.1 * k
+        departures.append(supervisor.check(tm.time_s, tm, GUIDED, setpoint, None))
+    d = departures[-1]
+    assert d is not None and d.fault is Fault.TRACKING and d.action == RTL
+    assert all(x is None for x in departures[:20])  # only after the 2 s it is given
+    assert d.why.startswith("off the setpoint by 10.0 m across, 0.0 m up/down, 5.0 m/s"), d.why
+    assert (says is not None and says in d.why) or (says is None and "leaning" not in d.why)
 
 
 def test_a_vehicle_sinking_towards_the_snow_is_sent_home(

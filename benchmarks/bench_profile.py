@@ -45,7 +45,9 @@ COMPANION_STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("MAVLink encode/decode", ("pymavlink/",)),
     ("telemetry decoder, link", ("companion/vehicle.py", "companion/peer.py", "udplink")),
     ("mission tick", ("companion/mission/", "companion/supervise.py")),
-    ("Ruckig", ("ruckig",)),
+    # Ruckig's C++ (pybind11) calls are not seen by cProfile: their time is the own time of
+    # the one function that makes them.
+    ("Ruckig", ("ruckig", "companion/trajectory.py:_calculate", "companion/trajectory.py:_retry")),
     ("trajectory (setpoints, TOPPRA)", ("companion/trajectory.py", "toppra")),
     (
         "coverage, fits (background)",
@@ -82,12 +84,16 @@ REPORT = (
 
 
 def _stage(path: str, name: str, stages: tuple[tuple[str, tuple[str, ...]], ...]) -> str:
+    """The stage of a function: ``path`` its file (``~`` for a built-in), ``name``
+    ``path:function``. A pattern may name a function (``file.py:function``) as well as a file;
+    built-ins are matched by their file only (``~``: they go to their callers)."""
     if "selectors.py" in path or "socket.py" in path:
         return "transport and waits"
     if path == "~" and any(w in name for w in WAIT):
         return "transport and waits"
+    where = path if path == "~" else name
     for stage, patterns in stages:
-        if any(p in path for p in patterns):
+        if any(p in where for p in patterns):
             return stage
     if any(p in path for p in REPORT):
         return "report, plots (after the flight)"

@@ -13,14 +13,28 @@ and AREA_COVERED. SIGINT or SIGTERM during a flight sends the vehicle home (RTL)
 to disarm and writes the report with outcome INTERRUPTED; a second one stops the waiting.
 """
 
+import signal
+import sys
+
+
+def _interrupted_early(signum: int, frame: object) -> None:
+    """A Ctrl-C while the modules are still being imported (main() handles the later ones):
+    nothing has started yet, so it ends quietly, as main() does, with 130."""
+    print("companion: interrupted", file=sys.stderr)
+    sys.exit(130)
+
+
+if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored by a shell
+    signal.signal(signal.SIGINT, _interrupted_early)
+
+# The imports below come after the handler (E402 ignored for this file in pyproject.toml).
 import argparse
 import contextlib
 import logging
+import os
 import pathlib
-import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from datetime import UTC, datetime
@@ -164,6 +178,23 @@ class StopRequests:
                 signal.signal(s, handler)
 
 
+def _folder(text: str) -> pathlib.Path:
+    """An output folder's path; an empty one is refused (pathlib would make it ``.``: the
+    outputs would land in the working directory, and the SITL's in a ``sitl/`` there)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path: give a folder, e.g. runs/mine")
+    return pathlib.Path(text)
+
+
+def _not_a_file(path: pathlib.Path) -> str | None:
+    """Why ``path`` cannot be read as a config file (None: it is a regular file)."""
+    if path.is_file():
+        return None
+    if path.is_dir():
+        return "a directory, not a file"
+    return "not a regular file" if path.exists() else "no such file"
+
+
 def _run_dir(out_dir: pathlib.Path | None) -> pathlib.Path:
     if out_dir is not None:
         return out_dir
@@ -201,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument(
         "--search", type=pathlib.Path, help="search config (default configs/search.yaml)"
     )
-    fly.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
+    fly.add_argument("--out-dir", type=_folder, help="run folder (default runs/<timestamp>)")
     fly.add_argument(
         "--truth", type=pathlib.Path, help="ground truth to evaluate against (simulations)"
     )
@@ -244,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ENDPOINT",
         help="with --speedup: where the SITL streams to a ground station (default UDP 14550)",
     )
-    sim.add_argument("--out-dir", type=pathlib.Path, help="run folder (default runs/<timestamp>)")
+    sim.add_argument("--out-dir", type=_folder, help="run folder (default runs/<timestamp>)")
     sim.add_argument(
         "--sign-key", type=pathlib.Path, metavar="FILE", help="sign MAVLink (passphrase file)"
     )
@@ -263,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--truth", type=pathlib.Path, help="ground truth (default: sitl/truth.json beside the log)"
     )
     rpt.add_argument(
-        "--out-dir", type=pathlib.Path, help="where to write (default: <log folder>/rebuilt)"
+        "--out-dir", type=_folder, help="where to write (default: <log folder>/rebuilt)"
     )
 
     camp = sub.add_parser("campaign", help="many seeded simulated missions, summarised")
@@ -279,9 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     camp.add_argument("--world", type=pathlib.Path, help="world (default configs/world.yaml)")
     _link_fault_options(camp)
-    camp.add_argument(
-        "--out-dir", type=pathlib.Path, help="campaign folder (default runs/<timestamp>)"
-    )
+    camp.add_argument("--out-dir", type=_folder, help="campaign folder (default runs/<timestamp>)")
 
     rep = sub.add_parser("replay", help="re-stream a tlog to ground tools")
     rep.add_argument("tlog", type=pathlib.Path)
@@ -291,6 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    if signal.getsignal(signal.SIGINT) is _interrupted_early:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # handled below from here on
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -395,9 +426,9 @@ def _sim(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
 
     config = load_search_config(args.search)
-    if args.world is not None and not args.world.is_file():
-        what = "a directory, not a file" if args.world.is_dir() else "no such file"
-        print(f"companion: error: --world: {args.world}: {what}", file=sys.stderr)
+    why = None if args.world is None else _not_a_file(args.world)
+    if why is not None:
+        print(f"companion: error: --world: {args.world}: {why}", file=sys.stderr)
         return EXIT_USAGE
     faults = _link_fault_args(args)
     if not _sitl_accepts(args.world, args.seed, faults):
@@ -442,14 +473,34 @@ def _sim(args: argparse.Namespace) -> int:
 def _print_result(result: "RunResult", out: pathlib.Path) -> int:
     from companion.report import table
 
-    print(table(result.report))
+    try:
+        print(table(result.report), flush=True)
+    except OSError as exc:  # stdout closed (a pipe no longer read) or full
+        _stdout_lost(exc, out)
     if result.mission.error:
         print(f"mission: {result.mission.error}", file=sys.stderr)
     if result.write_error:
         print(f"companion: error: {result.write_error}", file=sys.stderr)
     else:
-        print(f"outputs in {out}")
+        try:
+            print(f"outputs in {out}", flush=True)
+        except OSError as exc:
+            _stdout_lost(exc, out)
     return result.exit_code
+
+
+def _stdout_lost(exc: OSError, out: pathlib.Path) -> None:
+    """The report could not be printed: the flight's outputs are on disk all the same, so the
+    mission's exit code stands; say so on stderr and print nothing more to stdout."""
+    print(
+        f"companion: cannot print to stdout ({exc.strerror or exc}); the report is in {out}",
+        file=sys.stderr,
+    )
+    # Python's advice for a closed pipe: point stdout at /dev/null, or flushing it again at
+    # exit raises once more.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
 
 
 def _fly(args: argparse.Namespace) -> int:
@@ -558,9 +609,9 @@ def _campaign(args: argparse.Namespace) -> int:
         )
         return EXIT_USAGE
     config = load_search_config(args.search)
-    if args.world is not None and not args.world.is_file():
-        what = "a directory, not a file" if args.world.is_dir() else "no such file"
-        print(f"companion: error: --world: {args.world}: {what}", file=sys.stderr)
+    why = None if args.world is None else _not_a_file(args.world)
+    if why is not None:
+        print(f"companion: error: --world: {args.world}: {why}", file=sys.stderr)
         return EXIT_USAGE
     faults = _link_fault_args(args)
     if not _sitl_accepts(args.world, args.seed, faults):

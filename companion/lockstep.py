@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import time
@@ -108,9 +109,14 @@ def simulate(
         code = proc.poll()
         if code is None:
             return None
+        if code < 0:
+            return f"the SITL was killed ({signal.Signals(-code).name})"
         log_file.flush()
         lines = (sitl_dir / "sitl.log").read_text().strip().splitlines()
-        return lines[-1] if lines else f"the SITL exited with code {code}"
+        # Its own last words if they say what went wrong (not its start-up line).
+        if lines and "error" in lines[-1].lower():
+            return lines[-1]
+        return f"the SITL exited with code {code}"
 
     try:
         # The flight's modules (the mission, TOPPRA, the fits) take over a second to import:

@@ -48,6 +48,8 @@ LAND = 9
 SETPOINT_MASK = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 COMMAND_RETRY_S = 1.0
 COMMAND_ATTEMPTS = 5
+NOT_ANSWERED = -1
+"""``command_result`` of a command none of whose attempts was answered (not a MAV_RESULT)."""
 READING_WAIT_S = 0.2
 """How long a reading may wait for the attitude sample that brackets its time."""
 READING_MAX_LEAD_S = 0.5
@@ -643,14 +645,15 @@ class VehicleLink:
         )
 
     def command_result(self, command: int) -> int | None:
-        """MAV_RESULT of the latest such command; None while unanswered; −1 if never answered."""
+        """MAV_RESULT of the latest such command; None while unanswered; :data:`NOT_ANSWERED`
+        once every attempt went unanswered."""
         pc = self.pending.get(command)
         if pc is None:
             return None
         if pc.result is not None:
             return pc.result
         if pc.attempts >= COMMAND_ATTEMPTS and self.telemetry.time_s - pc.sent_s > COMMAND_RETRY_S:
-            return -1
+            return NOT_ANSWERED
         return None
 
     def retry_commands(self) -> None:

@@ -30,7 +30,7 @@ from companion.mission.model import (
 )
 from companion.outcome import Fault, Outcome
 from companion.trajectory import State, plan_trajectory
-from companion.vehicle import GUIDED, LAND, RTL, ArvaReading
+from companion.vehicle import COMMAND_ATTEMPTS, GUIDED, LAND, NOT_ANSWERED, RTL, ArvaReading
 
 log = logging.getLogger("companion.mission")
 
@@ -183,12 +183,17 @@ class StartupPhases(MissionBase):
         result = self.link.command_result(command)
         if result is not None and result != mavlink.MAV_RESULT_ACCEPTED:
             if now_s - self.phase_since_s > timeout_s:
-                reason = self._last_statustext() or f"result {result}"
-                self._error(now_s, f"{what} refused: {reason}")
+                self._error(now_s, self._refusal(what, result))
                 return False
             if now_s - self.link.pending[command].sent_s > 1.0:
                 retry()  # refused for now (pre-arm checks settling): try again each second
         return False
+
+    def _refusal(self, what: str, result: int) -> str:
+        """Why a command failed: unanswered, or refused with the vehicle's last words."""
+        if result == NOT_ANSWERED:
+            return f"{what} not answered ({COMMAND_ATTEMPTS} attempts, no COMMAND_ACK)"
+        return f"{what} refused: {self._last_statustext() or f'result {result}'}"
 
     def _last_statustext(self) -> str | None:
         texts = self.link.telemetry.statustexts
@@ -245,7 +250,7 @@ class StartupPhases(MissionBase):
             # retry is final only once the vehicle has had time to show it is not climbing.
             retried = self.link.pending[mavlink.MAV_CMD_NAV_TAKEOFF].attempts > 1
             if not retried or now_s - self.phase_since_s > TAKEOFF_EVIDENCE_S:
-                self._error(now_s, f"take-off refused: {self._last_statustext() or result}")
+                self._error(now_s, self._refusal("take-off", result))
                 return
         if (
             abs(alt - self.config.takeoff_alt_m) <= TAKEOFF_TOLERANCE_M

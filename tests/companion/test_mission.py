@@ -321,6 +321,22 @@ def test_a_refused_takeoff_lands_the_armed_vehicle_and_says_why(
     assert not vehicle.armed
 
 
+def test_an_unanswered_takeoff_lands_the_armed_vehicle_and_says_it_was_not_answered(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    # Every NAV_TAKEOFF lost (a link delaying datagrams by seconds, or dropping 90 %): the
+    # error must not borrow the vehicle's last unrelated words ("Arming motors") as a reason.
+    vehicle.answers[TAKEOFF] = lambda msg: None
+    vehicle.statustext("Arming motors")
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, lambda m: m.done, max_s=60.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error == "take-off not answered (5 attempts, no COMMAND_ACK)"
+    assert len(vehicle.commands(TAKEOFF)) == 5
+    assert vehicle.commands(SET_MODE)[-1].msg.param2 == LAND
+    assert not vehicle.armed
+
+
 # --- search and approach ---------------------------------------------------------------------
 
 

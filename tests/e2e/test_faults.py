@@ -198,6 +198,62 @@ def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Sign
         assert _report(out)["outcome"] == "INTERRUPTED"
 
 
+def test_a_sitl_killed_mid_search_is_said_to_have_been_killed(tmp_path: pathlib.Path) -> None:
+    out = tmp_path / "run"
+    proc = _start(
+        "sim",
+        "--fast",
+        "--search",
+        str(SEARCH),
+        "--world",
+        str(WORLD),
+        "--out-dir",
+        str(out),
+        out=tmp_path,
+    )
+    marker = str(out / "sitl")
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (out / "flight.tlog").exists() or (out / "flight.tlog").stat().st_size < 50_000:
+            assert time.monotonic() < deadline, "the mission never got going"
+            time.sleep(0.05)
+        (pid,) = _sitl_pids(marker)
+        os.kill(pid, signal.SIGKILL)
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert code not in (0, 130)
+    said = (tmp_path / "stdout.txt").read_text() + (tmp_path / "stderr.txt").read_text()
+    # Not the SITL's start-up line, which its log ends with: what happened to it.
+    assert "the SITL was killed (SIGKILL)" in said, said[-2000:]
+    assert _report(out)["outcome"] != "ALL_FOUND"
+
+
+def test_a_report_nobody_reads_keeps_the_missions_exit_code(tmp_path: pathlib.Path) -> None:
+    # `companion sim ... | head -0`: stdout closes before the report is printed. The flight
+    # and its outputs are whole; only the printing fails, and it says so in one line.
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(SEARCH)),
+            *("--world", str(WORLD), "--out-dir", str(out)),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    proc.stdout.close()
+    _, err = proc.communicate(timeout=300)
+    assert _report(out)["outcome"] == "ALL_FOUND"
+    assert proc.returncode == 0, err
+    assert f"cannot print to stdout (Broken pipe); the report is in {out}" in err
+    assert "Traceback" not in err and "internal error" not in err
+
+
 def _victims_saved(run_dir: pathlib.Path) -> int:
     try:
         state = json.loads((run_dir / "mission_state.json").read_text())

@@ -5,6 +5,7 @@ presses Ctrl-C in ``companion fly``; a SIGTERM or a SIGKILL hits ``companion sim
 must end with a named outcome and a non-zero exit, the vehicle disarmed, and no process left.
 """
 
+import contextlib
 import json
 import os
 import pathlib
@@ -12,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 
 import pytest
 
@@ -162,33 +164,35 @@ def test_ctrl_c_in_fly_returns_the_vehicle_disarms_it_and_reports_interrupted(
     assert (report["outcome"], report["fault"]) == ("INTERRUPTED", "USER_STOP")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
-def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Signals) -> None:
-    out = tmp_path / f"run-{sig.name}"
+@contextlib.contextmanager
+def _sim_under_way(tmp_path: pathlib.Path, out: pathlib.Path) -> Iterator[subprocess.Popen[str]]:
+    """``companion sim --fast`` on the small world, once its tlog shows the flight going; killed
+    on the way out if still running."""
     proc = _start(
-        "sim",
-        "--fast",
-        "--search",
-        str(SEARCH),
-        "--world",
-        str(WORLD),
-        "--out-dir",
-        str(out),
+        *("sim", "--fast", "--search", str(SEARCH), "--world", str(WORLD)),
+        *("--out-dir", str(out)),
         out=tmp_path,
     )
-    marker = str(out / "sitl")
     try:
         deadline = time.monotonic() + 60.0
         while not (out / "flight.tlog").exists() or (out / "flight.tlog").stat().st_size < 50_000:
             assert time.monotonic() < deadline, "the mission never got going"
             time.sleep(0.05)
-        assert _sitl_pids(marker), "the SITL should be running"
-        os.kill(proc.pid, sig)
-        code = proc.wait(timeout=120)
+        yield proc
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Signals) -> None:
+    out = tmp_path / f"run-{sig.name}"
+    marker = str(out / "sitl")
+    with _sim_under_way(tmp_path, out) as proc:
+        assert _sitl_pids(marker), "the SITL should be running"
+        os.kill(proc.pid, sig)
+        code = proc.wait(timeout=120)
     deadline = time.monotonic() + 10.0
     while _sitl_pids(marker) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -200,30 +204,10 @@ def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Sign
 
 def test_a_sitl_killed_mid_search_is_said_to_have_been_killed(tmp_path: pathlib.Path) -> None:
     out = tmp_path / "run"
-    proc = _start(
-        "sim",
-        "--fast",
-        "--search",
-        str(SEARCH),
-        "--world",
-        str(WORLD),
-        "--out-dir",
-        str(out),
-        out=tmp_path,
-    )
-    marker = str(out / "sitl")
-    try:
-        deadline = time.monotonic() + 60.0
-        while not (out / "flight.tlog").exists() or (out / "flight.tlog").stat().st_size < 50_000:
-            assert time.monotonic() < deadline, "the mission never got going"
-            time.sleep(0.05)
-        (pid,) = _sitl_pids(marker)
+    with _sim_under_way(tmp_path, out) as proc:
+        (pid,) = _sitl_pids(str(out / "sitl"))
         os.kill(pid, signal.SIGKILL)
         code = proc.wait(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert code not in (0, 130)
     said = (tmp_path / "stdout.txt").read_text() + (tmp_path / "stderr.txt").read_text()
     # Not the SITL's start-up line, which its log ends with: what happened to it.

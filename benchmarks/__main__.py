@@ -32,8 +32,11 @@ def _summary(r: dict[str, Any]) -> list[str]:
         f"(goal 200x)",
         f"planning: default area {p['default_area']['total_per_control_period']:.2f} control "
         f"periods (goal 0.25), 10x area {p['area_x10']['total_per_control_period']:.2f} (goal 1)",
-        f"start-up: first heartbeat {s['sitl_first_heartbeat_s']['median']:.2f} s (goal 1.2), "
-        f"take-off {s['sim_takeoff_s']['median']:.2f} s (goal 3)",
+        "start-up: "
+        + ", ".join(
+            f"{name} {s[name]['median']:.2f} s (goal {goal:g})"
+            for name, goal in bench_startup.GOALS_S.items()
+        ),
         f"campaign of {c['runs']}: two workers {c['two_over_one']:.2f}x one worker's throughput "
         f"(goal 1.85x)",
     ]

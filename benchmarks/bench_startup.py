@@ -29,6 +29,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 REPO = pathlib.Path(__file__).resolve().parents[1]
 REPEATS = 5
 TIMEOUT_S = 60.0
+GOALS_S = {"sitl_first_heartbeat_s": 1.2, "sim_takeoff_s": 3.0}
+"""Issue 10's goals for both figures, seconds."""
 
 
 def _sitl_first_heartbeat_s() -> float:
@@ -91,7 +93,7 @@ def run(repeats: int = REPEATS) -> dict[str, Any]:
 
 def main() -> None:
     r = run()
-    for name, goal in (("sitl_first_heartbeat_s", 1.2), ("sim_takeoff_s", 3.0)):
+    for name, goal in GOALS_S.items():
         f = r[name]
         print(
             f"{name}: median {f['median']:.2f} s ({f['min']:.2f}-{f['max']:.2f}), goal {goal:g} s"

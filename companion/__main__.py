@@ -411,6 +411,10 @@ def _sitl_check_error(world: pathlib.Path | None, seed: int, faults: tuple[str, 
 
 def _sitl_accepts(world: pathlib.Path | None, seed: int, faults: tuple[str, ...]) -> bool:
     """Whether the SITL takes the world and the link faults; if not, says why (one line)."""
+    why = None if world is None else _not_a_file(world)
+    if why is not None:
+        print(f"companion: error: --world: {world}: {why}", file=sys.stderr)
+        return False
     if world is None and not faults:
         return True
     why = _sitl_check_error(world, seed, faults)
@@ -426,10 +430,6 @@ def _sim(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
 
     config = load_search_config(args.search)
-    why = None if args.world is None else _not_a_file(args.world)
-    if why is not None:
-        print(f"companion: error: --world: {args.world}: {why}", file=sys.stderr)
-        return EXIT_USAGE
     faults = _link_fault_args(args)
     if not _sitl_accepts(args.world, args.seed, faults):
         return EXIT_USAGE
@@ -473,34 +473,32 @@ def _sim(args: argparse.Namespace) -> int:
 def _print_result(result: "RunResult", out: pathlib.Path) -> int:
     from companion.report import table
 
-    try:
-        print(table(result.report), flush=True)
-    except OSError as exc:  # stdout closed (a pipe no longer read) or full
-        _stdout_lost(exc, out)
+    _print_stdout(table(result.report), out)
     if result.mission.error:
         print(f"mission: {result.mission.error}", file=sys.stderr)
     if result.write_error:
         print(f"companion: error: {result.write_error}", file=sys.stderr)
     else:
-        try:
-            print(f"outputs in {out}", flush=True)
-        except OSError as exc:
-            _stdout_lost(exc, out)
+        _print_stdout(f"outputs in {out}", out)
     return result.exit_code
 
 
-def _stdout_lost(exc: OSError, out: pathlib.Path) -> None:
-    """The report could not be printed: the flight's outputs are on disk all the same, so the
-    mission's exit code stands; say so on stderr and print nothing more to stdout."""
-    print(
-        f"companion: cannot print to stdout ({exc.strerror or exc}); the report is in {out}",
-        file=sys.stderr,
-    )
-    # Python's advice for a closed pipe: point stdout at /dev/null, or flushing it again at
-    # exit raises once more.
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, sys.stdout.fileno())
-    os.close(devnull)
+def _print_stdout(text: str, out: pathlib.Path) -> None:
+    """Print a flight's result. If stdout is closed (a pipe no longer read) or full, the
+    outputs are on disk all the same, so the mission's exit code stands: say so on stderr and
+    print nothing more to stdout."""
+    try:
+        print(text, flush=True)
+    except OSError as exc:
+        print(
+            f"companion: cannot print to stdout ({exc.strerror or exc}); the report is in {out}",
+            file=sys.stderr,
+        )
+        # Python's advice for a closed pipe: point stdout at /dev/null, or flushing it again
+        # at exit raises once more.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
 
 def _fly(args: argparse.Namespace) -> int:
@@ -609,10 +607,6 @@ def _campaign(args: argparse.Namespace) -> int:
         )
         return EXIT_USAGE
     config = load_search_config(args.search)
-    why = None if args.world is None else _not_a_file(args.world)
-    if why is not None:
-        print(f"companion: error: --world: {args.world}: {why}", file=sys.stderr)
-        return EXIT_USAGE
     faults = _link_fault_args(args)
     if not _sitl_accepts(args.world, args.seed, faults):
         return EXIT_USAGE

@@ -88,6 +88,12 @@ class Departure:
     action: int | None
 
 
+def _cos_tilt(tm: Telemetry) -> float:
+    """The cosine of the angle between the body's down axis and the vertical (the lean)."""
+    _, qx, qy, _ = tm.attitude
+    return 1.0 - 2.0 * (qx * qx + qy * qy)
+
+
 def _at_lean_limit(tm: Telemetry) -> str:
     """Why a vehicle may fall behind, if its attitude says so: leaning at the limit the
     autopilot allows, it has no authority left, as in a wind stronger than it can fly against.
@@ -99,9 +105,7 @@ def _at_lean_limit(tm: Telemetry) -> str:
         name, limit_deg = "ANGLE_MAX", tm.params["ANGLE_MAX"] / 100.0
     else:
         return ""
-    _, qx, qy, _ = tm.attitude
-    # The body's down axis against the vertical: cos(lean) = 1 - 2 (qx² + qy²).
-    lean_deg = math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))))
+    lean_deg = math.degrees(math.acos(max(-1.0, min(1.0, _cos_tilt(tm)))))
     if lean_deg < LEAN_LIMIT_SHARE * limit_deg:
         return ""
     return (
@@ -183,8 +187,7 @@ class Supervisor:
             height = terrain_down_m - pos[2]
             if now_s - tm.rangefinder_time_s <= b.position_max_age_s and tm.rangefinder_m:
                 # Snow the plane does not know of (a deposit, a block): the rangefinder sees it.
-                _, qx, qy, _ = tm.attitude
-                height = min(height, tm.rangefinder_m * (1.0 - 2.0 * (qx * qx + qy * qy)))
+                height = min(height, tm.rangefinder_m * _cos_tilt(tm))
             if height < b.min_height_m:
                 return Departure(
                     Fault.TOO_LOW,

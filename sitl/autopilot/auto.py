@@ -172,8 +172,7 @@ class AutoMission:
                 self._run_do_commands(ap, self.index + 1)
                 self._begin_nav(ap, it, est, now_s)
                 return
-            if self.index not in self.done_do:
-                self._run_do_commands(ap, self.index)
+            self._run_do_commands(ap, self.index)
             self.index += 1
 
     def _run_do_commands(self, ap: "Autopilot", start: int) -> None:

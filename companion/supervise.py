@@ -9,7 +9,9 @@ fault              when                                                        a
 =================  ==========================================================  ===========
 VEHICLE_CRASHED    HEARTBEAT says disarmed after the autopilot's "Crash:"       none left
                    STATUSTEXT (its crash check)
-VEHICLE_DISARMED   HEARTBEAT says disarmed (for any other reason)               none left
+VEHICLE_DISARMED   HEARTBEAT says disarmed (for any other reason), or the       none left
+                   autopilot's "Disarming motors" STATUSTEXT came after its
+                   last "Arming motors" (it goes out at once; HEARTBEAT at 1 Hz)
 MODE_CHANGED       HEARTBEAT's custom_mode is not the one the phase flies in   none: the
                                                                                pilot or the
                                                                                autopilot's
@@ -169,7 +171,7 @@ class Supervisor:
         vehicle home (the battery reserve is for that).
         """
         b = self.bounds
-        if not tm.armed:
+        if not tm.armed or disarm_text(tm, now_s) is not None:
             crash = crash_text(tm, now_s)
             if crash is not None:
                 return Departure(Fault.VEHICLE_CRASHED, f"the vehicle crashed ({crash})", None)
@@ -246,6 +248,20 @@ class Supervisor:
                 RTL,
             )
         return None
+
+
+def disarm_text(tm: Telemetry, now_s: float) -> str | None:
+    """The autopilot's recent "Disarming motors", if no "Arming motors" came after it.
+
+    A vehicle disarmed in flight falls at once, and its next HEARTBEAT can be a second away:
+    without this, the fall is named TOO_LOW and an RTL goes to a disarmed vehicle.
+    """
+    for t, _, text in reversed(tm.statustexts):
+        if now_s - t > CRASH_TEXT_WITHIN_S or text.startswith("Arming motors"):
+            return None
+        if text.startswith("Disarming motors"):
+            return text
+    return None
 
 
 def crash_text(tm: Telemetry, now_s: float) -> str | None:

@@ -52,6 +52,24 @@ def aborted(mission: Mission, vehicle: ScriptedVehicle, max_s: float = 10.0) -> 
     return fly(mission, vehicle, in_phase(Phase.ABORTED, Phase.DONE), max_s=max_s)
 
 
+def test_a_disarm_announced_before_its_heartbeat_is_named_disarmed_not_too_low(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    # ArduCopter says "Disarming motors" at once; HEARTBEAT comes at 1 Hz. A vehicle
+    # disarmed low is on the snow before then: that is no TOO_LOW to answer with an RTL.
+    mission = Mission(search_config(), link)
+    t0 = searching(mission, vehicle)
+    vehicle.follow_setpoints = False
+    vehicle.armed = False
+    vehicle.statustext("Disarming motors", mavlink.MAV_SEVERITY_INFO)
+    n, e, _ = vehicle.pos_ned_m
+    vehicle.pos_ned_m = (n, e, -0.3)
+    t = aborted(mission, vehicle, max_s=0.3)
+    assert t - t0 < 0.3
+    assert mission.fault is Fault.VEHICLE_DISARMED
+    assert RTL not in modes_sent(vehicle, since_s=t0)
+
+
 def test_a_force_disarm_in_flight_is_named_and_nothing_more_is_commanded(
     link: VehicleLink, vehicle: ScriptedVehicle, tmp_path: pathlib.Path
 ) -> None:

@@ -193,7 +193,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         nonlocal stop
         stop = True
 
-    signal.signal(signal.SIGINT, _stop)
+    # Started with Ctrl-C ignored (by `companion sim`, which stops this SITL itself once the
+    # vehicle is home: a terminal's Ctrl-C reaches the whole process group), it stays ignored,
+    # as the shell's convention for a program that inherits an ignored SIGINT has it.
+    if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
     print(
         f"sitl: vehicle {args.sysid} with {len(world.transmitters)} transmitters, "

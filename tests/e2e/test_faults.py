@@ -300,3 +300,43 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     ]
     assert mavlink.MAV_CMD_NAV_TAKEOFF not in sent
     assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in sent
+
+
+def test_ctrl_c_at_a_terminal_reaches_both_programs_and_the_vehicle_still_comes_home(
+    tmp_path: pathlib.Path,
+) -> None:
+    # A terminal's Ctrl-C goes to the whole foreground process group: the companion and the
+    # SITL it started. The SITL must fly on until the companion has brought the vehicle home.
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(SEARCH)),
+            *("--world", str(WORLD), "--out-dir", str(out)),
+        ],
+        cwd=REPO,
+        stdout=(tmp_path / "stdout.txt").open("w"),
+        stderr=(tmp_path / "stderr.txt").open("w"),
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (out / "flight.tlog").exists() or (out / "flight.tlog").stat().st_size < 50_000:
+            assert time.monotonic() < deadline, "the mission never got going"
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        code = proc.wait(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    said = (tmp_path / "stdout.txt").read_text() + (tmp_path / "stderr.txt").read_text()
+    assert code == 130, said[-2000:]
+    report = _report(out)
+    assert (report["outcome"], report["fault"]) == ("INTERRUPTED", "USER_STOP"), said[-2000:]
+    # Home and disarmed, as the vehicle itself said in its last messages.
+    tlog = read_tlog(out / "flight.tlog")
+    last = {m.msg.get_type(): m.msg for m in tlog if m.msg.get_srcComponent() == 1}
+    assert not last["HEARTBEAT"].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    pos = last["LOCAL_POSITION_NED"]
+    assert abs(pos.x) < 3.0 and abs(pos.y) < 3.0 and pos.z > -1.0
+    assert _sitl_pids(str(out / "sitl")) == []

@@ -31,6 +31,7 @@ if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
 import argparse
 import contextlib
 import logging
+import math
 import os
 import pathlib
 import socket
@@ -48,6 +49,7 @@ if TYPE_CHECKING:
     from companion.runner import RunResult
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -61,8 +63,8 @@ def _positive(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    if not 0 < value < math.inf:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
     return value
 
 
@@ -343,7 +345,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("companion: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:
         if args.verbose:
             raise
@@ -366,6 +368,13 @@ def _endpoint_error(text: str) -> str | None:
         socket.gethostbyname(host)
     except OSError:
         return f"{text!r}: no such host {host!r}"
+    if kind == "tcp":
+        # The SITL connects to a ground station's TCP server: one must be listening, or the
+        # SITL stops at start-up. Asked here, before anything is started.
+        try:
+            socket.create_connection((host, int(port_text)), timeout=2.0).close()
+        except OSError as e:
+            return f"{text!r}: no ground station listens there ({e.strerror or e})"
     return None
 
 

@@ -63,8 +63,9 @@ def workdir(tmp_path: pathlib.Path) -> pathlib.Path:
     [
         (["flyy"], "invalid choice: 'flyy'"),
         ([], "required: command"),
-        (["sim", "--speedup", "-1"], "--speedup: '-1' must be positive"),
-        (["sim", "--speedup", "0"], "--speedup: '0' must be positive"),
+        (["sim", "--speedup", "-1"], "--speedup: '-1' must be a finite number > 0"),
+        (["sim", "--speedup", "0"], "--speedup: '0' must be a finite number > 0"),
+        (["sim", "--speedup", "inf"], "--speedup: 'inf' must be a finite number > 0"),
         (["sim", "--speedup", "fast"], "--speedup: 'fast' is not a number"),
         (["sim", "--fast", "--speedup", "2"], "--speedup: not allowed with argument --fast"),
         (["sim", "--seed", "one"], "--seed: 'one' is not a whole number"),
@@ -103,7 +104,7 @@ def workdir(tmp_path: pathlib.Path) -> pathlib.Path:
         (["replay", "--to", "bogus", "notes.tlog"], "--to: 'bogus' is not udpout:HOST:PORT"),
         (["replay", "--to", "udpin:127.0.0.1:5", "x.tlog"], "--to: 'udpin:127.0.0.1:5' is not"),
         (["replay", "--to", "udpout:127.0.0.1:99999", "notes.tlog"], "port 99999"),
-        (["replay", "--speed", "0", "x.tlog"], "--speed: '0' must be positive"),
+        (["replay", "--speed", "0", "x.tlog"], "--speed: '0' must be a finite number > 0"),
         (["replay"], "required: tlog"),
         (["fly"], "required: --connect"),
         (["fly", "--connect", "no-such-device"], "--connect: cannot open no-such-device"),
@@ -190,3 +191,20 @@ def test_a_bad_gcs_endpoint_for_sim_is_refused_before_anything_starts(
     proc = run(["sim", "--speedup", "2", "--gcs", "bogus"], workdir)
     assert proc.returncode == 2
     assert proc.stderr.strip() == "companion: error: --gcs: 'bogus' is not udpout:HOST:PORT"
+
+
+def test_a_tcp_gcs_with_nothing_listening_is_refused_before_anything_starts(
+    workdir: pathlib.Path,
+) -> None:
+    # ``tcp:`` makes the SITL a client of the ground station's server: without one it would
+    # stop at start-up, and the flight end LINK_LOST (exit 1) for a mistyped port.
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed below: nothing listens there
+    proc = run(["sim", "--speedup", "2", "--gcs", f"tcp:127.0.0.1:{port}"], workdir)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == (
+        f"companion: error: --gcs: 'tcp:127.0.0.1:{port}': no ground station listens there "
+        "(Connection refused)"
+    )
+    assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)

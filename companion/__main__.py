@@ -598,6 +598,10 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _terminated(signum: int, frame: object) -> NoReturn:
+    raise KeyboardInterrupt
+
+
 def _campaign(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
 
@@ -632,6 +636,7 @@ def _campaign(args: argparse.Namespace) -> int:
             flush=True,
         )
 
+    signal.signal(signal.SIGTERM, _terminated)  # as a Ctrl-C: the runs done are summarised
     summary = run_campaign(
         config,
         runs=args.runs,
@@ -645,6 +650,13 @@ def _campaign(args: argparse.Namespace) -> int:
     )
     print(table(summary))
     print(f"summary in {out / 'campaign.json'}")
+    if summary.get("interrupted"):
+        print(
+            f"companion: interrupted: the summary is of the {summary['runs']} of "
+            f"{summary['runs_asked']} runs done",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
     return 0
 
 

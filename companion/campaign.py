@@ -5,22 +5,30 @@ so a seed gives one result) with its own folder of outputs. Runs go to a local p
 by default, or to a Dask cluster when a scheduler address is given; either way the summary
 depends only on the seeds: recall, localisation error percentiles, mission time percentiles,
 outcomes.
+
+Ctrl-C (SIGINT to the campaign, or to its process group from a terminal) starts no more runs,
+ends the ones under way, and writes the summary of the runs done, marked ``interrupted``.
 """
 
+import contextlib
 import gc
 import json
 import logging
+import multiprocessing
 import os
 import pathlib
 import resource
+import signal
+import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
+from companion.child import die_with_parent
 from companion.config import SearchConfig
 from companion.errors import CompanionError
 from companion.lockstep import SimRequest, simulate
@@ -47,8 +55,46 @@ class RunSpec:
     """The SITL's link-fault options (``--link-loss P`` ...)."""
 
 
+_stopping = False
+"""Set in a pool worker by a Ctrl-C: the runs already queued to it are not flown."""
+
+
+def _note_stop(signum: int, frame: object) -> None:
+    global _stopping  # noqa: PLW0603 - the one piece of a worker's state a signal may set
+    _stopping = True
+
+
+def _stop_now(signum: int, frame: object) -> NoReturn:
+    _note_stop(signum, frame)
+    raise KeyboardInterrupt
+
+
+def _worker_start() -> None:
+    """A pool worker between runs only notes a Ctrl-C (raised there, it would end the worker
+    with a traceback and break the pool); :func:`run_one` stops at it while it flies. A
+    campaign killed outright takes its workers with it (and they their SITLs)."""
+    die_with_parent()
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the campaign's own, forked with it
+    signal.signal(signal.SIGINT, _note_stop)
+
+
 def run_one(spec: RunSpec) -> dict[str, Any]:
-    """Fly one seeded mission in lockstep; its report.json as a dict (plus the worker's RSS)."""
+    """Fly one seeded mission in lockstep; its report.json as a dict (plus the worker's RSS).
+
+    In a pool worker, a Ctrl-C raises KeyboardInterrupt out of the mission (its SITL stopped)
+    and out of every run queued after it."""
+    if threading.current_thread() is not threading.main_thread():  # a Dask worker's thread
+        return _run_one(spec)
+    if _stopping:
+        raise KeyboardInterrupt
+    previous = signal.signal(signal.SIGINT, _stop_now)
+    try:
+        return _run_one(spec)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _run_one(spec: RunSpec) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         result = simulate(
@@ -139,14 +185,26 @@ def table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _local(specs: Sequence[RunSpec], workers: int) -> Iterator[dict[str, Any]]:
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+def _local(specs: Sequence[RunSpec], workers: int) -> Generator[dict[str, Any], None, None]:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
+    done = False
+    try:
         futures: list[Future[dict[str, Any]]] = [pool.submit(run_one, s) for s in specs]
         for f in as_completed(futures):
             yield f.result()
+        done = True
+    finally:
+        # Interrupted: no run more. The workers are told too (a terminal's Ctrl-C reached
+        # them already; a SIGINT to this process alone did not), and Python waits for them to
+        # end their runs at exit, while the summary of the others is written.
+        pool.shutdown(wait=False, cancel_futures=True)
+        if not done:
+            for worker in multiprocessing.active_children():
+                with contextlib.suppress(OSError):
+                    os.kill(worker.pid or 0, signal.SIGINT)
 
 
-def _dask(specs: Sequence[RunSpec], scheduler: str) -> Iterator[dict[str, Any]]:
+def _dask(specs: Sequence[RunSpec], scheduler: str) -> Generator[dict[str, Any], None, None]:
     try:
         # Optional (the "cluster" extra): only a campaign on a cluster needs it.
         from distributed import Client  # noqa: PLC0415
@@ -159,11 +217,13 @@ def _dask(specs: Sequence[RunSpec], scheduler: str) -> Iterator[dict[str, Any]]:
         client = Client(scheduler, timeout=5)
     except (OSError, TimeoutError) as exc:
         raise CampaignError(f"--scheduler: no Dask scheduler at {scheduler} ({exc})") from None
+    futures = []
     try:
         futures = client.map(run_one, specs, pure=False)
         for f in dask_completed(futures):
             yield f.result()
     finally:
+        client.cancel(futures)
         client.close()
 
 
@@ -196,13 +256,23 @@ def run_campaign(
         results = _dask(specs, scheduler)
     else:
         results = _local(specs, workers or max(1, os.cpu_count() or 1))
-    reports = []
-    for r in results:
-        reports.append(r)
-        on_result(r, len(reports), runs)
+    reports: list[dict[str, Any]] = []
+    interrupted = False
+    try:
+        for r in results:
+            reports.append(r)
+            on_result(r, len(reports), runs)
+    except KeyboardInterrupt:
+        if not reports:
+            raise
+        interrupted = True
+    finally:
+        results.close()
     if all(r["outcome"] == "ERROR" for r in reports):
         raise CampaignError(f"every run failed (e.g. {reports[0].get('error', 'see the runs')})")
     summary = summarise(reports)
+    if interrupted:
+        summary |= {"interrupted": True, "runs_asked": runs}
     wall = time.perf_counter() - started
     by_seed = sorted(reports, key=lambda x: x["seed"])
     pids = sorted({r["worker_pid"] for r in reports})

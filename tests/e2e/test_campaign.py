@@ -1,7 +1,9 @@
 """Campaigns of seeded missions: on the local process pool and on a real Dask cluster."""
 
 import json
+import os
 import pathlib
+import signal
 import socket
 import subprocess
 import sys
@@ -166,3 +168,67 @@ def test_no_scheduler_at_the_address_is_a_one_line_error(tmp_path: pathlib.Path)
     )
     assert res.returncode == 2
     assert "no Dask scheduler" in res.stderr and "Traceback" not in res.stderr
+
+
+def _processes_naming(marker: str) -> list[int]:
+    """Live processes whose command line holds ``marker`` (the campaign, its workers, SITLs)."""
+    pids = []
+    for entry in pathlib.Path("/proc").iterdir():
+        try:
+            cmd = (entry / "cmdline").read_bytes() if entry.name.isdigit() else b""
+            state = (entry / "stat").read_text().split()[2] if cmd else "Z"
+        except OSError:
+            continue
+        if marker.encode() in cmd and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.parametrize(
+    "how", ["ctrl-c at a terminal", "sigterm", "sigkill"], ids=lambda how: how.replace(" ", "-")
+)
+def test_a_stopped_campaign_keeps_the_runs_done_and_leaves_no_process(
+    tmp_path: pathlib.Path, how: str
+) -> None:
+    out = tmp_path / "stopped"
+    log = (tmp_path / "out.txt").open("w")
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "companion", "campaign", "--runs", "8", "--workers", "2"),
+            *(*TINY, "--out-dir", str(out)),
+        ],
+        cwd=REPO,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 300.0
+        while "[1/8]" not in (tmp_path / "out.txt").read_text():
+            assert proc.poll() is None and time.monotonic() < deadline, "no run ended"
+            time.sleep(0.05)
+        if how == "ctrl-c at a terminal":
+            os.killpg(proc.pid, signal.SIGINT)  # the campaign, its workers and their SITLs
+        else:
+            os.kill(proc.pid, signal.SIGTERM if how == "sigterm" else signal.SIGKILL)
+        code = proc.wait(timeout=60)
+        deadline = time.monotonic() + 10.0
+        while _processes_naming(str(out)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _processes_naming(str(out)) == []
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        log.close()
+    said = (tmp_path / "out.txt").read_text()
+    assert "Traceback" not in said
+    if how == "sigkill":
+        return  # nothing can be written; nothing is left running
+    assert code == 130, said
+    summary = json.loads((out / "campaign.json").read_text())
+    assert summary["interrupted"] is True and summary["runs_asked"] == 8
+    runs = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]
+    assert 1 <= summary["runs"] == len(runs) < 8
+    assert [r["seed"] for r in runs] == summary["seeds"]
+    assert f"the summary is of the {summary['runs']} of 8 runs done" in said

@@ -292,28 +292,8 @@ def plan_trajectory(
     step = pattern.step_m if step_m is None else step_m
     lim = _axis_limits(limits, speed_share, accel_share)
     path = _FramePath(pattern.path, frame_yaw)
-    zone = _cruise_zone_m(pattern.path, lim, step) if skip_cruise else math.inf
-    grid = pattern.path.breakpoints_m(ARC_GRID_RAD, step, line_end_zone_m=zone)
-    sd = _toppra_speeds(path, grid, lim)
-    solved = grid.size
-    if skip_cruise:
-        full = pattern.path.breakpoints_m(ARC_GRID_RAD, step)
-        if sd is not None and _cruises(path, grid, sd, lim, step):
-            # The full grid, each skipped point at the speed of the cruise it lies in.
-            sd = sd[np.searchsorted(grid, full, side="right") - 1]
-        else:
-            # Not at the speed limit somewhere between two lines' end zones: the full grid.
-            logger.debug("TOPPRA: a line does not cruise beyond %.1f m of its ends", zone)
-            sd = _toppra_speeds(path, full, lim)
-            solved += full.size
-        grid = full
-    if sd is None or not np.all(np.isfinite(sd)):
-        raise TrajectoryError(f"TOPPRA found no timing for the {pattern.length_m:.0f} m path")
-    sd = np.maximum(sd, 0.0)
-    denom = sd[:-1] + sd[1:]
-    if np.any(denom <= 0.0):
-        raise TrajectoryError("TOPPRA's timing stops inside the path")
-    t = np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid) / denom)])
+    grid, sd, solved = _solve_grid(pattern, path, lim, step, skip_cruise)
+    sd, t = _grid_times(grid, sd, pattern.length_m)
     elapsed = time.perf_counter() - t0
     logger.debug("TOPPRA: %d grid points solved, %.1f s, %.1f ms", solved, t[-1], elapsed * 1e3)
     return PathTrajectory(
@@ -325,6 +305,42 @@ def plan_trajectory(
         planning_time_s=elapsed,
         solved_points=solved,
     )
+
+
+def _solve_grid(
+    pattern: Pattern, path: _FramePath, lim: _AxisLimits, step: float, skip_cruise: bool
+) -> tuple[FloatArray, FloatArray | None, int]:
+    """The full grid, TOPPRA's speed at each point (None: no timing), and how many it solved.
+
+    With ``skip_cruise``, TOPPRA solves the grid without the middles of long lines, which are
+    then filled in at their line's cruise speed; if a line does not cruise there, the full grid.
+    """
+    zone = _cruise_zone_m(pattern.path, lim, step) if skip_cruise else math.inf
+    grid = pattern.path.breakpoints_m(ARC_GRID_RAD, step, line_end_zone_m=zone)
+    sd = _toppra_speeds(path, grid, lim)
+    if not skip_cruise:
+        return grid, sd, grid.size
+    solved = grid.size
+    full = pattern.path.breakpoints_m(ARC_GRID_RAD, step)
+    if sd is not None and _cruises(path, grid, sd, lim, step):
+        # The full grid, each skipped point at the speed of the cruise it lies in.
+        return full, sd[np.searchsorted(grid, full, side="right") - 1], solved
+    # Not at the speed limit somewhere between two lines' end zones: the full grid.
+    logger.debug("TOPPRA: a line does not cruise beyond %.1f m of its ends", zone)
+    return full, _toppra_speeds(path, full, lim), solved + full.size
+
+
+def _grid_times(
+    grid: FloatArray, sd: FloatArray | None, length_m: float
+) -> tuple[FloatArray, FloatArray]:
+    """The path speeds (none below 0) and the time at each grid point (trapezoidal in s)."""
+    if sd is None or not np.all(np.isfinite(sd)):
+        raise TrajectoryError(f"TOPPRA found no timing for the {length_m:.0f} m path")
+    sd = np.maximum(sd, 0.0)
+    denom = sd[:-1] + sd[1:]
+    if np.any(denom <= 0.0):
+        raise TrajectoryError("TOPPRA's timing stops inside the path")
+    return sd, np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid) / denom)])
 
 
 def _toppra_speeds(path: _FramePath, grid: FloatArray, lim: _AxisLimits) -> FloatArray | None:

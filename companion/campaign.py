@@ -197,7 +197,7 @@ def _local(specs: Sequence[RunSpec], workers: int) -> Generator[dict[str, Any], 
         # Interrupted: no run more. The workers are told too (a terminal's Ctrl-C reached
         # them already; a SIGINT to this process alone did not), and Python waits for them to
         # end their runs at exit, while the summary of the others is written.
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.shutdown(wait=done, cancel_futures=True)
         if not done:
             for worker in multiprocessing.active_children():
                 with contextlib.suppress(OSError):

@@ -17,7 +17,7 @@ from typing import NamedTuple
 from sitl.airframe import GRAVITY_M_S2, Airframe
 from sitl.autopilot import control as ctl
 from sitl.autopilot import scurve
-from sitl.autopilot.auto import AutoMission, MissionItem
+from sitl.autopilot.auto import AutoMission, MissionItem, Stage
 from sitl.autopilot.control import AttitudeTarget, PositionState, RateState, Reference
 from sitl.autopilot.fence import FenceLimits, breach
 from sitl.autopilot.guided import GuidedTarget, TargetKind
@@ -86,6 +86,12 @@ MAX_VERTICAL_SPEED_M_S = 10.0
 """DO_CHANGE_SPEED beyond these is refused: not a flight plan."""
 
 
+AUTO_YAW_MIN_SPEED_SHARE = 0.05
+"""LOOK_AT_NEXT_WP turns the vehicle only above this share of the speed limit (AC_PosControl)."""
+LOOK_AHEAD_MIN_SPEED_M_S = 1.0
+"""LOOK_AHEAD's minimum speed (ArduCopter's YAW_LOOK_AHEAD_MIN_SPEED, 100 cm/s)."""
+
+
 class RtlPhase(Enum):
     CLIMB = "climb"
     RETURN = "return"
@@ -145,6 +151,8 @@ class Autopilot:
         """DO_CHANGE_SPEED's speeds, until the next mode change."""
         self.yaw_target_rad = 0.0
         self.yaw_rate_target_rad_s = 0.0
+        self.auto_yaw = False
+        """Whether the heading is the autopilot's own (WP_YAW_BEHAVIOR): no yaw commanded."""
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_phase_time_s = 0.0
         self.rtl_d = 0.0
@@ -313,6 +321,9 @@ class Autopilot:
         self.speed_override_m_s = {}
         self._limits = None
         self.yaw_rate_target_rad_s = 0.0
+        # As ArduCopter's AutoYaw: GUIDED, AUTO and RTL start in their default (by
+        # WP_YAW_BEHAVIOR), the other modes hold the heading.
+        self.auto_yaw = mode in {Mode.GUIDED, Mode.AUTO, Mode.RTL}
         est = self.last_est
         if est is not None:
             self.yaw_target_rad = est.yaw_rad
@@ -439,6 +450,8 @@ class Autopilot:
         if target.yaw_rad is not None:
             self.yaw_target_rad = target.yaw_rad
         self.yaw_rate_target_rad_s = target.yaw_rate_rad_s or 0.0
+        # ModeGuided::set_yaw_state: neither yaw nor yaw rate given, AutoYaw's default.
+        self.auto_yaw = target.yaw_rad is None and target.yaw_rate_rad_s is None
         return True
 
     def _apply_guided(self, t: GuidedTarget) -> None:
@@ -474,6 +487,7 @@ class Autopilot:
             self.yaw_target_rad = current + sign * math.radians(angle_deg)
         else:
             self.yaw_target_rad = math.radians(angle_deg)
+        self.auto_yaw = False  # AutoYaw's FIXED, until a target without a yaw
         return ACCEPTED
 
     def change_speed(self, speed_type: float, speed_m_s: float) -> Outcome:
@@ -541,6 +555,7 @@ class Autopilot:
         self._run_mode(now_s, est)
         self.ref = ctl.hold_back_xy(before, self.ref, self.pos_state)
         self._yaw_step(est)
+        self._auto_yaw_step(est)
         dt = self.outer_dt_s
         if self.mode is Mode.STABILIZE:
             # No pilot: throttle at zero, wings level.
@@ -842,10 +857,64 @@ class Autopilot:
             self.ref, None, (0.0, 0.0, speed), lim, self.pos_gains.pos_xy_p, self.outer_dt_s
         )
 
+    def _auto_yaw_step(self, est: Estimate) -> None:
+        """The heading where none is commanded, as ArduCopter's AutoYaw by WP_YAW_BEHAVIOR:
+        LOOK_AT_NEXT_WP (1; 2, except in RTL) faces the reference's horizontal velocity once
+        it is over 5 % of the speed limit, its turn rate fed forward (AC_PosControl's
+        calculate_yaw_and_rate_yaw), else keeps the last heading; LOOK_AHEAD (3) faces the
+        vehicle's velocity over 1 m/s (YAW_LOOK_AHEAD_MIN_SPEED); 0 holds. Take-off, LAND,
+        and RTL's loiter and descent hold their heading in any case. The heading turns to a
+        new direction at most at ATC_SLEW_YAW, as ArduCopter's attitude controller turns it."""
+        if not self._auto_yaw_active():
+            return
+        heading, turn = self._auto_heading(est)
+        if heading is None:
+            self.yaw_rate_target_rad_s = 0.0
+            return
+        dt = self.outer_dt_s
+        slew = math.radians(self.params["ATC_SLEW_YAW"] / 100.0)
+        error = _wrap_pi(heading - self.yaw_target_rad)
+        step = max(-slew * dt, min(slew * dt, error))
+        self.yaw_target_rad = _wrap_pi(self.yaw_target_rad + step)
+        turning = abs(error) > slew * dt
+        self.yaw_rate_target_rad_s = step / dt if turning else max(-slew, min(slew, turn))
+
+    def _auto_yaw_active(self) -> bool:
+        behaviour = int(self.params["WP_YAW_BEHAVIOR"])
+        if not self.auto_yaw or behaviour == 0 or self.taking_off:
+            return False
+        if self.mode is Mode.GUIDED:
+            return True
+        if self.mode is Mode.AUTO and self.auto is not None:
+            stage = self.auto.stage
+            if stage is not Stage.RTL:
+                return stage in (Stage.GO, Stage.HOLD) and self.auto.nav is not None  # a leg
+        elif self.mode is not Mode.RTL:
+            return False
+        # RTL, or AUTO's NAV_RETURN_TO_LAUNCH: 2 holds the heading; climb and return only.
+        return behaviour != 2 and self.rtl_phase in (RtlPhase.CLIMB, RtlPhase.RETURN)
+
+    def _auto_heading(self, est: Estimate) -> tuple[float | None, float]:
+        """The heading AutoYaw asks for (None: keep the last) and its turn rate."""
+        if int(self.params["WP_YAW_BEHAVIOR"]) == 3:
+            vn, ve = est.vel_ned_m_s[0], est.vel_ned_m_s[1]
+            if vn * vn + ve * ve > LOOK_AHEAD_MIN_SPEED_M_S**2:
+                return math.atan2(ve, vn), 0.0
+            return None, 0.0
+        r = self.ref
+        speed = math.hypot(r.vn, r.ve)
+        if speed <= AUTO_YAW_MIN_SPEED_SHARE * self.limits().speed_xy_m_s:
+            return None, 0.0
+        # The acceleration across the velocity, over the speed: the path's turn rate.
+        forward = (r.an * r.vn + r.ae * r.ve) / speed
+        tn, te = r.an - r.vn * forward / speed, r.ae - r.ve * forward / speed
+        turn = math.hypot(tn, te) / speed
+        return math.atan2(r.ve, r.vn), (-turn if te * r.vn - tn * r.ve < 0.0 else turn)
+
     def _yaw_step(self, est: Estimate) -> None:
         dt = self.outer_dt_s
         slew = math.radians(self.params["ATC_SLEW_YAW"] / 100.0)
-        if self.yaw_rate_target_rad_s:
+        if self.yaw_rate_target_rad_s and not self.auto_yaw:  # auto yaw: its own rate
             self.yaw_target_rad += max(-slew, min(slew, self.yaw_rate_target_rad_s)) * dt
         self.yaw_target_rad = _wrap_pi(self.yaw_target_rad)
 

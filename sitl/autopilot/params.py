@@ -89,6 +89,15 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("WPNAV_ACCEL_Z", 100, R, 50, 500, "cm/s², vertical acceleration"),
     ParamSpec("WPNAV_JERK", 1.0, R, 1.0, 20.0, "m/s³, jerk of the S-curve legs between waypoints"),
     ParamSpec("WPNAV_RADIUS", 200, R, 5, 1000, "cm, how close a waypoint (or its corner) is met"),
+    ParamSpec(
+        "WP_YAW_BEHAVIOR",
+        2,
+        I8,
+        0,
+        3,
+        "heading when none is commanded: 0 hold, 1 face the travel, 2 so but not in RTL, "
+        "3 face the velocity",
+    ),
     ParamSpec("LAND_SPEED", 50, I16, 30, 200, "cm/s, final descent speed"),
     ParamSpec(
         "LAND_SPEED_HIGH", 0, I16, 0, 500, "cm/s, descent speed above 10 m (0: WPNAV_SPEED_DN)"

@@ -153,6 +153,10 @@ class Autopilot:
         self.yaw_rate_target_rad_s = 0.0
         self.auto_yaw = False
         """Whether the heading is the autopilot's own (WP_YAW_BEHAVIOR): no yaw commanded."""
+        self.heading_rad = 0.0
+        """The attitude target's heading: ``yaw_target_rad`` reached at most at ATC_SLEW_YAW."""
+        self.heading_rate_rad_s = 0.0
+        """Its rate, fed forward to the yaw rate loop."""
         self.rtl_phase = RtlPhase.CLIMB
         self.rtl_phase_time_s = 0.0
         self.rtl_d = 0.0
@@ -326,7 +330,7 @@ class Autopilot:
         self.auto_yaw = mode in {Mode.GUIDED, Mode.AUTO, Mode.RTL}
         est = self.last_est
         if est is not None:
-            self.yaw_target_rad = est.yaw_rad
+            self.yaw_target_rad = self.heading_rad = est.yaw_rad
             self.brake_speed_m_s = math.hypot(est.vel_ned_m_s[0], est.vel_ned_m_s[1])
         if mode in {Mode.GUIDED, Mode.LOITER, Mode.POSHOLD, Mode.BRAKE}:
             self._hold_here()
@@ -366,7 +370,7 @@ class Autopilot:
             self.home_ned_m = est.pos_ned_m
             self.home_changed = True
             self.ref = Reference(*est.pos_ned_m)
-            self.yaw_target_rad = est.yaw_rad
+            self.yaw_target_rad = self.heading_rad = est.yaw_rad
         self.pos_state = PositionState()
         self.rate_state = RateState()
         self.say(Severity.INFO, "Arming motors")
@@ -531,7 +535,7 @@ class Autopilot:
         self.motor_comp.gain = self.compensation_gain()
         if not self.armed:
             self.ref = Reference(*est.pos_ned_m)
-            self.yaw_target_rad = est.yaw_rad
+            self.yaw_target_rad = self.heading_rad = est.yaw_rad
             self.landed = est.on_ground
             self.landed_state = LandedState.ON_GROUND if est.on_ground else LandedState.IN_AIR
             self.att_target = AttitudeTarget(1.0, 0.0, 0.0, 0.0, 0.0)
@@ -556,10 +560,11 @@ class Autopilot:
         self.ref = ctl.hold_back_xy(before, self.ref, self.pos_state)
         self._yaw_step(est)
         self._auto_yaw_step(est)
+        self._heading_step()
         dt = self.outer_dt_s
         if self.mode is Mode.STABILIZE:
             # No pilot: throttle at zero, wings level.
-            self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), 0.0)
+            self.att_target = AttitudeTarget(*_yaw_quat(self.heading_rad), 0.0)
             return
         limits = self.limits()
         if self.mode is Mode.BRAKE:
@@ -576,8 +581,8 @@ class Autopilot:
         )
         if self.mode is Mode.ALT_HOLD:
             acc = (0.0, 0.0, acc[2])
-        q, thrust = ctl.thrust_vector_to_attitude(acc, self.yaw_target_rad, self.af.mass_kg)
-        self.att_target = AttitudeTarget(*q, thrust, self.yaw_rate_target_rad_s)
+        q, thrust = ctl.thrust_vector_to_attitude(acc, self.heading_rad, self.af.mass_kg)
+        self.att_target = AttitudeTarget(*q, thrust, self.heading_rate_rad_s)
 
     def compensation_gain(self) -> float:
         """The mixer's gain for voltage and air density, as ArduPilot's Thrust_Linearization
@@ -633,7 +638,7 @@ class Autopilot:
         climb = -est.vel_ned_m_s[2]
         self.ref = Reference(*est.pos_ned_m, 0.0, 0.0, est.vel_ned_m_s[2])
         self.rate_state = RateState()
-        self.att_target = AttitudeTarget(*_yaw_quat(self.yaw_target_rad), thrust_n, 0.0)
+        self.att_target = AttitudeTarget(*_yaw_quat(self.heading_rad), thrust_n, 0.0)
         self.pos_state = PositionState()
         if now_s < spooled_s:
             return
@@ -863,21 +868,14 @@ class Autopilot:
         it is over 5 % of the speed limit, its turn rate fed forward (AC_PosControl's
         calculate_yaw_and_rate_yaw), else keeps the last heading; LOOK_AHEAD (3) faces the
         vehicle's velocity over 1 m/s (YAW_LOOK_AHEAD_MIN_SPEED); 0 holds. Take-off, LAND,
-        and RTL's loiter and descent hold their heading in any case. The heading turns to a
-        new direction at most at ATC_SLEW_YAW, as ArduCopter's attitude controller turns it."""
+        and RTL's loiter and descent hold their heading in any case."""
         if not self._auto_yaw_active():
             return
         heading, turn = self._auto_heading(est)
         if heading is None:
             self.yaw_rate_target_rad_s = 0.0
             return
-        dt = self.outer_dt_s
-        slew = math.radians(self.params["ATC_SLEW_YAW"] / 100.0)
-        error = _wrap_pi(heading - self.yaw_target_rad)
-        step = max(-slew * dt, min(slew * dt, error))
-        self.yaw_target_rad = _wrap_pi(self.yaw_target_rad + step)
-        turning = abs(error) > slew * dt
-        self.yaw_rate_target_rad_s = step / dt if turning else max(-slew, min(slew, turn))
+        self.yaw_target_rad, self.yaw_rate_target_rad_s = heading, turn
 
     def _auto_yaw_active(self) -> bool:
         behaviour = int(self.params["WP_YAW_BEHAVIOR"])
@@ -914,9 +912,25 @@ class Autopilot:
     def _yaw_step(self, est: Estimate) -> None:
         dt = self.outer_dt_s
         slew = math.radians(self.params["ATC_SLEW_YAW"] / 100.0)
-        if self.yaw_rate_target_rad_s and not self.auto_yaw:  # auto yaw: its own rate
+        if self.yaw_rate_target_rad_s and not self.auto_yaw:  # auto yaw: a turn rate, fed forward
             self.yaw_target_rad += max(-slew, min(slew, self.yaw_rate_target_rad_s)) * dt
         self.yaw_target_rad = _wrap_pi(self.yaw_target_rad)
+
+    def _heading_step(self) -> None:
+        """The attitude target's heading moves to the commanded one at most at ATC_SLEW_YAW,
+        as AC_AttitudeControl's ``input_thrust_vector_heading`` limits it: a commanded heading
+        half a turn away (a CONDITION_YAW, a setpoint's yaw, AutoYaw's new direction) is
+        turned to, not jumped to, which, the vehicle tilted, would roll it over the shortest
+        way to the new attitude."""
+        dt = self.outer_dt_s
+        step = math.radians(self.params["ATC_SLEW_YAW"] / 100.0) * dt
+        error = _wrap_pi(self.yaw_target_rad - self.heading_rad)
+        if -step <= error <= step:
+            self.heading_rad = self.yaw_target_rad
+            self.heading_rate_rad_s = self.yaw_rate_target_rad_s
+            return
+        self.heading_rad = _wrap_pi(self.heading_rad + (step if error > 0.0 else -step))
+        self.heading_rate_rad_s = step / dt if error > 0.0 else -step / dt
 
     # --- failsafes --------------------------------------------------------------------------
 

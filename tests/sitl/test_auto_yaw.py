@@ -96,3 +96,23 @@ def test_auto_faces_each_leg_and_rtl_keeps_its_heading_by_default() -> None:
 def test_look_ahead_faces_the_vehicles_velocity() -> None:
     v = airborne(vehicle(WP_YAW_BEHAVIOR=3))
     assert abs(fly_east(v, VEL_NO_YAW, 3.0, 6.0)[-1] - 90.0) < 3.0
+
+
+def test_half_a_turn_commanded_while_flying_is_turned_to_not_jumped_to() -> None:
+    # A heading jumped to while tilted turned the vehicle the shortest way to the new attitude,
+    # through roll and pitch (34° at 6 m/s, beyond ANGLE_MAX); ArduCopter slews it.
+    v = airborne(vehicle())
+    fly_east(v, VEL_WITH_YAW, 6.0, 6.0)  # facing north, flying east: 13° to the east
+    send(v, VEL_WITH_YAW, vel=(0.0, 6.0, 0.0))
+    assert v.autopilot.condition_yaw(180.0, 0.0, 1.0, False).ok
+    tilts, headings = [], []
+    for _ in range(v.clock.ticks(2.8)):  # within GUID_TIMEOUT of that last setpoint
+        v.tick()
+        s = v.state
+        roll, pitch, _ = euler_from_quat((s.qw, s.qx, s.qy, s.qz))
+        tilts.append(max(abs(roll), abs(pitch)))
+        headings.append(heading_deg(v))
+    assert abs(headings[-1]) > 150.0  # most of the half turn, at ATC_SLEW_YAW
+    assert abs(headings[400]) < 70.0  # a second in: about 60°, not there yet
+    assert max(tilts) < math.radians(20.0)
+    assert abs(v.state.pos_d_m + 10.0) < 0.3

@@ -283,6 +283,7 @@ def run_mission(
     last_rx = time.monotonic()
     started = last_rx
     asked_streams = -math.inf
+    said_hello = -math.inf
     try:
         while not mission.done:
             n = link.poll(0.1)
@@ -320,6 +321,12 @@ def run_mission(
                 mission.fail(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST, RTL)
                 mission.end_now(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST)
                 break
+            if not lockstep and not link.telemetry.heartbeat_seen and now - said_hello >= 1.0:
+                # Not heard yet: say who we are, as a ground station does, once a second. A
+                # vehicle on a udpin endpoint (``--connect udpout:``) speaks only once spoken to.
+                said_hello = now
+                link.heartbeat()
+                link.flush()
             if not lockstep and link.telemetry.clock_known:
                 tick_until(link.telemetry.time_s)
             elif (

@@ -131,3 +131,21 @@ def test_a_vehicle_of_another_system_is_named_when_it_is_not_the_one_expected(
     stderr = (tmp_path / "stderr.txt").read_text()
     assert code != 0
     assert "(system 1 expected; heard system 2)" in stderr, stderr
+
+
+def test_fly_speaks_first_to_a_vehicle_that_waits_to_be_spoken_to(tmp_path: pathlib.Path) -> None:
+    """``--connect udpout:`` to a vehicle on a udpin endpoint (a radio, a router): it sends
+    nothing until someone has spoken to it, so the companion says hello first, as a ground
+    station does."""
+    port = free_udp_port()  # the SITL's udpin
+    out = tmp_path / "fly"
+    tiny = ("--search", str(DATA / "tiny_search.yaml"))
+    with sitl(tmp_path, [f"udpin:127.0.0.1:{port}"], world=DATA / "tiny_world.yaml"):
+        proc = _start(
+            *("fly", "--connect", f"udpout:127.0.0.1:{port}", "--wait", "20", *tiny),
+            *("--out-dir", str(out)),
+            out=tmp_path,
+        )
+        code = proc.wait(timeout=300)
+    assert code == 0, (tmp_path / "stderr.txt").read_text()[-2000:]
+    assert _report(out)["outcome"] == "ALL_FOUND"

@@ -512,7 +512,7 @@ def _print_stdout(text: str, out: pathlib.Path) -> None:
 
 def _fly(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
-    from companion.resume import STATE_FILE, load_state
+    from companion.resume import STATE_FILE, load_state, resume_refusal
     from companion.vehicle import LinkError, VehicleLink
 
     config = load_search_config(args.search)
@@ -523,6 +523,10 @@ def _fly(args: argparse.Namespace) -> int:
         )
         return EXIT_USAGE
     state = load_state(args.resume) if args.resume is not None else None
+    why = None if state is None else resume_refusal(args.resume, state, config)
+    if why is not None:
+        print(f"companion: error: {why}", file=sys.stderr)
+        return EXIT_USAGE
     # A bad endpoint fails here, before a run folder and an empty log are left behind.
     try:
         link = VehicleLink(
@@ -551,6 +555,9 @@ def _fly(args: argparse.Namespace) -> int:
         track, listening = flown_track([p for p in logs if p.is_file()])
         resumed = Resumed(state, track, listening)
     name = f"flight-resume-{len(logs)}.tlog" if state is not None else "flight.tlog"
+    if state is not None and (out / "report.json").is_file():
+        # The flight resumed writes its own report: the earlier one is kept beside it.
+        (out / "report.json").replace(out / f"report-before-resume-{len(logs)}.json")
     try:
         out.mkdir(parents=True, exist_ok=True)
         tlog = TlogWriter(out / name, start_unix_us=int(time.time() * 1e6))

@@ -8,6 +8,7 @@ place, every victim once. The vehicle's clock runs on across the take-over, so t
 comparable.
 """
 
+import hashlib
 import json
 import math
 import pathlib
@@ -21,6 +22,8 @@ from companion.victim import FoundVictim
 
 STATE_FILE = "mission_state.json"
 VERSION = 1
+COMPLETE = ("ALL_FOUND", "AREA_COVERED")
+"""Outcomes after which nothing is left to resume."""
 
 
 class ResumeError(CompanionError):
@@ -38,6 +41,8 @@ class MissionState:
     pattern_done: bool
     mission_start_s: float | None
     victims: tuple[FoundVictim, ...] = field(default=())
+    config_digest: str = ""
+    """:func:`config_digest` of the search config flown ("": a state from before it was kept)."""
 
     def to_json(self) -> dict[str, Any]:
         return {"version": VERSION, **asdict(self)}
@@ -69,11 +74,33 @@ class MissionState:
                 if data["mission_start_s"] is None
                 else float(data["mission_start_s"]),
                 victims=victims,
+                config_digest=str(data.get("config_digest", "")),
             )
         except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
             raise ResumeError(
                 f"{source}: not a mission state this companion wrote ({exc})"
             ) from None
+
+
+def config_digest(config: object) -> str:
+    """A fingerprint of a search config (its dataclasses' repr): a take-over must fly the same
+    search, or its pattern, spacing and victim count are another mission's."""
+    return hashlib.sha256(repr(config).encode()).hexdigest()[:16]
+
+
+def resume_refusal(run_dir: pathlib.Path, state: MissionState, config: object) -> str | None:
+    """Why ``run_dir`` cannot be resumed with ``config`` (one line), or None."""
+    if state.config_digest and state.config_digest != config_digest(config):
+        return (
+            f"--resume: {run_dir} was flown with another search config: give it the same --search"
+        )
+    try:
+        outcome = json.loads((run_dir / "report.json").read_text()).get("outcome")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if outcome in COMPLETE:
+        return f"--resume: the search in {run_dir} is complete ({outcome}): nothing to resume"
+    return None
 
 
 def _estimate(d: dict[str, Any]) -> VictimEstimate:

@@ -31,7 +31,7 @@ from companion.mission.model import (
     Vec3,
 )
 from companion.outcome import Fault, Outcome
-from companion.resume import MissionState
+from companion.resume import MissionState, config_digest
 from companion.supervise import Departure, Supervisor
 from companion.trajectory import PathTrajectory, SetpointGenerator, State
 from companion.vehicle import RTL, ArvaReading, VehicleLink
@@ -154,6 +154,7 @@ class MissionBase:
             pattern_done=self.pattern_done,
             mission_start_s=self.mission_start_s,
             victims=tuple(dataclasses.replace(v) for v in self.victims),  # a snapshot
+            config_digest=config_digest(self.config),
         )
 
     def _changed(self) -> None:

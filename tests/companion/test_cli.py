@@ -4,6 +4,7 @@ Every refusal must name the flag or the field and the reason on exactly one line
 without a traceback, and leave nothing behind (no run folder, no empty log).
 """
 
+import json
 import os
 import pathlib
 import socket
@@ -16,6 +17,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.config import load_search_config
+from companion.resume import STATE_FILE, MissionState, config_digest
 from companion.tlog import TlogWriter
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -208,3 +211,35 @@ def test_a_tcp_gcs_with_nothing_listening_is_refused_before_anything_starts(
         "(Connection refused)"
     )
     assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
+
+
+def _run_folder(tmp: pathlib.Path, outcome: str | None, config_path: pathlib.Path) -> pathlib.Path:
+    """A fly run folder: its saved state for the config in ``config_path`` (and a report)."""
+    run_dir = tmp / "run"
+    run_dir.mkdir()
+    state = MissionState(
+        "search", (0.0, 0.0), 12.0, False, 30.0,
+        config_digest=config_digest(load_search_config(config_path)),
+    )  # fmt: skip
+    (run_dir / STATE_FILE).write_text(json.dumps(state.to_json()))
+    if outcome is not None:
+        (run_dir / "report.json").write_text(json.dumps({"outcome": outcome}))
+    return run_dir
+
+
+def test_resume_refuses_a_finished_search_and_another_config(tmp_path: pathlib.Path) -> None:
+    tiny = REPO / "tests" / "e2e" / "data" / "tiny_search.yaml"
+    fly = ["fly", "--connect", "udpin:127.0.0.1:0"]
+    done = _run_folder(tmp_path, "ALL_FOUND", tiny)
+    proc = run([*fly, "--search", str(tiny), "--resume", str(done)], tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (
+        f"companion: error: --resume: the search in {done} is complete (ALL_FOUND): "
+        "nothing to resume"
+    )
+    assert json.loads((done / "report.json").read_text()) == {"outcome": "ALL_FOUND"}
+    # The same folder with the default search config instead of the one it was flown with.
+    (done / "report.json").unlink()
+    proc = run([*fly, "--resume", str(done)], tmp_path)
+    assert proc.returncode == 2
+    assert "was flown with another search config: give it the same --search" in proc.stderr

@@ -21,7 +21,8 @@ VEHICLE_LANDED     EXTENDED_SYS_STATE says ON_GROUND                           L
 TOO_LOW            height above the terrain plane (or, lower, the rangefinder's    RTL
                    tilt-corrected reading) below ``min_height_m``
 BATTERY_LOW        SYS_STATUS's battery_remaining below ``battery_reserve_pct``     RTL
-                   (not on the way home already)
+                   plus what the way home costs at the rate used so far (not on
+                   the way home already)
 TRACKING           reported position ``pos_h_m`` / ``pos_v_m`` or velocity     RTL
                    ``vel_m_s`` away from the setpoint, for ``sustain_s``
 RECEIVER_SILENT    no reading delivered for ``receiver_timeout_s`` while the     RTL
@@ -77,8 +78,20 @@ class Bounds:
     reading_max_lead_s: float = READING_MAX_LEAD_S
     clock_strikes: int = 3
     battery_reserve_pct: int = 20
-    """Kept to bring the vehicle home: ArduCopter's own battery failsafe does nothing by
-    default (BATT_FS_LOW_ACT 0), so the companion is the one that turns back."""
+    """Kept for landing and the unforeseen: ArduCopter's own battery failsafe does nothing by
+    default (BATT_FS_LOW_ACT 0), so the companion is the one that turns back. It turns back
+    earlier when the way home costs more (:meth:`Supervisor.homeward_cost_pct`)."""
+    return_speed_m_s: float = 5.0
+    """The speed the way home is costed at (the companion's own cruise speed; ArduCopter's RTL
+    flies at RTL_SPEED or WPNAV_SPEED, usually faster)."""
+    descent_m_s: float = 1.5
+    home_margin: float = 1.5
+    """The way home's cost is taken this many times over: a headwind home, a slower RTL."""
+    landing_s: float = 30.0
+    """Added to the way home: RTL's climb, its loiter over home, the final descent."""
+    rate_after_s: float = 60.0
+    rate_after_pct: int = 3
+    """The rate of use is known once this long has been flown and this much used."""
 
 
 @dataclass(frozen=True)
@@ -125,6 +138,8 @@ class Supervisor:
         """Vehicle time of the last reading delivered in time (None: none yet)."""
         self._strikes = 0
         self._off_since: float | None = None
+        self._battery_first: tuple[float, int] | None = None
+        """The first battery level supervised, and when: the rate of use is measured from it."""
 
     def restart(self, now_s: float) -> None:
         """The vehicle is heard again after an outage: judge it afresh from ``now_s``."""
@@ -196,17 +211,49 @@ class Supervisor:
                     f"{height:.2f} m above the snow (at least {b.min_height_m:g})",
                     RTL,
                 )
-        battery = tm.battery_remaining_pct
-        if not homeward and 0 <= battery < b.battery_reserve_pct:
-            return Departure(
-                Fault.BATTERY_LOW,
-                f"battery at {battery} % (reserve {b.battery_reserve_pct} %): going home",
-                RTL,
-            )
+        departure = None if homeward else self._battery(now_s, tm)
+        if departure is not None:
+            return departure
         departure = self._tracking(now_s, tm, commanded)
         if departure is not None:
             return departure
         return self._receiver(now_s)
+
+    def _battery(self, now_s: float, tm: Telemetry) -> Departure | None:
+        b = self.bounds
+        battery = tm.battery_remaining_pct
+        if battery < 0:
+            return None  # not reported
+        if self._battery_first is None:
+            self._battery_first = (now_s, battery)
+        cost, distance = self.homeward_cost_pct(now_s, tm)
+        if battery >= b.battery_reserve_pct + cost:
+            return None
+        if cost <= 0.0:
+            why = f"battery at {battery} % (reserve {b.battery_reserve_pct} %): going home"
+        else:
+            why = (
+                f"battery at {battery} %: about {cost:.0f} % to come home from {distance:.0f} m"
+                f" and the {b.battery_reserve_pct} % reserve: going home"
+            )
+        return Departure(Fault.BATTERY_LOW, why, RTL)
+
+    def homeward_cost_pct(self, now_s: float, tm: Telemetry) -> tuple[float, float]:
+        """What bringing the vehicle home costs, in battery percent, at the rate it has used
+        since supervision began, ``home_margin`` times over (0 while the rate is not known);
+        and the horizontal distance home, metres."""
+        b = self.bounds
+        first, pos, home = self._battery_first, tm.pos_ned_m, tm.home_ned_m
+        if first is None or pos is None or home is None:
+            return 0.0, 0.0
+        distance = math.hypot(pos[0] - home[0], pos[1] - home[1])
+        t0, pct0 = first
+        used, elapsed = pct0 - tm.battery_remaining_pct, now_s - t0
+        if elapsed < b.rate_after_s or used < b.rate_after_pct:
+            return 0.0, distance
+        height = max(0.0, home[2] - pos[2])
+        way_home_s = distance / b.return_speed_m_s + height / b.descent_m_s + b.landing_s
+        return b.home_margin * way_home_s * used / elapsed, distance
 
     def _tracking(self, now_s: float, tm: Telemetry, commanded: State | None) -> Departure | None:
         b = self.bounds

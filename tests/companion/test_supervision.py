@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.mission import Fault, Mission, Outcome, Phase
 from companion.outcome import EXIT_CODES
 from companion.runner import Lateness, finish
-from companion.supervise import Supervisor
+from companion.supervise import Departure, Supervisor
 from companion.trajectory import State
 from companion.vehicle import Telemetry, VehicleLink
 from tests.companion.scripted import (
@@ -474,3 +474,28 @@ def test_a_link_silent_for_thirty_seconds_is_lost_and_the_vehicle_sent_home(
     assert EXIT_CODES[mission.outcome] != 0
     # The downlink is gone, but the uplink may not be: RTL is asked for all the same.
     assert modes_sent(vehicle, t0) == [RTL]
+
+
+def test_far_from_home_the_battery_turns_the_vehicle_back_before_the_reserve() -> None:
+    # 2 km out, using 0.05 % a second: the way home (400 s at 5 m/s, the descent, 30 s of
+    # landing; 1.5 times over) costs about 33 %: the vehicle turns back at 53 %, not at the
+    # fixed 20 % reserve, which from there would be crossed a kilometre short of home.
+    tm = Telemetry(armed=True, custom_mode=GUIDED, home_ned_m=(0.0, 0.0, 0.0))
+    supervisor = Supervisor()
+
+    def at(t: float, pct: int, north_m: float) -> Departure | None:
+        tm.time_s, tm.battery_remaining_pct, tm.pos_ned_m = t, pct, (north_m, 0.0, -10.0)
+        return supervisor.check(t, tm, GUIDED, None, None)
+
+    assert at(0.0, 90, 100.0) is None
+    assert at(30.0, 88, 2000.0) is None  # the rate of use is not known yet: the reserve only
+    assert at(700.0, 55, 2000.0) is None
+    d = at(760.0, 52, 2000.0)
+    assert d is not None and d.fault is Fault.BATTERY_LOW and d.action == RTL
+    assert d.why == (
+        "battery at 52 %: about 33 % to come home from 2000 m and the 20 % reserve: going home"
+    )
+    # Near home the same rate costs little: on to the reserve.
+    assert at(1000.0, 40, 50.0) is None
+    assert at(1300.0, 25, 50.0) is None
+    assert at(1400.0, 19, 50.0) is not None

@@ -593,6 +593,7 @@ def _report(args: argparse.Namespace) -> int:
     if truth is not None and not truth.is_file():
         print(f"companion: error: --truth: {truth}: no such file", file=sys.stderr)
         return EXIT_USAGE
+    from companion.outcome import EXIT_CODES, Outcome
     from companion.rebuild import rebuild
     from companion.report import table, write_outputs
 
@@ -602,7 +603,7 @@ def _report(args: argparse.Namespace) -> int:
     write_outputs(out, report, home, plot)
     print(table(report))
     print(f"outputs in {out}")
-    return 0
+    return EXIT_CODES[Outcome(report.outcome)]  # as the flight's own exit
 
 
 def _terminated(signum: int, frame: object) -> NoReturn:

@@ -62,6 +62,8 @@ class _Flight:
     disarmed_s: float | None = None
     first_setpoint: tuple[float, float] | None = None
     outcome: str | None = None
+    ends: list[tuple[str, int, int]] = field(default_factory=list)
+    """Each end the flight announced: outcome, victims found, victims expected."""
     origin: Geodetic | None = None
     """The frame's origin as the companion took it for its site: the first one known (the
     companion takes its site as soon as the vehicle is healthy; a later HOME_POSITION, or the
@@ -129,6 +131,7 @@ def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
         m = END.match(text)
         if m and m.group(1) in OUTCOMES:
             f.outcome = m.group(1)
+            f.ends.append((m.group(1), int(m.group(2)), int(m.group(3))))
         named = FAULT.match(text)
         if named and named.group(1) in {x.value for x in Fault}:
             f.fault = f.fault or named.group(1)
@@ -136,6 +139,27 @@ def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
         pos = tm.pos_ned_m
         if pos is not None:
             f.first_setpoint = (pos[0], pos[1])
+
+
+def _check_announced(path: pathlib.Path, f: _Flight, config: SearchConfig, found: int) -> None:
+    """The log must be one flight of this companion, flown with ``config``: what the flight
+    announced at its end ("MISSION ALL_FOUND 2/2") must be what the rebuild finds."""
+    if len(f.ends) > 1:
+        raise RebuildError(f"{path}: {len(f.ends)} flights in one log: one flight a log")
+    if not f.ends:
+        log.warning("%s ends before the flight said how it ended: cut short?", path)
+        return
+    outcome, announced, expected = f.ends[0]
+    if expected != config.expected_victims:
+        raise RebuildError(
+            f"{path}: flown for {expected} victims, the search config says "
+            f"{config.expected_victims}: give the config it was flown with (--search)"
+        )
+    if announced != found:
+        raise RebuildError(
+            f"{path}: the flight announced {outcome} with {announced} found, this log holds the "
+            f"marks and readings of {found}: not the companion's own flight.tlog?"
+        )
 
 
 def rebuild(
@@ -180,8 +204,10 @@ def rebuild(
         np.asarray(f.listening, dtype=bool),
         config.detection,
     )
+    _check_announced(path, f, config, len(victims))
     end = f.disarmed_s if f.disarmed_s is not None else (f.track[-1][0] if f.track else start)
-    outcome = f.outcome or ("ALL_FOUND" if len(victims) >= config.expected_victims > 0 else "ERROR")
+    # A log that ends before the flight said how it ended was cut short: no success claimed.
+    outcome = f.outcome or Outcome.ERROR.value
     report = MissionReport(
         seed=None,
         outcome=outcome,

@@ -391,3 +391,28 @@ def test_on_a_slope_every_victim_is_found_and_the_floor_is_kept(tmp_path: pathli
         if m.get_type() == "LOCAL_POSITION_NED" and airborne:
             lowest = min(lowest, terrain.down_m(m.x, m.y, home_alt) - m.z)
     assert lowest >= offset - 0.3, f"flew {lowest:.2f} m above the terrain plane"
+
+
+def test_report_says_when_a_log_is_not_the_flight_it_claims(
+    fast_run: pathlib.Path, tmp_path: pathlib.Path
+) -> None:
+    """No success rebuilt that the log does not hold: another config, two flights in one log,
+    a log cut short."""
+    tlog = (fast_run / "flight.tlog").read_bytes()
+    other = _companion(
+        "report", str(fast_run / "flight.tlog"), "--search", str(DATA / "tiny_search.yaml"),
+        "--out-dir", str(tmp_path / "other"),
+    )  # fmt: skip
+    assert other.returncode == 2, other.stderr
+    assert "the search config says 1: give the config it was flown with" in other.stderr
+    twice = tmp_path / "twice.tlog"
+    twice.write_bytes(tlog + tlog)
+    res = _companion("report", str(twice), "--search", str(SEARCH))
+    assert res.returncode == 2 and "2 flights in one log" in res.stderr, res.stderr
+    cut = tmp_path / "cut" / "flight.tlog"
+    cut.parent.mkdir()
+    cut.write_bytes(tlog[: len(tlog) // 2])
+    res = _companion("report", str(cut), "--search", str(SEARCH))
+    assert res.returncode == 1, res.stderr
+    assert json.loads((cut.parent / "rebuilt" / "report.json").read_text())["outcome"] == "ERROR"
+    assert "ends before the flight said how it ended" in res.stderr

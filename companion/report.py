@@ -227,9 +227,12 @@ def write_json(path: pathlib.Path, data: object) -> None:
 
 def table(report: MissionReport) -> str:
     """The human summary printed at the end of a mission."""
+    found = len(report.victims)
+    # expected 0: the whole area is searched, for however many there are.
+    of = f" of {report.expected_victims}" if report.expected_victims else ""
     lines = [
-        f"Outcome {report.outcome}: {len(report.victims)} of {report.expected_victims} "
-        "victims found, "
+        f"Outcome {report.outcome}: {found}{of} {'victim' if found == 1 and not of else 'victims'}"
+        " found, "
         f"{report.mission_time_s:.0f} s, {report.path_length_m:.0f} m flown, "
         f"coverage {100 * report.coverage_fraction:.0f} %"
         + (

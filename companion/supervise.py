@@ -206,9 +206,10 @@ class Supervisor:
                 # Snow the plane does not know of (a deposit, a block): the rangefinder sees it.
                 height = min(height, tm.rangefinder_m * _cos_tilt(tm))
             if height < b.min_height_m:
+                shown = math.floor(height * 100.0) / 100.0  # 0.7496 is not "0.75", at least 0.75
                 return Departure(
                     Fault.TOO_LOW,
-                    f"{height:.2f} m above the snow (at least {b.min_height_m:g})",
+                    f"{shown:.2f} m above the snow (at least {b.min_height_m:g})",
                     RTL,
                 )
         departure = None if homeward else self._battery(now_s, tm)

@@ -5,6 +5,7 @@ and without the simulator's truth file; the files are then read back the way the
 tools would: JSON, GeoJSON, KML and GPX (XML), a QGroundControl plan, a PNG, the table.
 """
 
+import dataclasses
 import itertools
 import json
 import logging
@@ -351,6 +352,9 @@ def test_the_table_of_a_real_flight_has_no_error_columns_and_lists_no_victim_twi
     assert table(report()).splitlines() == [
         "Outcome AREA_COVERED: 0 of 3 victims found, 300 s, 1500 m flown, coverage 97 %"
     ]
+    # expected 0: the whole area, for however many there are (not "1 of 0").
+    whole = dataclasses.replace(report(victim(1)), expected_victims=0)
+    assert table(whole).startswith("Outcome AREA_COVERED: 1 victim found, 300 s")
 
 
 def test_map_files_without_an_area_hold_just_the_victims() -> None:

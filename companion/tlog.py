@@ -26,6 +26,10 @@ log = logging.getLogger(__name__)
 _STAMP = struct.Struct(">Q")
 MAX_STAMP_JUMP_S = 3600.0
 """No flight pauses an hour between two messages: a stamp that jumps further is corrupt."""
+REPLAY_MAX_GAP_S = 60.0
+"""A replay waits at most this long (log time) between two messages: longer than any outage a
+flight rides out (the companion gives the link up after 30 s), shorter than a break between two
+sessions in one file."""
 
 
 class TlogError(CompanionError):
@@ -137,14 +141,25 @@ def replay(
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.monotonic,
 ) -> int:
-    """Re-send a tlog's messages at ``speed`` × their recorded pace; returns how many."""
+    """Re-send a tlog's messages at ``speed`` × their recorded pace; returns how many.
+
+    A silence in the log longer than :data:`REPLAY_MAX_GAP_S` (a link down, two sessions in
+    one file) is replayed as that long, and said so, not slept through."""
     first_stamp: float | None = None
+    previous = 0.0
+    skipped = 0.0
     wall0 = clock()
     sent = 0
     for item in read_tlog(path):
         if first_stamp is None:
-            first_stamp = item.timestamp_s
-        due = wall0 + (item.timestamp_s - first_stamp) / speed
+            first_stamp = previous = item.timestamp_s
+        gap = item.timestamp_s - previous
+        if gap > REPLAY_MAX_GAP_S:
+            skipped += gap - REPLAY_MAX_GAP_S
+            log.warning("%s: %.0f s with no message in the log, replayed as %g s", path, gap,
+                        REPLAY_MAX_GAP_S)  # fmt: skip
+        previous = item.timestamp_s
+        due = wall0 + (item.timestamp_s - first_stamp - skipped) / speed
         delay = due - clock()
         if delay > 0:
             sleep(delay)

@@ -5,6 +5,7 @@ stamp before every message. The stamps are the run's start plus the vehicle's ti
 a run faster than real time replays at the pace the vehicle flew.
 """
 
+import logging
 import os
 import pathlib
 from dataclasses import dataclass, field
@@ -265,6 +266,22 @@ def test_a_corrupt_stamp_does_not_stall_the_replay(tmp_path: pathlib.Path) -> No
     n = replay(path, lambda raw: None, sleep=clock.sleep, clock=clock.clock)
     assert n >= len(TIMES) - 2
     assert sum(clock.sleeps) == pytest.approx(TIMES[-1], abs=1e-6)
+
+
+def test_a_long_silence_in_the_log_is_replayed_short_and_said(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    # Two sessions in one file, hours apart (within the corrupt-stamp bound an hour at a
+    # time): a replay went silent for the whole of it.
+    times = [0.0, 0.5, 1.0, 3000.0, 3000.5, 6000.0]
+    path = tmp_path / "two.tlog"
+    write(path, times)
+    clock = FakeClock()
+    with caplog.at_level(logging.WARNING):
+        n = replay(path, lambda raw: None, sleep=clock.sleep, clock=clock.clock)
+    assert n == len(times)
+    assert sum(clock.sleeps) == pytest.approx(1.0 + 60.0 + 0.5 + 60.0, abs=1e-6)
+    assert "2999 s with no message in the log, replayed as 60 s" in caplog.text
 
 
 def test_replay_of_a_bad_file_is_a_tlog_error(tmp_path: pathlib.Path) -> None:

@@ -189,4 +189,7 @@ class EndingPhases(MissionBase):
             self.mission_end_s = now_s
             self._goto(Phase.DONE, now_s, "vehicle disarmed after the abort")
         elif now_s - self.phase_since_s > ABORT_WAIT_S:
+            # The companion stops here; the vehicle does not: whoever has it must know.
+            still = f"the vehicle is still armed after {ABORT_WAIT_S:g} s (mode {tm.custom_mode})"
+            self.error = f"{self.error}; {still}" if self.error else still
             self._goto(Phase.DONE, now_s, f"vehicle still armed after {ABORT_WAIT_S:g} s")

@@ -499,3 +499,18 @@ def test_far_from_home_the_battery_turns_the_vehicle_back_before_the_reserve() -
     assert at(1000.0, 40, 50.0) is None
     assert at(1300.0, 25, 50.0) is None
     assert at(1400.0, 19, 50.0) is not None
+
+
+def test_a_vehicle_still_armed_when_the_companion_gives_up_waiting_is_said_to_be(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    # A pilot took it (LOITER) and keeps it in the air: the companion hands off, waits 600 s
+    # for a disarm, then ends; the vehicle is still flying, and the last line must say so.
+    mission = Mission(search_config(), link)
+    searching(mission, vehicle)
+    vehicle.mode = LOITER
+    vehicle.follow_setpoints = False
+    fly(mission, vehicle, lambda m: m.done, max_s=700.0)
+    assert mission.fault is Fault.MODE_CHANGED
+    assert mission.error is not None
+    assert mission.error.endswith("; the vehicle is still armed after 600 s (mode 5)")

@@ -307,7 +307,7 @@ def run_mission(
                 link.flush()
             silent = now - last_rx
             if not link.telemetry.heartbeat_seen and now - started > connect_timeout_s:
-                why = f"no heartbeat from the vehicle on {link.endpoint}"
+                why = f"no heartbeat from the vehicle on {link.endpoint}{link.signing_hint()}"
                 others = sorted(link.decoder.other_systems)
                 if others:
                     heard = ", ".join(map(str, others))

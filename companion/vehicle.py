@@ -468,6 +468,9 @@ class VehicleLink:
         self.pending: dict[int, PendingCommand] = {}
         self.on_timesync: Callable[[int], None] | None = None
         self.bad_datagrams = 0
+        self.signature_refused = 0
+        """Messages dropped for their signature (a wrong key, or unsigned where we sign)."""
+        self.signing = signing_key is not None
         self.udp = (
             UdpPeer(self.conn)
             if isinstance(self.conn, mavutil.mavudp) and not self.conn.broadcast
@@ -482,6 +485,17 @@ class VehicleLink:
     @property
     def telemetry(self) -> Telemetry:
         return self.decoder.telemetry
+
+    def signing_hint(self) -> str:
+        """Why the vehicle may not be heard or obeyed, if signing says so (else "")."""
+        if self.signature_refused:
+            return (
+                f" ({self.signature_refused} messages refused for their signature: the same "
+                "key on both sides?)"
+            )
+        if not self.signing and self.conn.mav.signing.sig_count:
+            return " (the vehicle signs its messages and may obey only signed ones: --sign-key)"
+        return ""
 
     @property
     def readings(self) -> deque[ArvaReading]:
@@ -595,6 +609,8 @@ class VehicleLink:
     def _handle(self, msg: mavlink.MAVLink_message) -> None:
         if msg.get_type() == "BAD_DATA":
             self.bad_datagrams += 1
+            if "signature" in str(getattr(msg, "reason", "")):
+                self.signature_refused += 1
             return
         if not self.decoder.feed(msg):
             return

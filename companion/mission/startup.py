@@ -192,7 +192,10 @@ class StartupPhases(MissionBase):
     def _refusal(self, what: str, result: int) -> str:
         """Why a command failed: unanswered, or refused with the vehicle's last words."""
         if result == NOT_ANSWERED:
-            return f"{what} not answered ({COMMAND_ATTEMPTS} attempts, no COMMAND_ACK)"
+            return (
+                f"{what} not answered ({COMMAND_ATTEMPTS} attempts, no COMMAND_ACK)"
+                f"{self.link.signing_hint()}"
+            )
         return f"{what} refused: {self._last_statustext() or f'result {result}'}"
 
     def _last_statustext(self) -> str | None:

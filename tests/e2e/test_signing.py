@@ -12,7 +12,7 @@ from collections.abc import Callable
 import pytest
 
 from avalanche import signing
-from tests.e2e.mavclient import REPO, GroundStation, ground_station, mavlink, sitl
+from tests.e2e.mavclient import REPO, GroundStation, free_udp_port, ground_station, mavlink, sitl
 
 PASSPHRASE = "avalanche rescue 2026"
 DATA = pathlib.Path(__file__).parent / "data"
@@ -253,3 +253,34 @@ def test_a_whole_mission_flies_signed(tmp_path: pathlib.Path, key_file: pathlib.
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["outcome"] == "ALL_FOUND"
     assert "signed" in (tmp_path / "run" / "sitl" / "sitl.log").read_text()
+
+
+@pytest.mark.parametrize(
+    ("companion_key", "says"),
+    [
+        ("another passphrase", "messages refused for their signature: the same key on both"),
+        (None, "the vehicle signs its messages and may obey only signed ones: --sign-key"),
+    ],
+    ids=["another key", "no key"],
+)
+def test_a_signing_mismatch_is_named_not_taken_for_silence(
+    tmp_path: pathlib.Path, key_file: pathlib.Path, companion_key: str | None, says: str
+) -> None:
+    port = free_udp_port()
+    args = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--wait", "5"]
+    args += ["--search", str(DATA / "tiny_search.yaml"), "--out-dir", str(tmp_path / "fly")]
+    if companion_key is not None:
+        theirs = tmp_path / "other.key"
+        theirs.write_text(companion_key + "\n")
+        args += ["--sign-key", str(theirs)]
+    with sitl(tmp_path, [f"udpout:127.0.0.1:{port}"], extra=("--sign-key", str(key_file))):
+        proc = subprocess.run(
+            [sys.executable, "-m", "companion", *args],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=180,
+            check=False,
+        )
+    assert proc.returncode not in (0, 2), proc.stderr
+    assert says in proc.stderr, proc.stderr[-2000:]

@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Generator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
@@ -64,15 +64,10 @@ def _note_stop(signum: int, frame: object) -> None:
     _stopping = True
 
 
-def _stop_now(signum: int, frame: object) -> NoReturn:
-    _note_stop(signum, frame)
-    raise KeyboardInterrupt
-
-
 def _worker_start() -> None:
-    """A pool worker between runs only notes a Ctrl-C (raised there, it would end the worker
-    with a traceback and break the pool); :func:`run_one` stops at it while it flies. A
-    campaign killed outright takes its workers with it (and they their SITLs)."""
+    """A pool worker only notes a Ctrl-C (raised between runs, it would end the worker with a
+    traceback and break the pool); :func:`run_one` stops at it. A campaign killed outright
+    takes its workers with it (and they their SITLs)."""
     die_with_parent()
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the campaign's own, forked with it
     signal.signal(signal.SIGINT, _note_stop)
@@ -81,20 +76,22 @@ def _worker_start() -> None:
 def run_one(spec: RunSpec) -> dict[str, Any]:
     """Fly one seeded mission in lockstep; its report.json as a dict (plus the worker's RSS).
 
-    In a pool worker, a Ctrl-C raises KeyboardInterrupt out of the mission (its SITL stopped)
-    and out of every run queued after it."""
+    In a pool worker, a Ctrl-C ends the mission under way at its next control tick (the
+    report says INTERRUPTED; the SITL is stopped), and the runs queued after it raise
+    KeyboardInterrupt. The signal only sets a flag: raised from the handler, it could land
+    anywhere (in the fork that starts a SITL, as "Exception ignored" and a traceback)."""
     if threading.current_thread() is not threading.main_thread():  # a Dask worker's thread
-        return _run_one(spec)
+        return _run_one(spec, lambda: 0)
     if _stopping:
         raise KeyboardInterrupt
-    previous = signal.signal(signal.SIGINT, _stop_now)
+    previous = signal.signal(signal.SIGINT, _note_stop)
     try:
-        return _run_one(spec)
+        return _run_one(spec, lambda: 2 if _stopping else 0)  # 2: stop, no waiting
     finally:
         signal.signal(signal.SIGINT, previous)
 
 
-def _run_one(spec: RunSpec) -> dict[str, Any]:
+def _run_one(spec: RunSpec, stop_check: Callable[[], int]) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         result = simulate(
@@ -104,7 +101,8 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
                 seed=spec.seed,
                 world_path=spec.world_path,
                 link_faults=spec.link_faults,
-            )
+            ),
+            stop_check=stop_check,
         )
         report = result.report.to_json()
     except Exception as exc:  # one failed run must not end a campaign of hundreds

@@ -18,6 +18,7 @@ from companion.flown import Coverage, flown_coverage
 from companion.localise import full_field_distance
 from companion.mission.model import (
     DEFAULT_GUID_TIMEOUT_S,
+    FLOOR_ACCEL_SHARE,
     FLOOR_GAIN_PER_S,
     FLUX_ARROW_SPACING_M,
     NEAR_FLOOR_M,
@@ -231,12 +232,21 @@ class MissionBase:
     def _max_descent(self, n: float, e: float, d: float, vn: float, ve: float) -> float:
         """The fastest descent (down velocity, m/s) that stays above the floor (eq. 9–10).
 
-        Closes the gap to the floor at FLOOR_GAIN_PER_S and feeds forward how fast the floor
-        rises under the horizontal velocity (vn, ve) m/s: without it, flying uphill on a slope
-        sinks below the floor by slope · speed / gain.
+        Closes the gap to the floor as a square-root controller does (ArduPilot's
+        sqrt_controller: FLOOR_GAIN_PER_S near it, farther the speed it can still stop from
+        at FLOOR_ACCEL_SHARE of the vertical acceleration limit), and feeds forward how fast
+        the floor rises under the horizontal velocity (vn, ve) m/s: without it, flying uphill
+        on a slope sinks below the floor by slope · speed / gain. (With the gap closed
+        linearly, a descent at 1.5 m/s up a 30° slope could not stop in time: 0.74 m above
+        the snow, TOO_LOW.)
         """
         floor = self._floor_down(n, e)
-        return FLOOR_GAIN_PER_S * (floor - d) + (self._floor_down(n + vn, e + ve) - floor)
+        gap = floor - d
+        k = FLOOR_GAIN_PER_S
+        a = FLOOR_ACCEL_SHARE * self.config.limits.vertical_accel_m_s2
+        linear = a / (k * k)
+        closing = k * gap if gap <= linear else math.sqrt(2.0 * a * (gap - 0.5 * linear))
+        return closing + (self._floor_down(n + vn, e + ve) - floor)
 
     def _floor_limited(self, vd: float, vn: float, ve: float) -> float:
         """``vd`` (down, m/s) limited so that neither the vehicle nor the setpoint sinks

@@ -32,6 +32,9 @@ MAX_APPROACH_S = 180.0
 MAX_FINE_SEARCH_S = 90.0
 WAYPOINT_REACHED_M = 0.25
 FLOOR_GAIN_PER_S = 1.0
+FLOOR_ACCEL_SHARE = 0.5
+"""The share of the vertical acceleration limit a descent may need to stop at the floor: the
+rest is for the jerk-limited setpoints and the vehicle's lag."""
 PROGRESS_PERIOD_S = 30.0
 """How often the coverage shown on the progress bar is measured, vehicle seconds."""
 TAKEOVER_HEIGHT_M = 1.0

@@ -355,12 +355,17 @@ def test_report_refuses_a_log_that_is_not_a_flight(tmp_path: pathlib.Path) -> No
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
 
 
-def test_on_a_slope_every_victim_is_found_and_the_floor_is_kept(tmp_path: pathlib.Path) -> None:
+@pytest.mark.parametrize(("name", "victims"), [("slope", 4), ("steep", 1)])
+def test_on_a_slope_every_victim_is_found_and_the_floor_is_kept(
+    tmp_path: pathlib.Path, name: str, victims: int
+) -> None:
     """An 18° avalanche: the pattern follows the terrain plane, approaches never fly closer to
     it than offset_to_plane (eq. 9-10), and an upright transmitter beside a line — whose flux
-    runs near vertically into the snow — is reached by flying to the dipole fit."""
-    search, world = DATA / "slope_search.yaml", DATA / "slope_world.yaml"
-    out = tmp_path / "slope"
+    runs near vertically into the snow — is reached by flying to the dipole fit. A 30° one:
+    the approach, flown up the slope, stops its descent at the floor in time (it sank to
+    0.74 m above the snow, TOO_LOW, when the gap to the floor was closed linearly)."""
+    search, world = DATA / f"{name}_search.yaml", DATA / f"{name}_world.yaml"
+    out = tmp_path / name
     res = _companion(
         "sim",
         "--fast",
@@ -375,7 +380,7 @@ def test_on_a_slope_every_victim_is_found_and_the_floor_is_kept(tmp_path: pathli
     )
     assert res.returncode == 0, res.stderr
     report = json.loads((out / "report.json").read_text())
-    assert report["outcome"] == "ALL_FOUND" and report["found"] == 4
+    assert report["outcome"] == "ALL_FOUND" and report["found"] == victims
     assert all(v["error_m"]["l1"] < 5.0 for v in report["victims"])  # realistic GNSS
     config = load_search_config(search)
     truth = json.loads((out / "sitl" / "truth.json").read_text())

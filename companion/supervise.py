@@ -298,25 +298,27 @@ class Supervisor:
         return None
 
 
+def _latest_text(tm: Telemetry, now_s: float, *starts: str) -> str | None:
+    """The autopilot's most recent STATUSTEXT (within CRASH_TEXT_WITHIN_S) that begins with
+    one of ``starts``."""
+    for t, _, text in reversed(tm.statustexts):
+        if now_s - t > CRASH_TEXT_WITHIN_S:
+            return None
+        if text.startswith(starts):
+            return text
+    return None
+
+
 def disarm_text(tm: Telemetry, now_s: float) -> str | None:
     """The autopilot's recent "Disarming motors", if no "Arming motors" came after it.
 
     A vehicle disarmed in flight falls at once, and its next HEARTBEAT can be a second away:
     without this, the fall is named TOO_LOW and an RTL goes to a disarmed vehicle.
     """
-    for t, _, text in reversed(tm.statustexts):
-        if now_s - t > CRASH_TEXT_WITHIN_S or text.startswith("Arming motors"):
-            return None
-        if text.startswith("Disarming motors"):
-            return text
-    return None
+    text = _latest_text(tm, now_s, "Disarming motors", "Arming motors")
+    return text if text is not None and text.startswith("Disarming motors") else None
 
 
 def crash_text(tm: Telemetry, now_s: float) -> str | None:
     """The autopilot's latest crash message, if it is recent."""
-    for t, _, text in reversed(tm.statustexts):
-        if now_s - t > CRASH_TEXT_WITHIN_S:
-            return None
-        if text.startswith("Crash:"):
-            return text
-    return None
+    return _latest_text(tm, now_s, "Crash:")

@@ -470,7 +470,6 @@ class VehicleLink:
         self.bad_datagrams = 0
         self.signature_refused = 0
         """Messages dropped for their signature (a wrong key, or unsigned where we sign)."""
-        self.signing = signing_key is not None
         self.udp = (
             UdpPeer(self.conn)
             if isinstance(self.conn, mavutil.mavudp) and not self.conn.broadcast
@@ -493,7 +492,8 @@ class VehicleLink:
                 f" ({self.signature_refused} messages refused for their signature: the same "
                 "key on both sides?)"
             )
-        if not self.signing and self.conn.mav.signing.sig_count:
+        signing = self.conn.mav.signing
+        if signing.secret_key is None and signing.sig_count:
             return " (the vehicle signs its messages and may obey only signed ones: --sign-key)"
         return ""
 

@@ -234,6 +234,24 @@ class SitlProcess:
         return self.output.read_text(errors="replace") if self.output.exists() else ""
 
 
+def processes_naming(marker: str, argument: str | None = None) -> list[int]:
+    """Live processes whose command line holds ``marker`` (and, if given, ``argument`` as one
+    of its arguments): what a test started, to check that none is left."""
+    pids = []
+    for entry in pathlib.Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().split(b"\0")
+            state = (entry / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        named = argument is None or argument.encode() in cmd
+        if named and any(marker.encode() in c for c in cmd) and state != "Z":
+            pids.append(int(entry.name))
+    return pids
+
+
 @contextmanager
 def sitl(
     tmp: pathlib.Path,

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.e2e.mavclient import REPO
+from tests.e2e.mavclient import REPO, processes_naming
 
 DATA = pathlib.Path(__file__).parent / "data"
 # The point is the campaign, not the search: the smallest world with a whole mission.
@@ -170,20 +170,6 @@ def test_no_scheduler_at_the_address_is_a_one_line_error(tmp_path: pathlib.Path)
     assert "no Dask scheduler" in res.stderr and "Traceback" not in res.stderr
 
 
-def _processes_naming(marker: str) -> list[int]:
-    """Live processes whose command line holds ``marker`` (the campaign, its workers, SITLs)."""
-    pids = []
-    for entry in pathlib.Path("/proc").iterdir():
-        try:
-            cmd = (entry / "cmdline").read_bytes() if entry.name.isdigit() else b""
-            state = (entry / "stat").read_text().split()[2] if cmd else "Z"
-        except OSError:
-            continue
-        if marker.encode() in cmd and state != "Z":
-            pids.append(int(entry.name))
-    return pids
-
-
 @pytest.mark.parametrize(
     "how", ["ctrl-c at a terminal", "sigterm", "sigkill"], ids=lambda how: how.replace(" ", "-")
 )
@@ -213,9 +199,9 @@ def test_a_stopped_campaign_keeps_the_runs_done_and_leaves_no_process(
             os.kill(proc.pid, signal.SIGTERM if how == "sigterm" else signal.SIGKILL)
         code = proc.wait(timeout=60)
         deadline = time.monotonic() + 10.0
-        while _processes_naming(str(out)) and time.monotonic() < deadline:
+        while processes_naming(str(out)) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert _processes_naming(str(out)) == []
+        assert processes_naming(str(out)) == []
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -18,7 +18,15 @@ from collections.abc import Iterator
 import pytest
 
 from companion.tlog import read_tlog
-from tests.e2e.mavclient import REPO, GroundStation, free_udp_port, ground_station, mavlink, sitl
+from tests.e2e.mavclient import (
+    REPO,
+    GroundStation,
+    free_udp_port,
+    ground_station,
+    mavlink,
+    processes_naming,
+    sitl,
+)
 
 DATA = pathlib.Path(__file__).parent / "data"
 SEARCH = DATA / "small_search.yaml"
@@ -53,18 +61,7 @@ def _searching(gs: GroundStation, sim_s: float = 20.0, timeout_s: float = 300.0)
 
 def _sitl_pids(marker: str) -> list[int]:
     """Live ``python -m sitl`` processes whose command line holds ``marker``."""
-    pids = []
-    for entry in pathlib.Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            cmd = (entry / "cmdline").read_bytes().split(b"\0")
-            state = (entry / "stat").read_text().split()[2]
-        except OSError:
-            continue
-        if b"sitl" in cmd and any(marker.encode() in c for c in cmd) and state != "Z":
-            pids.append(int(entry.name))
-    return pids
+    return processes_naming(marker, "sitl")
 
 
 def _report(out: pathlib.Path) -> dict[str, object]:

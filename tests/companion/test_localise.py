@@ -225,12 +225,14 @@ def test_full_field_distance_leaves_fine_readings_alone() -> None:
 
 
 def test_uncertainty_grows_with_the_noise() -> None:
+    # Four scenes a level: the noisy fits try every start (about 3 s each), and four already
+    # put the mean's growth (0.14 m to 0.34 m) far beyond the scenes' own spread.
     levels = (0.0, 0.2, 0.5, 1.0)
     mean_uncertainty = []
     for noise in levels:
         settings = dataclasses.replace(REALISTIC, relative_noise=noise)
         mean_uncertainty.append(
-            np.mean([fit_dipole(scene(seed, settings).readings).uncertainty_m for seed in range(8)])
+            np.mean([fit_dipole(scene(seed, settings).readings).uncertainty_m for seed in range(4)])
         )
     assert all(a <= b for a, b in itertools.pairwise(mean_uncertainty)), mean_uncertainty
     assert mean_uncertainty[-1] > 2.0 * mean_uncertainty[0], mean_uncertainty

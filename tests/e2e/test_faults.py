@@ -31,6 +31,7 @@ from tests.e2e.mavclient import (
 DATA = pathlib.Path(__file__).parent / "data"
 SEARCH = DATA / "small_search.yaml"
 WORLD = DATA / "small_world.yaml"
+TINY_SEARCH, TINY_WORLD = DATA / "tiny_search.yaml", DATA / "tiny_world.yaml"
 FORCE = 21196
 """ArduPilot's magic param2 of MAV_CMD_COMPONENT_ARM_DISARM: disarm even in flight."""
 
@@ -218,8 +219,8 @@ def test_a_report_nobody_reads_keeps_the_missions_exit_code(tmp_path: pathlib.Pa
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [
-            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(SEARCH)),
-            *("--world", str(WORLD), "--out-dir", str(out)),
+            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(TINY_SEARCH)),
+            *("--world", str(TINY_WORLD), "--out-dir", str(out)),
         ],
         cwd=REPO,
         stdout=subprocess.PIPE,

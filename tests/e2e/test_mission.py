@@ -267,17 +267,24 @@ def test_the_mission_reads_no_ground_truth(tmp_path: pathlib.Path) -> None:
 
 
 def test_fly_against_a_separately_started_sitl_at_speedup_10(tmp_path: pathlib.Path) -> None:
-    """``python -m sitl`` alone plus ``python -m companion fly --connect udpin:...`` at 10×."""
+    """``python -m sitl`` alone plus ``python -m companion fly --connect udpin:...`` at 10×.
+
+    The tiny world (one victim, 93 s of flight): paced, a mission's wall time is its flight's
+    over the speed-up, and more on a busy machine, where the small world's took 68 s."""
     port = free_udp_port()  # for the companion's udpin
     with sitl(
-        tmp_path, [f"udpout:127.0.0.1:{port}"], speedup=10.0, world=WORLD, extra=("--seed", "3")
+        tmp_path,
+        [f"udpout:127.0.0.1:{port}"],
+        speedup=10.0,
+        world=TINY_WORLD,
+        extra=("--seed", "3"),
     ) as proc:
         res = _companion(
             "fly",
             "--connect",
             f"udpin:127.0.0.1:{port}",
             "--search",
-            str(SEARCH),
+            str(TINY_SEARCH),
             "--out-dir",
             str(tmp_path / "fly"),
             "--truth",
@@ -287,7 +294,7 @@ def test_fly_against_a_separately_started_sitl_at_speedup_10(tmp_path: pathlib.P
     assert res.returncode == 0, res.stdout + res.stderr
     report = json.loads((tmp_path / "fly" / "report.json").read_text())
     assert report["outcome"] == "ALL_FOUND"
-    assert report["found"] == 2
+    assert report["found"] == 1
     assert all(v["error_m"]["horizontal"] < 3.0 for v in report["victims"])  # GNSS 0.8 m
     for name in OUTPUTS:
         assert (tmp_path / "fly" / name).exists(), name

@@ -192,6 +192,161 @@ class _Silent:
         return
 
 
+class _Ticker:
+    """Runs the mission's control ticks as the vehicle's clock passes them.
+
+    A fault in the mission logic must not crash the companion in the air: it is logged, the
+    vehicle is handed to its own RTL, and the report is still written.
+    """
+
+    def __init__(self, mission: Mission, link: VehicleLink, period_s: float, bar: ProgressSink):
+        self.mission = mission
+        self.period_s = period_s
+        self.bar = bar
+        self.lateness = Lateness(link, period_s)
+        self.next_tick: float | None = None
+
+    def until(self, t: float) -> None:
+        """Run every tick due by vehicle time ``t``."""
+        period = self.period_s
+        if self.next_tick is None:
+            self.next_tick = math.ceil(t / period - 1e-9) * period
+        if t - self.next_tick > 10 * period:
+            # Far behind (a stalled process): resume at the present rather than replaying.
+            # The ticks skipped count as one late tick, as late as the first of them.
+            self.lateness.tick(self.next_tick, t)
+            self.next_tick = math.floor(t / period) * period
+        while self.next_tick <= t + 1e-9 and not self.mission.done:
+            self.lateness.tick(self.next_tick, t)
+            self._tick(self.next_tick)
+            self.next_tick = round((self.next_tick + period) / period) * period
+        self.bar.update(self.mission, t)
+
+    def _tick(self, tick_s: float) -> None:
+        try:
+            self.mission.tick(tick_s)
+        except Exception as exc:
+            # A config that only the vehicle's home shows wrong (lat/lon corners too far) is
+            # one line; anything else is a bug, logged with its traceback.
+            if isinstance(exc, AvalancheError):
+                log.error("mission fault: %s", exc)
+            else:
+                log.exception("mission fault")
+            self.mission.fail(
+                Outcome.ERROR, tick_s, f"mission fault: {exc!r}", Fault.MISSION_FAULT, RTL
+            )
+
+
+class _Loop:
+    """The wait for traffic and the checks around each wake-up: the vehicle gone, the user's
+    stop, no vehicle heard, the link lost; greeting the vehicle and asking for its streams."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        link: VehicleLink,
+        ticker: _Ticker,
+        *,
+        lockstep: bool,
+        abort_check: Callable[[], str | None],
+        stop_check: Callable[[], int],
+        link_timeout_s: float,
+        connect_timeout_s: float,
+    ) -> None:
+        self.mission = mission
+        self.link = link
+        self.ticker = ticker
+        self.lockstep = lockstep
+        self.abort_check = abort_check
+        self.stop_check = stop_check
+        self.link_timeout_s = link_timeout_s
+        self.connect_timeout_s = connect_timeout_s
+        self.started = self.last_rx = time.monotonic()
+        self.asked_streams = -math.inf
+        self.said_hello = -math.inf
+        if lockstep:
+            link.on_timesync = self.on_frame
+
+    def on_frame(self, ts_ns: int) -> None:
+        """Lockstep: the simulator's frame ended at ``ts_ns``; tick, then let it go on."""
+        link = self.link
+        t = ts_ns / 1e9
+        link.telemetry.time_s = max(link.telemetry.time_s, t)
+        link.telemetry.clock_known = True
+        if link.telemetry.heartbeat_seen or t > 0:
+            self.ticker.until(t)
+        link.timesync_reply(ts_ns)
+        link.flush()
+
+    def run(self) -> None:
+        while not self.mission.done:
+            heard = self.link.poll(0.1)
+            now = time.monotonic()
+            if heard:
+                self.last_rx = now
+            if self._ended(now):
+                break
+            if not self.lockstep:
+                self._paced(now)
+
+    def _ended(self, now: float) -> bool:
+        """End the mission (True) on the vehicle gone, a second stop, or no link."""
+        mission, link = self.mission, self.link
+        t = link.telemetry.time_s
+        reason = self.abort_check()
+        if reason is not None:
+            mission.end_now(Outcome.ERROR, t, reason, Fault.LINK_LOST)
+            return True
+        stops = self.stop_check()
+        if stops >= 2:
+            mission.interrupt(t)
+            mission.end_now(Outcome.INTERRUPTED, t, "stopped again: not waiting", Fault.USER_STOP)
+            return True
+        if stops == 1:
+            mission.interrupt(t)
+            link.flush()
+        if not link.telemetry.heartbeat_seen and now - self.started > self.connect_timeout_s:
+            mission.end_now(Outcome.ERROR, 0.0, self._not_heard(), Fault.LINK_LOST)
+            return True
+        silent = now - self.last_rx
+        if link.telemetry.heartbeat_seen and silent > self.link_timeout_s:
+            why = f"no message for {silent:.0f} s"
+            # RTL asked for all the same: the uplink may still work where the downlink
+            # does not.
+            mission.fail(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST, RTL)
+            mission.end_now(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST)
+            return True
+        return False
+
+    def _not_heard(self) -> str:
+        link = self.link
+        why = f"no heartbeat from the vehicle on {link.endpoint}{link.signing_hint()}"
+        others = sorted(link.decoder.other_systems)
+        if others:
+            heard = ", ".join(map(str, others))
+            why += f" (system {link.target_system} expected; heard system {heard})"
+        return why
+
+    def _paced(self, now: float) -> None:
+        """A paced or real flight: greet, tick on the vehicle's clock, or ask for it."""
+        link = self.link
+        if not link.telemetry.heartbeat_seen and now - self.said_hello >= 1.0:
+            # Not heard yet: say who we are, as a ground station does, once a second. A
+            # vehicle on a udpin endpoint (``--connect udpout:``) speaks only once spoken to.
+            self.said_hello = now
+            link.heartbeat()
+            link.flush()
+        if link.telemetry.clock_known:
+            self.ticker.until(link.telemetry.time_s)
+        elif link.telemetry.heartbeat_seen and now - self.asked_streams >= STREAM_RETRY_S:
+            # Heard, but nothing has carried the vehicle's clock yet (ArduCopter streams
+            # nothing timed until asked): no tick can be timed, so none runs; the requests
+            # for the streams are repeated on the wall clock until they are answered.
+            self.asked_streams = now
+            self.mission.ask_for_streams()
+            link.flush()
+
+
 def run_mission(
     config: SearchConfig,
     link: VehicleLink,
@@ -235,111 +390,19 @@ def run_mission(
     if resume is not None:
         mission.record.track = list(resume.track)
         mission.record.listening = list(resume.listening)
-    period = config.setpoint_period_s
-    next_tick: float | None = None
     bar = progress or _Silent()
-    lateness = Lateness(link, period)
-
-    def tick_until(t: float) -> None:
-        nonlocal next_tick
-        if next_tick is None:
-            next_tick = math.ceil(t / period - 1e-9) * period
-        if t - next_tick > 10 * period:
-            # Far behind (a stalled process): resume at the present rather than replaying.
-            # The ticks skipped count as one late tick, as late as the first of them.
-            lateness.tick(next_tick, t)
-            next_tick = math.floor(t / period) * period
-        while next_tick <= t + 1e-9 and not mission.done:
-            lateness.tick(next_tick, t)
-            try:
-                mission.tick(next_tick)
-            except Exception as exc:
-                # A fault in the mission logic must not crash the companion in the air: log it,
-                # hand the vehicle to its own RTL, and still write the report. A config that
-                # only the vehicle's home shows wrong (lat/lon corners too far) is one line.
-                if isinstance(exc, AvalancheError):
-                    log.error("mission fault: %s", exc)
-                else:
-                    log.exception("mission fault")
-                mission.fail(
-                    Outcome.ERROR, next_tick, f"mission fault: {exc!r}", Fault.MISSION_FAULT, RTL
-                )
-            next_tick = round((next_tick + period) / period) * period
-        bar.update(mission, t)
-
-    if lockstep:
-
-        def on_frame(ts_ns: int) -> None:
-            t = ts_ns / 1e9
-            link.telemetry.time_s = max(link.telemetry.time_s, t)
-            link.telemetry.clock_known = True
-            if link.telemetry.heartbeat_seen or t > 0:
-                tick_until(t)
-            link.timesync_reply(ts_ns)
-            link.flush()
-
-        link.on_timesync = on_frame
-
-    last_rx = time.monotonic()
-    started = last_rx
-    asked_streams = -math.inf
-    said_hello = -math.inf
+    loop = _Loop(
+        mission,
+        link,
+        _Ticker(mission, link, config.setpoint_period_s, bar),
+        lockstep=lockstep,
+        abort_check=abort_check,
+        stop_check=stop_check,
+        link_timeout_s=link_timeout_s,
+        connect_timeout_s=connect_timeout_s,
+    )
     try:
-        while not mission.done:
-            n = link.poll(0.1)
-            now = time.monotonic()
-            if n:
-                last_rx = now
-            t = link.telemetry.time_s
-            reason = abort_check()
-            if reason is not None:
-                mission.end_now(Outcome.ERROR, t, reason, Fault.LINK_LOST)
-                break
-            stops = stop_check()
-            if stops >= 2:
-                mission.interrupt(t)
-                mission.end_now(
-                    Outcome.INTERRUPTED, t, "stopped again: not waiting", Fault.USER_STOP
-                )
-                break
-            if stops == 1:
-                mission.interrupt(t)
-                link.flush()
-            silent = now - last_rx
-            if not link.telemetry.heartbeat_seen and now - started > connect_timeout_s:
-                why = f"no heartbeat from the vehicle on {link.endpoint}{link.signing_hint()}"
-                others = sorted(link.decoder.other_systems)
-                if others:
-                    heard = ", ".join(map(str, others))
-                    why += f" (system {link.target_system} expected; heard system {heard})"
-                mission.end_now(Outcome.ERROR, 0.0, why, Fault.LINK_LOST)
-                break
-            if link.telemetry.heartbeat_seen and silent > link_timeout_s:
-                why = f"no message for {silent:.0f} s"
-                # RTL asked for all the same: the uplink may still work where the downlink
-                # does not.
-                mission.fail(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST, RTL)
-                mission.end_now(Outcome.ABORTED_LINK, t, why, Fault.LINK_LOST)
-                break
-            if not lockstep and not link.telemetry.heartbeat_seen and now - said_hello >= 1.0:
-                # Not heard yet: say who we are, as a ground station does, once a second. A
-                # vehicle on a udpin endpoint (``--connect udpout:``) speaks only once spoken to.
-                said_hello = now
-                link.heartbeat()
-                link.flush()
-            if not lockstep and link.telemetry.clock_known:
-                tick_until(link.telemetry.time_s)
-            elif (
-                not lockstep
-                and link.telemetry.heartbeat_seen
-                and now - asked_streams >= STREAM_RETRY_S
-            ):
-                # Heard, but nothing has carried the vehicle's clock yet (ArduCopter streams
-                # nothing timed until asked): no tick can be timed, so none runs; the requests
-                # for the streams are repeated on the wall clock until they are answered.
-                asked_streams = now
-                mission.ask_for_streams()
-                link.flush()
+        loop.run()
     finally:
         realtime.normal()  # the report and the plots are no control loop
         bar.close()

@@ -81,6 +81,35 @@ def misses_table(rows: Sequence[metrics.Row]) -> str:
     return "\n".join(lines)
 
 
+SOURCES = {
+    metrics.TELEMETRY: "The bundled SITL against ArduCopter 4.6.3 SITL's telemetry "
+    "(LOCAL_POSITION_NED: what its EKF believed)",
+    metrics.TRUTH: "The bundled SITL against ArduCopter 4.6.3 SITL's true motion "
+    "(its simulator's SIM2 log)",
+}
+"""ArduCopter's motion from either source; the bundled SITL's telemetry is its truth (ideal
+world)."""
+
+
+def section(heading: str, rows: Sequence[metrics.Row]) -> str:
+    """One comparison: the table, the count within tolerance, the misses, ArduCopter's spread."""
+    accepted = [r for r in rows if r.acceptance]
+    n_ok = sum(r.ok for r in accepted)
+    unsteady = [f"{r.script}: {r.name}" for r in accepted if not r.runs_agree]
+    return "\n\n".join(
+        [
+            f"## {heading}",
+            metrics.markdown_table(rows),
+            f"**{n_ok} of {len(accepted)}** acceptance figures (bold) within 15 % "
+            "(or 0.3 s / 0.3 m / 0.3 m/s) of ArduCopter's mean. The misses:",
+            misses_table(rows),
+            "ArduCopter's own runs outside that tolerance of their mean: "
+            + (", ".join(unsteady) if unsteady else "none")
+            + ".",
+        ]
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_conformance")
     ap.add_argument("--runs", type=int, default=2, help="ArduCopter flights (default 2)")
@@ -95,32 +124,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.monotonic()
-    reference = [
-        metrics.analyse(fly("arducopter", args.plan, args.speedup, out / f"arducopter-{i}.jsonl"))
+    flights = [
+        fly("arducopter", args.plan, args.speedup, out / f"arducopter-{i}.jsonl")
         for i in range(1, args.runs + 1)
     ]
     bundled = metrics.analyse(fly("bundled", args.plan, args.speedup, out / "bundled.jsonl"))
-    rows = metrics.compare(reference, bundled)
-    accepted = [r for r in rows if r.acceptance]
-    n_ok = sum(r.ok for r in accepted)
-    unsteady = [f"{r.script}: {r.name}" for r in rows if r.acceptance and not r.runs_agree]
-    text = "\n\n".join(
-        [
-            f"## The bundled SITL against ArduCopter 4.6.3 SITL ({args.plan} plan, "
-            f"{args.speedup:g}x, {args.runs} ArduCopter run(s))",
-            metrics.markdown_table(rows),
-            f"**{n_ok} of {len(accepted)}** acceptance figures (bold) within 15 % "
-            "(or 0.3 s / 0.3 m / 0.3 m/s) of ArduCopter's mean. The misses:",
-            misses_table(rows),
-            "ArduCopter's own runs outside that tolerance of their mean: "
-            + (", ".join(unsteady) if unsteady else "none")
-            + ".",
-        ]
-    )
+    title = f"{args.plan} plan, {args.speedup:g}x, {args.runs} ArduCopter run(s)"
+    texts, tables = [], {}
+    for source, what in SOURCES.items():
+        rows = metrics.compare([metrics.analyse(f, source) for f in flights], bundled)
+        texts.append(section(f"{what} ({title})", rows))
+        tables[source] = [dataclasses.asdict(r) for r in rows]
+    text = "\n\n".join(texts)
     (out / "table.md").write_text(text + "\n")
-    (out / "rows.json").write_text(
-        json.dumps([dataclasses.asdict(r) for r in rows], indent=1) + "\n"
-    )
+    (out / "rows.json").write_text(json.dumps(tables, indent=1) + "\n")
     print(text)
     print(f"\n# {time.monotonic() - wall0:.0f} s wall; written to {out}", file=sys.stderr)
     return 0

@@ -27,7 +27,9 @@ import time
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from tests.conformance import netns
+from pymavlink import DFReader
+
+from tests.conformance import metrics, netns
 from tests.conformance.client import Client, ScriptError
 from tests.conformance.scripted import PLANS, SCRIPTS, prepare
 from tests.e2e.mavclient import sitl
@@ -39,10 +41,15 @@ MODULE = "tests.conformance.drive"
 
 
 @contextlib.contextmanager
-def vehicle(kind: str, port: int, speedup: float) -> Iterator[Any]:
-    """The vehicle sending to ``udpin`` on ``port``; stopped (by its pid) on exit."""
+def vehicle(
+    kind: str, port: int, speedup: float, keep_logs: pathlib.Path | None = None
+) -> Iterator[Any]:
+    """The vehicle sending to ``udpin`` on ``port``; stopped (by its pid) on exit. ArduCopter's
+    dataflash logs are copied to ``keep_logs`` when it stops."""
     if kind == "arducopter":
-        with netns.ArduCopter(serial=[f"udpclient:127.0.0.1:{port}"], speedup=speedup) as ac:
+        with netns.ArduCopter(
+            serial=[f"udpclient:127.0.0.1:{port}"], speedup=speedup, keep_logs=keep_logs
+        ) as ac:
             yield ac
     elif kind == "bundled":
         with (
@@ -65,8 +72,9 @@ def fly(kind: str, scripts: Sequence[str], speedup: float = SPEEDUP) -> dict[str
     client = Client.open(speedup)
     flown: list[str] = []
     error = None
+    logs = tempfile.TemporaryDirectory(prefix="conformance-logs-")
     try:
-        with vehicle(kind, client.port, speedup):
+        with vehicle(kind, client.port, speedup, pathlib.Path(logs.name)):
             current = "prepare"
             try:
                 prepare(client)
@@ -76,8 +84,10 @@ def fly(kind: str, scripts: Sequence[str], speedup: float = SPEEDUP) -> dict[str
             except ScriptError as exc:
                 error = f"{current}: {exc}"
                 client.mark("error", text=error)
+        client.records += truth_records(pathlib.Path(logs.name))
     finally:
         client.close()
+        logs.cleanup()
     return {
         "vehicle": kind,
         "records": client.records,
@@ -87,6 +97,39 @@ def fly(kind: str, scripts: Sequence[str], speedup: float = SPEEDUP) -> dict[str
         "sim_s": client.t,
         "speedup": speedup,
     }
+
+
+TRUTH_PERIOD_MS = 20
+"""One true-motion record per this many milliseconds (SIM2 is logged at the loop rate)."""
+
+
+def truth_records(logs: pathlib.Path) -> list[dict[str, Any]]:
+    """ArduCopter SITL's true motion, from its dataflash logs' SIM2 messages (the simulator's
+    own position and velocity, NED from home), as records of type
+    :data:`tests.conformance.metrics.TRUTH` at 50 Hz; none where there is no log (the
+    bundled SITL, whose telemetry in the ideal world is the truth)."""
+    out: list[dict[str, Any]] = []
+    last_ms = -TRUTH_PERIOD_MS
+    for path in sorted(logs.glob("*.BIN")):
+        log = DFReader.DFReader_binary(str(path))
+        while (m := log.recv_match(type="SIM2")) is not None:
+            ms = int(m.TimeUS // 1000)
+            if ms - last_ms < TRUTH_PERIOD_MS:
+                continue
+            last_ms = ms
+            out.append(
+                {
+                    "mavpackettype": metrics.TRUTH,
+                    "time_boot_ms": ms,
+                    "_t": m.TimeUS / 1e6,
+                    **{k: getattr(m, f) for k, f in _SIM2.items()},
+                }
+            )
+    return out
+
+
+_SIM2 = {"x": "PN", "y": "PE", "z": "PD", "vx": "VN", "vy": "VE", "vz": "VD"}
+"""LOCAL_POSITION_NED's fields from SIM2's."""
 
 
 def write_log(path: pathlib.Path, result: dict[str, Any]) -> None:

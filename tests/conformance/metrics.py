@@ -124,16 +124,27 @@ def rms(values: Sequence[float] | np.ndarray) -> float:
 # --- the log ---------------------------------------------------------------------------------
 
 
-class FlightLog:
-    """A driver's records, indexed: marks by name, LOCAL_POSITION_NED as arrays."""
+TELEMETRY = "LOCAL_POSITION_NED"
+TRUTH = "SIM2"
+"""The records of ArduCopter SITL's true motion (its simulator's SIM2 dataflash messages, added
+to the log by the driver): what the vehicle did, where LOCAL_POSITION_NED is what its EKF
+believed it did."""
 
-    def __init__(self, records: Sequence[dict[str, Any]]) -> None:
+
+class FlightLog:
+    """A driver's records, indexed: marks by name, the motion as arrays.
+
+    ``source``: which records give the motion: :data:`TELEMETRY` (LOCAL_POSITION_NED, what
+    a companion sees) or :data:`TRUTH` (ArduCopter SITL's own true motion).
+    """
+
+    def __init__(self, records: Sequence[dict[str, Any]], source: str = TELEMETRY) -> None:
         self.records = records
         self.marks: dict[str, list[dict[str, Any]]] = {}
         for r in records:
             if "mark" in r:
                 self.marks.setdefault(r["mark"], []).append(r)
-        lpn = [r for r in records if r.get("mavpackettype") == "LOCAL_POSITION_NED"]
+        lpn = [r for r in records if r.get("mavpackettype") == source]
         seen: set[int] = set()
         rows = []
         for r in lpn:
@@ -431,9 +442,10 @@ ANALYSES: dict[str, Callable[[FlightLog, _Rows], None]] = {
 }
 
 
-def analyse(records: Sequence[dict[str, Any]]) -> list[Metric]:
-    """Every metric of every script the log completed (the first time it was flown)."""
-    log = FlightLog(records)
+def analyse(records: Sequence[dict[str, Any]], source: str = TELEMETRY) -> list[Metric]:
+    """Every metric of every script the log completed (the first time it was flown), from the
+    motion ``source`` gives (:class:`FlightLog`)."""
+    log = FlightLog(records, source)
     out: list[Metric] = []
     for name, fn in ANALYSES.items():
         if log.mark(f"{name}.start") is None or log.mark(f"{name}.end") is None:

@@ -158,7 +158,9 @@ class ArduCopter:
         speedup: float = 5.0,
         home: tuple[float, float, float, float] = HOME,
         extra: Sequence[str] = (),
+        keep_logs: pathlib.Path | None = None,
     ) -> None:
+        """``keep_logs``: where its dataflash logs (``logs/*.BIN``) are copied when it stops."""
         if _has_non_loopback():
             raise RuntimeError("ArduCopter SITL must run in a loopback-only network namespace")
         self._dir = tempfile.TemporaryDirectory(prefix="arducopter-")
@@ -178,6 +180,7 @@ class ArduCopter:
         for i, device in enumerate(serial):
             argv += [f"--serial{i}", device]
         argv += list(extra)
+        self.keep_logs = keep_logs
         self.log_path = pathlib.Path(self._dir.name) / "arducopter.log"
         self._log = self.log_path.open("w")
         self.proc = subprocess.Popen(
@@ -194,6 +197,9 @@ class ArduCopter:
                 self.proc.kill()
                 self.proc.wait()
         self._log.close()
+        logs = pathlib.Path(self._dir.name) / "logs"
+        if self.keep_logs is not None and logs.is_dir():
+            shutil.copytree(logs, self.keep_logs, dirs_exist_ok=True)
         self._dir.cleanup()
 
     def __enter__(self) -> "ArduCopter":

@@ -68,3 +68,20 @@ def test_compare_takes_the_mean_of_arducopters_runs() -> None:
     assert rows[0].reference == pytest.approx(9.5)
     assert rows[0].runs_agree and not rows[0].ok
     assert "**no**" in metrics.markdown_table(rows)
+
+
+def test_a_log_gives_the_motion_of_the_source_asked_for() -> None:
+    # The EKF (LOCAL_POSITION_NED) lagging what the simulator (SIM2) says the vehicle did.
+    def motion(kind: str, vx: float) -> list[dict[str, object]]:
+        return [
+            {"mavpackettype": kind, "time_boot_ms": ms, "_t": ms / 1e3, "x": 0.0, "y": 0.0,
+             "z": -10.0, "vx": vx, "vy": 0.0, "vz": 0.0}
+            for ms in range(0, 1000, 20)
+        ]  # fmt: skip
+
+    records = motion(metrics.TELEMETRY, 1.9) + motion(metrics.TRUTH, 2.0)
+    believed = metrics.FlightLog(records)
+    flown = metrics.FlightLog(records, metrics.TRUTH)
+    assert len(believed.t) == len(flown.t) == 50
+    assert set(believed.vx) == {1.9}
+    assert set(flown.vx) == {2.0}

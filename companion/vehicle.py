@@ -299,77 +299,106 @@ class TelemetryDecoder:
         if tb is not None and comp == AUTOPILOT_COMPID:
             tm.time_s = max(tm.time_s, tb / 1000.0)
             tm.clock_known = True
-        if mtype == "HEARTBEAT":
-            if comp == ARVA_COMPID:
-                tm.receiver_seen = True
-                tm.receiver_last_s = tm.time_s
-            if comp == AUTOPILOT_COMPID:
-                tm.heartbeat_seen = True
-                tm.custom_mode = msg.custom_mode
-                tm.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                tm.system_status = msg.system_status
-        elif mtype == "ATTITUDE":
-            q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
-            tm.attitude = q
-            tm.yaw_rad = msg.yaw
-            tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
-            self._resolve_readings()
-        elif mtype == "LOCAL_POSITION_NED":
-            tm.position_time_s = msg.time_boot_ms / 1000.0
-            tm.pos_ned_m = (msg.x, msg.y, msg.z)
-            tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
-            tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
-        elif mtype == "GPS_RAW_INT":
-            tm.gps_fix = msg.fix_type
-            # h_acc/v_acc (mm) are MAVLink 2 extensions: 0 when the autopilot leaves them out.
-            if getattr(msg, "h_acc", 0):
-                tm.gps_h_acc_m = msg.h_acc / 1000.0
-            if getattr(msg, "v_acc", 0):
-                tm.gps_v_acc_m = msg.v_acc / 1000.0
-        elif mtype == "EKF_STATUS_REPORT":
-            tm.ekf_flags = msg.flags
-        elif mtype == "DISTANCE_SENSOR":
-            # A downward rangefinder's reading, when it has one (quality 1: invalid).
-            cm = msg.current_distance
-            if (
-                msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270
-                and getattr(msg, "signal_quality", 0) != 1
-                and msg.min_distance <= cm <= msg.max_distance
-            ):
-                tm.rangefinder_m = cm / 100.0
-                tm.rangefinder_time_s = msg.time_boot_ms / 1000.0
-        elif mtype == "EXTENDED_SYS_STATE":
-            tm.landed_state = msg.landed_state
-        elif mtype == "HOME_POSITION":
-            tm.home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-            tm.home_ned_m = (msg.x, msg.y, msg.z)
-        elif mtype == "SYS_STATUS":
-            tm.battery_remaining_pct = msg.battery_remaining
-        elif mtype == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-            tm.statustexts.append((tm.time_s, msg.severity, text.rstrip("\x00")))
-            log.info("vehicle: %s", text)
-        elif mtype == "PARAM_VALUE":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            tm.params[name.rstrip("\x00")] = msg.param_value
-        elif mtype == "COMMAND_ACK":
-            tm.acks[msg.command] = msg.result
-        elif mtype == "DEBUG_FLOAT_ARRAY" and comp == ARVA_COMPID:
-            name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
-            if name.rstrip("\x00") != "ARVA":
-                return True
-            if not all(math.isfinite(v) for v in msg.data[:6]):
-                # A corrupt reading (NaN flux) would derail the approach: drop it.
-                self.bad += 1
-                log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
-                return True
-            if self._repeated(msg):
-                return True
+        handler = _HANDLERS.get(mtype)
+        if handler is not None:
+            handler(self, msg, comp)
+        return True
+
+    # One handler per message type (:data:`_HANDLERS`); ``comp`` is the sender's component.
+
+    def _on_heartbeat(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        tm = self.telemetry
+        if comp == ARVA_COMPID:
             tm.receiver_seen = True
             tm.receiver_last_s = tm.time_s
-            self._raw_readings.append((msg.time_usec / 1e6, msg))
-            self._resolve_readings()
-        return True
+        if comp == AUTOPILOT_COMPID:
+            tm.heartbeat_seen = True
+            tm.custom_mode = msg.custom_mode
+            tm.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            tm.system_status = msg.system_status
+
+    def _on_attitude(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        tm = self.telemetry
+        q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
+        tm.attitude = q
+        tm.yaw_rad = msg.yaw
+        tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
+        self._resolve_readings()
+
+    def _on_local_position(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        tm = self.telemetry
+        tm.position_time_s = msg.time_boot_ms / 1000.0
+        tm.pos_ned_m = (msg.x, msg.y, msg.z)
+        tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
+        tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
+
+    def _on_gps_raw(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        tm = self.telemetry
+        tm.gps_fix = msg.fix_type
+        # h_acc/v_acc (mm) are MAVLink 2 extensions: 0 when the autopilot leaves them out.
+        if getattr(msg, "h_acc", 0):
+            tm.gps_h_acc_m = msg.h_acc / 1000.0
+        if getattr(msg, "v_acc", 0):
+            tm.gps_v_acc_m = msg.v_acc / 1000.0
+
+    def _on_ekf_status(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        self.telemetry.ekf_flags = msg.flags
+
+    def _on_distance_sensor(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        # A downward rangefinder's reading, when it has one (quality 1: invalid).
+        cm = msg.current_distance
+        if (
+            msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270
+            and getattr(msg, "signal_quality", 0) != 1
+            and msg.min_distance <= cm <= msg.max_distance
+        ):
+            self.telemetry.rangefinder_m = cm / 100.0
+            self.telemetry.rangefinder_time_s = msg.time_boot_ms / 1000.0
+
+    def _on_extended_sys_state(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        self.telemetry.landed_state = msg.landed_state
+
+    def _on_home_position(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        tm = self.telemetry
+        tm.home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        tm.home_ned_m = (msg.x, msg.y, msg.z)
+
+    def _on_sys_status(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        self.telemetry.battery_remaining_pct = msg.battery_remaining
+
+    def _on_statustext(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        tm = self.telemetry
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        tm.statustexts.append((tm.time_s, msg.severity, text.rstrip("\x00")))
+        log.info("vehicle: %s", text)
+
+    def _on_param_value(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        self.telemetry.params[name.rstrip("\x00")] = msg.param_value
+
+    def _on_command_ack(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        self.telemetry.acks[msg.command] = msg.result
+
+    def _on_arva_reading(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        """DEBUG_FLOAT_ARRAY "ARVA" from the receiver: one reading, kept until its pose is
+        known (:meth:`_resolve_readings`)."""
+        if comp != ARVA_COMPID:
+            return
+        name = msg.name if isinstance(msg.name, str) else msg.name.decode(errors="replace")
+        if name.rstrip("\x00") != "ARVA":
+            return
+        if not all(math.isfinite(v) for v in msg.data[:6]):
+            # A corrupt reading (NaN flux) would derail the approach: drop it.
+            self.bad += 1
+            log.warning("ARVA reading with a non-finite value dropped: %s", msg.data[:6])
+            return
+        if self._repeated(msg):
+            return
+        tm = self.telemetry
+        tm.receiver_seen = True
+        tm.receiver_last_s = tm.time_s
+        self._raw_readings.append((msg.time_usec / 1e6, msg))
+        self._resolve_readings()
 
     def _repeated(self, msg: mavlink.MAVLink_message) -> bool:
         """Whether this very frame was delivered already (a link that duplicates datagrams).
@@ -411,6 +440,25 @@ class TelemetryDecoder:
                     attitude=q,
                 )
             )
+
+
+_Handler = Callable[[TelemetryDecoder, mavlink.MAVLink_message, int], None]
+_HANDLERS: dict[str, _Handler] = {
+    "HEARTBEAT": TelemetryDecoder._on_heartbeat,
+    "ATTITUDE": TelemetryDecoder._on_attitude,
+    "LOCAL_POSITION_NED": TelemetryDecoder._on_local_position,
+    "GPS_RAW_INT": TelemetryDecoder._on_gps_raw,
+    "EKF_STATUS_REPORT": TelemetryDecoder._on_ekf_status,
+    "DISTANCE_SENSOR": TelemetryDecoder._on_distance_sensor,
+    "EXTENDED_SYS_STATE": TelemetryDecoder._on_extended_sys_state,
+    "HOME_POSITION": TelemetryDecoder._on_home_position,
+    "SYS_STATUS": TelemetryDecoder._on_sys_status,
+    "STATUSTEXT": TelemetryDecoder._on_statustext,
+    "PARAM_VALUE": TelemetryDecoder._on_param_value,
+    "COMMAND_ACK": TelemetryDecoder._on_command_ack,
+    "DEBUG_FLOAT_ARRAY": TelemetryDecoder._on_arva_reading,
+}
+"""What :meth:`TelemetryDecoder.feed` does with each message type it reads."""
 
 
 @dataclass

@@ -57,23 +57,8 @@ class SimRequest:
     """Python's own options before ``-m sitl`` (a profiler: ``-m cProfile -o FILE``)."""
 
 
-def simulate(
-    req: SimRequest,
-    progress: ProgressSink | None = None,
-    stop_check: Callable[[], int] = lambda: 0,
-) -> RunResult:
-    """Start the SITL, fly the mission against it, stop it, write the outputs."""
-    out = req.out_dir
-    out.mkdir(parents=True, exist_ok=True)
-    sitl_dir = out / "sitl"
-    sitl_dir.mkdir(exist_ok=True)
-    # The tlog's clock: the run's start time plus the vehicle's time (never read by models).
-    tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
-    key = signing.load_key(req.sign_key_path) if req.sign_key_path is not None else None
-    link = VehicleLink(
-        "udpin:127.0.0.1:0", tlog=tlog, signing_key=key, sysid=req.sysid, compid=req.compid
-    )
-    port = link.conn.port.getsockname()[1]
+def sitl_command(req: SimRequest, port: int, sitl_dir: pathlib.Path) -> list[str]:
+    """``python -m sitl`` with the request's options, sending to the companion on ``port``."""
     cmd = [sys.executable, *req.sitl_python_args, "-m", "sitl", "--seed", str(req.seed)]
     cmd += ["--log-dir", str(sitl_dir)]
     cmd += ["--out", f"udpout:127.0.0.1:{port}"]
@@ -94,30 +79,73 @@ def simulate(
         cmd += ["--speedup", str(req.speedup)]
         if req.gcs:
             cmd += ["--out", req.gcs]
-    log_file = open(sitl_dir / "sitl.log", "w")  # noqa: SIM115 - closed below
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        cmd,
-        cwd=REPO,
-        stdout=log_file,
-        stderr=subprocess.STDOUT,
-        env=env,
-        preexec_fn=die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
-    )
+    return cmd
 
-    def sitl_died() -> str | None:
-        code = proc.poll()
+
+class SitlProcess:
+    """The SITL as a child process: its output to ``sitl.log``, dying with its parent, asked
+    why it is gone, and stopped (terminated, killed if it does not go within 10 s)."""
+
+    def __init__(self, cmd: list[str], sitl_dir: pathlib.Path) -> None:
+        self.log_path = sitl_dir / "sitl.log"
+        self._log = self.log_path.open("w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        try:
+            self.proc = subprocess.Popen(
+                cmd,
+                cwd=REPO,
+                stdout=self._log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                preexec_fn=die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
+            )
+        except BaseException:
+            self._log.close()
+            raise
+
+    def died(self) -> str | None:
+        """Why the SITL is gone, or None while it runs."""
+        code = self.proc.poll()
         if code is None:
             return None
         if code < 0:
             return f"the SITL was killed ({signal.Signals(-code).name})"
-        log_file.flush()
-        lines = (sitl_dir / "sitl.log").read_text().strip().splitlines()
+        self._log.flush()
+        lines = self.log_path.read_text().strip().splitlines()
         # Its own last words if they say what went wrong (not its start-up line).
         if lines and "error" in lines[-1].lower():
             return lines[-1]
         return f"the SITL exited with code {code}"
 
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+def simulate(
+    req: SimRequest,
+    progress: ProgressSink | None = None,
+    stop_check: Callable[[], int] = lambda: 0,
+) -> RunResult:
+    """Start the SITL, fly the mission against it, stop it, write the outputs."""
+    out = req.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    sitl_dir = out / "sitl"
+    sitl_dir.mkdir(exist_ok=True)
+    # The tlog's clock: the run's start time plus the vehicle's time (never read by models).
+    tlog = TlogWriter(out / "flight.tlog", start_unix_us=int(time.time() * 1e6))
+    key = signing.load_key(req.sign_key_path) if req.sign_key_path is not None else None
+    link = VehicleLink(
+        "udpin:127.0.0.1:0", tlog=tlog, signing_key=key, sysid=req.sysid, compid=req.compid
+    )
+    port = link.conn.port.getsockname()[1]
+    sitl = SitlProcess(sitl_command(req, port, sitl_dir), sitl_dir)
     try:
         # The flight's modules (the mission, TOPPRA, the fits) take over a second to import:
         # after the SITL is started, so that both programs start up at once.
@@ -129,7 +157,7 @@ def simulate(
             link,
             lockstep=req.fast,
             progress=progress,
-            abort_check=sitl_died,
+            abort_check=sitl.died,
             link_timeout_s=LOCKSTEP_WALL_PATIENCE_S if req.fast else LINK_TIMEOUT_S,
             stop_check=stop_check,
             state_path=out / STATE_FILE,
@@ -137,13 +165,6 @@ def simulate(
     finally:
         link.close()
         tlog.close()
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        log_file.close()
+        sitl.stop()
     truth = sitl_dir / "truth.json"
     return finish(mission, out, seed=req.seed, truth_path=truth if truth.exists() else None)

@@ -136,56 +136,101 @@ def link_faults(args: argparse.Namespace) -> LinkFaults:
     )
 
 
+def _flag_error(args: argparse.Namespace) -> str | None:
+    """What is wrong with the flags' values (one line), or None."""
+    if not (args.speedup > 0):
+        return f"--speedup: {args.speedup} must be positive"
+    if not 1 <= args.sysid <= 255:
+        return f"--sysid: {args.sysid} outside 1..255"
+    if not (args.duration > 0):
+        return f"--duration: {args.duration} must be positive"
+    return None
+
+
+def _simulation(args: argparse.Namespace) -> tuple[Simulation, pathlib.Path] | None:
+    """The world and the simulation the flags ask for, and its log folder (the truth written
+    there); None with ``--check`` (nothing opened, nothing written). AvalancheError or
+    OSError (one line) on a bad file or value."""
+    config = load_world_config(args.world)
+    outs = tuple(parse_endpoint(o) for o in (args.out or DEFAULT_OUTS))
+    key = signing.load_key(args.sign_key) if args.sign_key is not None else None
+    faults = link_faults(args)
+    world = build_world(
+        config, np.random.default_rng(np.random.SeedSequence(args.seed).spawn(1)[0])
+    )
+    if args.check:
+        return None
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    log_dir = args.log_dir or pathlib.Path("runs") / f"sitl-{stamp}"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    write_truth(world, log_dir / "truth.json")
+    options = SimOptions(
+        outs=outs,
+        seed=args.seed,
+        speedup=args.speedup,
+        lockstep=args.lockstep,
+        lockstep_hz=args.lockstep_rate,
+        lockstep_patience_s=args.lockstep_patience,
+        sysid=args.sysid,
+        nav_log=log_dir / navlog.FILE_NAME,
+        signing_key=key,
+        link_faults=faults,
+    )
+    return Simulation(world, options), log_dir
+
+
+def _started(sim: Simulation, args: argparse.Namespace, log_dir: pathlib.Path) -> str:
+    o = sim.options
+    faults = o.link_faults
+    return (
+        f"sitl: vehicle {args.sysid} with {len(sim.world.transmitters)} transmitters, "
+        f"links {', '.join(map(str, o.outs))}, speedup {args.speedup:g}"
+        f"{', lockstep' if args.lockstep else ''}{', signed' if o.signing_key else ''}"
+        f"{f', link faults: {faults}' if faults.active else ''}; "
+        f"truth in {log_dir / 'truth.json'}"
+    )
+
+
+def _stopped(sim: Simulation, args: argparse.Namespace, wall_s: float) -> str:
+    t = sim.vehicle.time_s
+    pacer = sim.pacer
+    slowed = (
+        f", fell behind its {args.speedup:g}× schedule {pacer.slowed} times (ran slower there)"
+        if pacer is not None and pacer.slowed
+        else ""
+    )
+    foreign = sim.foreign_datagrams
+    strangers = f", {foreign} from other addresses ignored" if foreign else ""
+    fs = sim.fault_stats
+    faulted = (
+        f", link faults: {fs.lost} of {fs.sent} datagrams lost, {fs.duplicated} duplicated"
+        if sim.options.link_faults.active
+        else ""
+    )
+    return (
+        f"sitl: stopped at {t:.1f} s sim time ({t / wall_s if wall_s > 0 else 0:.1f}× wall), "
+        f"{sim.bad_datagrams} bad datagrams dropped{strangers}{faulted}{slowed}"
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s: %(message)s",
     )
-    if not (args.speedup > 0):
-        print(f"sitl: error: --speedup: {args.speedup} must be positive", file=sys.stderr)
-        return EXIT_USAGE
-    if not 1 <= args.sysid <= 255:
-        print(f"sitl: error: --sysid: {args.sysid} outside 1..255", file=sys.stderr)
-        return EXIT_USAGE
-    if not (args.duration > 0):
-        print(f"sitl: error: --duration: {args.duration} must be positive", file=sys.stderr)
+    why = _flag_error(args)
+    if why is not None:
+        print(f"sitl: error: {why}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        config = load_world_config(args.world)
-        outs = tuple(parse_endpoint(o) for o in (args.out or DEFAULT_OUTS))
-        key = signing.load_key(args.sign_key) if args.sign_key is not None else None
-        faults = link_faults(args)
-        world = build_world(
-            config, np.random.default_rng(np.random.SeedSequence(args.seed).spawn(1)[0])
-        )
-        if args.check:
-            return 0  # nothing opened, nothing written
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-        log_dir = args.log_dir or pathlib.Path("runs") / f"sitl-{stamp}"
-        log_dir.mkdir(parents=True, exist_ok=True)
-        write_truth(world, log_dir / "truth.json")
-        sim = Simulation(
-            world,
-            SimOptions(
-                outs=outs,
-                seed=args.seed,
-                speedup=args.speedup,
-                lockstep=args.lockstep,
-                lockstep_hz=args.lockstep_rate,
-                lockstep_patience_s=args.lockstep_patience,
-                sysid=args.sysid,
-                nav_log=log_dir / navlog.FILE_NAME,
-                signing_key=key,
-                link_faults=faults,
-            ),
-        )
-    except AvalancheError as exc:
+        built = _simulation(args)
+    except (AvalancheError, OSError) as exc:
         print(f"sitl: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except OSError as exc:
-        print(f"sitl: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    if built is None:
+        return 0  # --check
+    sim, log_dir = built
 
     stop = False
 
@@ -199,14 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
         signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGTERM, _stop)
-    print(
-        f"sitl: vehicle {args.sysid} with {len(world.transmitters)} transmitters, "
-        f"links {', '.join(map(str, outs))}, speedup {args.speedup:g}"
-        f"{', lockstep' if args.lockstep else ''}{', signed' if key else ''}"
-        f"{f', link faults: {faults}' if faults.active else ''}; "
-        f"truth in {log_dir / 'truth.json'}",
-        flush=True,
-    )
+    print(_started(sim, args, log_dir), flush=True)
     wall0 = time.monotonic()
     try:
         sim.run(args.duration, should_stop=lambda: stop)
@@ -215,27 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     finally:
         sim.close()
-    wall = time.monotonic() - wall0
-    t = sim.vehicle.time_s
-    pacer = sim.pacer
-    slowed = (
-        f", fell behind its {args.speedup:g}× schedule {pacer.slowed} times (ran slower there)"
-        if pacer is not None and pacer.slowed
-        else ""
-    )
-    foreign = sim.foreign_datagrams
-    strangers = f", {foreign} from other addresses ignored" if foreign else ""
-    fs = sim.fault_stats
-    faulted = (
-        f", link faults: {fs.lost} of {fs.sent} datagrams lost, {fs.duplicated} duplicated"
-        if faults.active
-        else ""
-    )
-    print(
-        f"sitl: stopped at {t:.1f} s sim time ({t / wall if wall > 0 else 0:.1f}× wall), "
-        f"{sim.bad_datagrams} bad datagrams dropped{strangers}{faulted}{slowed}",
-        flush=True,
-    )
+    print(_stopped(sim, args, time.monotonic() - wall0), flush=True)
     return 0
 
 

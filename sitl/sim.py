@@ -148,6 +148,30 @@ class Simulation:
         self.pacer: Pacer | None = None
         """Paced runs: the wall-clock schedule (None in lockstep or unpaced)."""
         self.nav_log: NavErrorLog | None = None
+        self._open_links()
+        self._inject_faults(options.link_faults, rng.spawn(1)[0])
+        self.router = Router(options.sysid, frozenset({AUTOPILOT_COMPONENT, ARVA_COMPONENT}))
+        self.selector = selectors.DefaultSelector()
+        if options.nav_log is not None:
+            self.nav_log = NavErrorLog(options.nav_log)
+        self._nav_log_ticks = self.vehicle.clock.divisor(1.0, "navigation log rate")
+        self.builders = self._message_builders()
+        self.param_protocol = ParamProtocol(self.params, self.autopilot.say, self._broadcast)
+        self.mission_protocol = MissionProtocol(
+            world.home, self.autopilot, lambda: self.vehicle.time_s
+        )
+        self.handlers = self._message_handlers()
+        self.lockstep_reply_ns: int | None = None
+        self.unhandled = 0
+        self._should_stop: Callable[[], bool] = lambda: False
+        self._rejected_at = -math.inf
+        """When a rejected setpoint was last announced (sim s): at most one a second."""
+        self._last_home_sent: tuple[float, float, float] | None = None
+
+    def _open_links(self) -> None:
+        """A link on every ``--out`` endpoint, each with the default streams; none left open
+        if one fails."""
+        options = self.options
         key = options.signing_key
         # One replay state for all links: a frame signed for one is refused when replayed to
         # another.
@@ -162,37 +186,33 @@ class Simulation:
             raise
         for link in self.links:
             self._default_streams(link)
-        self._inject_faults(options.link_faults, rng.spawn(1)[0])
-        self.router = Router(options.sysid, frozenset({AUTOPILOT_COMPONENT, ARVA_COMPONENT}))
-        self.selector = selectors.DefaultSelector()
-        if options.nav_log is not None:
-            self.nav_log = NavErrorLog(options.nav_log)
-        self._nav_log_ticks = self.vehicle.clock.divisor(1.0, "navigation log rate")
+
+    def _message_builders(self) -> dict[int, Callable[[], mavlink.MAVLink_message | None]]:
+        """The telemetry message of each id the streams (and requests) send."""
         tm = self.telemetry
-        self.builders: dict[int, Callable[[], mavlink.MAVLink_message | None]] = {
-            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self.telemetry.heartbeat,
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: self.telemetry.sys_status,
-            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: self.telemetry.gps_raw_int,
-            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.telemetry.global_position_int,
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.telemetry.local_position_ned,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: self.telemetry.attitude,
-            mavlink.MAVLINK_MSG_ID_VFR_HUD: self.telemetry.vfr_hud,
-            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: self.telemetry.battery_status,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self.telemetry.extended_sys_state,
-            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: self.telemetry.system_time,
+        return {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: tm.heartbeat,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: tm.sys_status,
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: tm.gps_raw_int,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: tm.global_position_int,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: tm.local_position_ned,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: tm.attitude,
+            mavlink.MAVLINK_MSG_ID_VFR_HUD: tm.vfr_hud,
+            mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: tm.battery_status,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: tm.extended_sys_state,
+            mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: tm.system_time,
             mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: tm.position_target_local_ned,
-            mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: self.telemetry.ekf_status_report,
-            mavlink.MAVLINK_MSG_ID_HOME_POSITION: self.telemetry.home_position,
-            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.telemetry.autopilot_version,
-            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: self.telemetry.distance_sensor,
+            mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: tm.ekf_status_report,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: tm.home_position,
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: tm.autopilot_version,
+            mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: tm.distance_sensor,
         }
-        self.param_protocol = ParamProtocol(self.params, self.autopilot.say, self._broadcast)
-        self.mission_protocol = MissionProtocol(
-            world.home, self.autopilot, lambda: self.vehicle.time_s
-        )
+
+    def _message_handlers(self) -> dict[str, Callable[[Link, mavlink.MAVLink_message], None]]:
+        """What each message type received does. Messages addressed to a system and
+        component are handled only when they are ours."""
         pp, mp = self.param_protocol, self.mission_protocol
-        # Messages addressed to a system and component are handled only when they are ours.
-        self.handlers: dict[str, Callable[[Link, mavlink.MAVLink_message], None]] = {
+        return {
             "HEARTBEAT": self._on_heartbeat,
             "TIMESYNC": self._on_timesync,
             "COMMAND_LONG": self._on_command_long,
@@ -213,12 +233,6 @@ class Simulation:
             "REQUEST_DATA_STREAM": self._addressed(self._on_request_data_stream),
             "FILE_TRANSFER_PROTOCOL": self._addressed(self._on_ftp),
         }
-        self.lockstep_reply_ns: int | None = None
-        self.unhandled = 0
-        self._should_stop: Callable[[], bool] = lambda: False
-        self._rejected_at = -math.inf
-        """When a rejected setpoint was last announced (sim s): at most one a second."""
-        self._last_home_sent: tuple[float, float, float] | None = None
 
     def _inject_faults(self, faults: LinkFaults, rng: np.random.Generator) -> None:
         """Put the link faults between the vehicle and every datagram link, both ways."""

@@ -31,7 +31,7 @@ def _inset(ax: Any, v: VictimReport) -> None:
         tn, te, _ = v.truth_ned_m
         ax.plot(te - e, tn - n, "o", mfc="none", mec="#27ae60", ms=9, mew=2)
         err = v.error()
-        title += f", off {err['horizontal']:.2f} m" if err else ""
+        title += f"\noff {err['horizontal']:.2f} m" if err else ""  # two lines: insets are narrow
     half = max(INSET_HALF_M, 1.1 * v.uncertainty_m)
     ax.set_xlim(-half, half)
     ax.set_ylim(-half, half)
@@ -43,21 +43,45 @@ def _inset(ax: Any, v: VictimReport) -> None:
 
 def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
     """mission.png: the area, the pattern, the flown track, flux arrows, the holes, estimates
-    vs truth; below, each victim close up (metres from the estimate; circles: 1 and 2 σ)."""
+    vs truth; below, each victim close up (metres from the estimate; circle: its 95 % radius)."""
     fig = plt.figure(figsize=(10, 9.5), dpi=110)
     ax = fig.add_axes((0.08, 0.30, 0.9, 0.65))
+    _close_ups(fig, report)
+    _area_and_paths(ax, data)
+    _flux(ax, data)
+    _holes(ax, report)
+    _victims(ax, report)
+    ax.plot(0, 0, "^", color="k", ms=8, label="home")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(
+        f"{report.outcome}: {len(report.victims)}/{report.expected_victims} victims, "
+        f"{report.mission_time_s:.0f} s"
+    )
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    write_atomic(path, lambda p: fig.savefig(p, format="png"))
+    plt.close(fig)
+
+
+def _close_ups(fig: Any, report: MissionReport) -> None:
+    """Below the map: the first :data:`INSETS` victims, each close up."""
     shown = report.victims[:INSETS]
     if shown:
         fig.text(
             0.08,
             0.245,
-            "Close up, metres from each estimate: circles 1 σ (solid) and 2 σ (dotted); "
-            "green: the truth",
+            "Close up, metres from each estimate: the circle is its 95 % radius; green: the truth",
             fontsize=8,
         )
     for i, v in enumerate(shown):
         width = 0.9 / INSETS
         _inset(fig.add_axes((0.08 + i * width + 0.01, 0.04, width - 0.03, 0.18)), v)
+
+
+def _area_and_paths(ax: Any, data: PlotData) -> None:
+    """The search area, the planned pattern and the flown track."""
     corners = [(e, n) for n, e in data.area.corners_ne_m]
     ax.add_patch(
         Polygon(
@@ -76,23 +100,31 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
             lw=1.2,
             label="flown track",
         )
-    if data.flux:
-        # The measured axis has no sign (457 kHz): drawn as a headless segment through the
-        # reading's position.
-        ax.quiver(
-            [f[1] for f in data.flux],
-            [f[0] for f in data.flux],
-            [f[3] for f in data.flux],
-            [f[2] for f in data.flux],
-            color="#d9822b",
-            scale=40,
-            width=0.0025,
-            headwidth=0,
-            headlength=0,
-            headaxislength=0,
-            pivot="middle",
-            label="flux axis where tracked",
-        )
+
+
+def _flux(ax: Any, data: PlotData) -> None:
+    """The flux axis where the receiver was followed. It has no sign (457 kHz): drawn as a
+    headless segment through the reading's position."""
+    if not data.flux:
+        return
+    ax.quiver(
+        [f[1] for f in data.flux],
+        [f[0] for f in data.flux],
+        [f[3] for f in data.flux],
+        [f[2] for f in data.flux],
+        color="#d9822b",
+        scale=40,
+        width=0.0025,
+        headwidth=0,
+        headlength=0,
+        headaxislength=0,
+        pivot="middle",
+        label="flux axis where tracked",
+    )
+
+
+def _holes(ax: Any, report: MissionReport) -> None:
+    """The parts of the area the flown track left uncovered."""
     for i, hole in enumerate(report.holes):
         ax.add_patch(
             Polygon(
@@ -105,6 +137,10 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
                 label="uncovered (hole)" if i == 0 else None,
             )
         )
+
+
+def _victims(ax: Any, report: MissionReport) -> None:
+    """Each estimate with its 95 % radius and number, and the truth where it is known."""
     for v in report.victims:
         n, e, _ = v.estimate_ned_m
         ax.add_patch(Circle((e, n), max(v.uncertainty_m, 0.5), fc="none", ec="#c0392b", lw=1.2))
@@ -116,15 +152,3 @@ def plot(path: pathlib.Path, report: MissionReport, data: PlotData) -> None:
     ax.plot([], [], "x", color="#c0392b", label="estimate (circle: 95 % radius)")
     if any(v.truth_ned_m is not None for v in report.victims):
         ax.plot([], [], "o", mfc="none", mec="#27ae60", label="truth")
-    ax.plot(0, 0, "^", color="k", ms=8, label="home")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.set_title(
-        f"{report.outcome}: {len(report.victims)}/{report.expected_victims} victims, "
-        f"{report.mission_time_s:.0f} s"
-    )
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
-    write_atomic(path, lambda p: fig.savefig(p, format="png"))
-    plt.close(fig)

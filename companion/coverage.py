@@ -39,7 +39,7 @@ metres (the down coordinate is an affine function of north and east on the terra
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -626,6 +626,38 @@ def _worst_gap(
     return float(dist[worst]), check[worst]
 
 
+def _too_sheared(
+    gap_m: float,
+    point: FloatArray,
+    spacing_m: float,
+    range_m: float,
+    sensor_range_m: float,
+    frame: _Frame,
+    gap_at: Callable[[float], float],
+) -> ConfigError:
+    """The error for a pattern that leaves ``point`` ``gap_m`` from its path, with the
+    overlap that would cover it (the smallest whole metre for which ``gap_at(spacing)`` is in
+    range), or the advice to split the area."""
+    far = f"{gap_m:.1f} m" if math.isfinite(gap_m) else f"more than {range_m + spacing_m:g} m"
+    alpha_deg = math.degrees(math.asin(min(frame.sin_alpha, 1.0)))
+    overlap = 2.0 * sensor_range_m - spacing_m
+    need = next(
+        (
+            more
+            for more in np.arange(math.floor(overlap) + 1.0, 2.0 * sensor_range_m, 1.0)
+            if gap_at(2.0 * sensor_range_m - more) <= range_m
+        ),
+        None,
+    )
+    remedy = f"raise sensor.overlap_m to {need:g}" if need is not None else "split the area"
+    return ConfigError(
+        "sensor.overlap_m",
+        f"{overlap:g} leaves the point ({point[0]:.1f}, {point[1]:.1f}) m of the "
+        f"area {far} from the pattern, beyond range_m {range_m:g}: the area is too sheared "
+        f"(corner angle {alpha_deg:.0f}°) for the line spacing {spacing_m:g} m; {remedy}",
+    )
+
+
 def plan_pattern(
     area: Parallelogram,
     terrain: TerrainPlane,
@@ -677,23 +709,8 @@ def plan_pattern(
             spacing -= 1.0
             lines, path, gap, point = attempt(spacing)
     if gap > range_m:
-        far = f"{gap:.1f} m" if math.isfinite(gap) else f"more than {range_m + spacing:g} m"
-        alpha_deg = math.degrees(math.asin(min(frame.sin_alpha, 1.0)))
-        overlap = 2.0 * sensor.range_m - spacing
-        need = next(
-            (
-                more
-                for more in np.arange(math.floor(overlap) + 1.0, 2.0 * sensor.range_m, 1.0)
-                if attempt(2.0 * sensor.range_m - more)[2] <= range_m
-            ),
-            None,
-        )
-        remedy = f"raise sensor.overlap_m to {need:g}" if need is not None else "split the area"
-        raise ConfigError(
-            "sensor.overlap_m",
-            f"{overlap:g} leaves the point ({point[0]:.1f}, {point[1]:.1f}) m of the "
-            f"area {far} from the pattern, beyond range_m {range_m:g}: the area is too sheared "
-            f"(corner angle {alpha_deg:.0f}°) for the line spacing {spacing:g} m; {remedy}",
+        raise _too_sheared(
+            gap, point, spacing, range_m, sensor.range_m, frame, lambda s: attempt(s)[2]
         )
 
     k = max(1, math.ceil(path.length_m / pattern_cfg.step_m - 1e-9))

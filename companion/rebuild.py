@@ -162,17 +162,10 @@ def _check_announced(path: pathlib.Path, f: _Flight, config: SearchConfig, found
         )
 
 
-def rebuild(
-    path: pathlib.Path, config: SearchConfig, truth_path: pathlib.Path | None = None
-) -> tuple[MissionReport, PlotData, Geodetic]:
-    """The flight's report, plot data and home, from its tlog."""
-    f = _read(path)
-    tm = f.decoder.telemetry
-    home = f.origin or tm.origin
-    if home is None:
-        raise RebuildError(f"{path}: no HOME_POSITION in the log: not a flight of this companion")
-    area, terrain = config.area.resolve(home)
-    start = f.armed_s or 0.0
+def _victims(
+    f: _Flight, config: SearchConfig, home: Geodetic, start_s: float
+) -> list[VictimReport]:
+    """Each marked victim localised again from the readings of its channel up to its mark."""
     victims = []
     for i, (t_mark, channel) in enumerate(f.marks, start=1):
         heard = [r for r in f.readings.get(channel, []) if r.time_s <= t_mark]
@@ -188,10 +181,40 @@ def rebuild(
                 geodetic=geodetic_from_ned(home, *estimate.pos_ned_m),
                 uncertainty_m=estimate.uncertainty_m,
                 sigma_ned_m=estimate.sigma_ned_m,
-                time_found_s=t_mark - start,
+                time_found_s=t_mark - start_s,
                 baseline_ned_m=baseline.pos_ned_m,
             )
         )
+    return victims
+
+
+def _flux_marks(f: _Flight, config: SearchConfig) -> list[tuple[float, float, float, float]]:
+    """The flux axis where it was followed, one mark per 4 m of each channel's readings."""
+    flux = []
+    for readings in f.readings.values():
+        last: tuple[float, float] | None = None
+        for r in readings:
+            here = (r.pos_ned_m[0], r.pos_ned_m[1])
+            if r.distance_m <= config.sensor.track_range_m and (
+                last is None or math.dist(last, here) >= 4.0
+            ):
+                flux.append((here[0], here[1], r.flux_ned[0], r.flux_ned[1]))
+                last = here
+    return flux
+
+
+def rebuild(
+    path: pathlib.Path, config: SearchConfig, truth_path: pathlib.Path | None = None
+) -> tuple[MissionReport, PlotData, Geodetic]:
+    """The flight's report, plot data and home, from its tlog."""
+    f = _read(path)
+    tm = f.decoder.telemetry
+    home = f.origin or tm.origin
+    if home is None:
+        raise RebuildError(f"{path}: no HOME_POSITION in the log: not a flight of this companion")
+    area, terrain = config.area.resolve(home)
+    start = f.armed_s or 0.0
+    victims = _victims(f, config, home, start)
     if truth_path is not None:
         victims = list(with_truth(victims, load_truth(truth_path, home)))
     pts = np.array([p[1:] for p in f.track]) if f.track else np.zeros((0, 3))
@@ -223,15 +246,5 @@ def rebuild(
     if f.first_setpoint is not None:
         pattern = plan_pattern(area, terrain, home.alt_m, f.first_setpoint, config)
         planned = [(float(w[0]), float(w[1])) for w in pattern.waypoints_ned_m]
-    flux = []
-    for readings in f.readings.values():
-        last: tuple[float, float] | None = None
-        for r in readings:
-            here = (r.pos_ned_m[0], r.pos_ned_m[1])
-            if r.distance_m <= config.sensor.track_range_m and (
-                last is None or math.dist(last, here) >= 4.0
-            ):
-                flux.append((here[0], here[1], r.flux_ned[0], r.flux_ned[1]))
-                last = here
-    plot = PlotData(area, planned, [(p[1], p[2]) for p in f.track], flux)
+    plot = PlotData(area, planned, [(p[1], p[2]) for p in f.track], _flux_marks(f, config))
     return report, plot, home

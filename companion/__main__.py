@@ -46,7 +46,9 @@ from avalanche.version import version_text
 
 if TYPE_CHECKING:
     from companion.mission import Mission
-    from companion.runner import RunResult
+    from companion.resume import MissionState
+    from companion.runner import Resumed, RunResult
+    from companion.tlog import TlogWriter
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -539,28 +541,12 @@ def _fly(args: argparse.Namespace) -> int:
     except LinkError as exc:
         print(f"companion: error: --connect: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from companion.rebuild import flown_track
-    from companion.runner import Resumed, finish, run_mission
-    from companion.tlog import TlogWriter
+    from companion.runner import finish, run_mission
 
     out = args.resume or _run_dir(args.out_dir)
     try:
         _writable(out)
-    except OutDirError:
-        link.close()
-        raise
-    logs = [out / "flight.tlog", *sorted(out.glob("flight-resume-*.tlog"))]
-    resumed = None
-    if state is not None:
-        track, listening = flown_track([p for p in logs if p.is_file()])
-        resumed = Resumed(state, track, listening)
-    name = f"flight-resume-{len(logs)}.tlog" if state is not None else "flight.tlog"
-    if state is not None and (out / "report.json").is_file():
-        # The flight resumed writes its own report: the earlier one is kept beside it.
-        (out / "report.json").replace(out / f"report-before-resume-{len(logs)}.json")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        tlog = TlogWriter(out / name, start_unix_us=int(time.time() * 1e6))
+        resumed, tlog = _flight_log(out, state)
     except BaseException:
         link.close()
         raise
@@ -581,6 +567,29 @@ def _fly(args: argparse.Namespace) -> int:
         tlog.close()
     result = finish(mission, out, seed=None, truth_path=args.truth)
     return _print_result(result, out)
+
+
+def _flight_log(
+    out: pathlib.Path, state: "MissionState | None"
+) -> "tuple[Resumed | None, TlogWriter]":
+    """The flight's tlog in ``out``, and for a resumed search what it flew before: its track
+    from the earlier logs (the new log is ``flight-resume-N.tlog`` beside them, and the
+    earlier report is kept as ``report-before-resume-N.json``)."""
+    from companion.rebuild import flown_track
+    from companion.runner import Resumed
+    from companion.tlog import TlogWriter
+
+    logs = [out / "flight.tlog", *sorted(out.glob("flight-resume-*.tlog"))]
+    resumed = None
+    if state is not None:
+        track, listening = flown_track([p for p in logs if p.is_file()])
+        resumed = Resumed(state, track, listening)
+    name = f"flight-resume-{len(logs)}.tlog" if state is not None else "flight.tlog"
+    if state is not None and (out / "report.json").is_file():
+        # The flight resumed writes its own report: the earlier one is kept beside it.
+        (out / "report.json").replace(out / f"report-before-resume-{len(logs)}.json")
+    out.mkdir(parents=True, exist_ok=True)
+    return resumed, TlogWriter(out / name, start_unix_us=int(time.time() * 1e6))
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -128,6 +128,8 @@ def load_state(run_dir: pathlib.Path) -> MissionState:
         raise ResumeError(f"--resume: {path}: no such file (not a run folder of fly)") from None
     except OSError as exc:
         raise ResumeError(f"--resume: {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ResumeError(f"--resume: {path}: not text (not a mission state)") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -72,8 +72,14 @@ class MissionBase:
         self.outcome: Outcome | None = None
         self.fault: Fault | None = None
         self.error: str | None = None
-        self.victims: list[FoundVictim] = []
-        self.found_channels: set[int] = set()
+        # A resumed search's victims are its from the start: a flight that fails before it
+        # takes off still reports them (the receiver is told again once in the air).
+        self.victims: list[FoundVictim] = (
+            [dataclasses.replace(v) for v in resume.victims] if resume is not None else []
+        )
+        self.found_channels: set[int] = {v.channel for v in self.victims}
+        self._restored = False
+        """Whether a resumed search has taken over its saved state (in the air)."""
         self.record = MissionRecord()
         self.site: Site | None = None
         self._ground_plan: tuple[Pattern, PathTrajectory] | None = None
@@ -147,7 +153,14 @@ class MissionBase:
         self._changed()
 
     def state(self) -> MissionState:
-        """What another companion needs to take over this search (see companion.resume)."""
+        """What another companion needs to take over this search (see companion.resume).
+
+        A resumed search that has not taken off yet has done nothing of the search: its state
+        is still the one it was resumed from, so that a flight that fails before take-off (no
+        vehicle heard, a refused arming) leaves the saved state as it found it.
+        """
+        if self.resume is not None and not self._restored:
+            return self.resume
         return MissionState(
             phase=self.phase.value,
             start_ne_m=self.start_ne_m,

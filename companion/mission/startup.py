@@ -298,6 +298,7 @@ class StartupPhases(MissionBase):
         r = self.resume
         if r is None:
             return
+        self._restored = True
         self.mission_start_s = r.mission_start_s if r.mission_start_s is not None else now_s
         self.victims = [dataclasses.replace(v) for v in r.victims]  # its own, to mark
         self.found_channels = {v.channel for v in r.victims}

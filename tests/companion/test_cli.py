@@ -227,6 +227,53 @@ def _run_folder(tmp: pathlib.Path, outcome: str | None, config_path: pathlib.Pat
     return run_dir
 
 
+def _victim_json(channel: int) -> dict[str, object]:
+    estimate = {
+        "pos_ned_m": [40.0, 10.0, 2.0], "uncertainty_m": 1.9, "moment_ned": None,
+        "method": "dipole-fit", "n_readings": 120, "sigma_ned_m": [0.8, 0.8, 0.3],
+    }  # fmt: skip
+    return {
+        "id": 1, "channel": channel, "estimate": estimate, "baseline": estimate,
+        "time_found_s": 95.0, "geodetic": {"lat_deg": 47.4214, "lon_deg": 10.9851, "alt_m": 2598.0},
+        "marked": True,
+    }  # fmt: skip
+
+
+def test_a_resume_that_never_hears_the_vehicle_keeps_the_saved_search(
+    tmp_path: pathlib.Path,
+) -> None:
+    # An interrupted search with one victim found; the vehicle is not there when resumed.
+    tiny = REPO / "tests" / "e2e" / "data" / "tiny_search.yaml"
+    run_dir = _run_folder(tmp_path, "INTERRUPTED", tiny)
+    state = json.loads((run_dir / STATE_FILE).read_text())
+    state["victims"] = [_victim_json(3)]
+    (run_dir / STATE_FILE).write_text(json.dumps(state))
+    fly = ["fly", "--connect", "udpin:127.0.0.1:0", "--wait", "1", "--search", str(tiny)]
+    proc = run([*fly, "--resume", str(run_dir)], tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    report = json.loads((run_dir / "report.json").read_text())
+    assert report["outcome"] == "ERROR"
+    # The victim found before is still reported, and the saved search is as it was:
+    assert [v["estimate_ned_m"] for v in report["victims"]] == [[40.0, 10.0, 2.0]]
+    after = json.loads((run_dir / STATE_FILE).read_text())
+    assert MissionState.from_json(after, "after") == MissionState.from_json(state, "before")
+    # so that the next resume starts from the same point, the earlier report kept beside.
+    assert json.loads((run_dir / "report-before-resume-1.json").read_text()) == {
+        "outcome": "INTERRUPTED"
+    }
+
+
+def test_a_state_file_of_binary_garbage_is_one_line(tmp_path: pathlib.Path) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / STATE_FILE).write_bytes(bytes(range(256)) * 8)
+    proc = run(["fly", "--connect", "udpin:127.0.0.1:0", "--resume", str(run_dir)], tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (
+        f"companion: error: --resume: {run_dir / STATE_FILE}: not text (not a mission state)"
+    )
+
+
 def test_resume_refuses_a_finished_search_and_another_config(tmp_path: pathlib.Path) -> None:
     tiny = REPO / "tests" / "e2e" / "data" / "tiny_search.yaml"
     fly = ["fly", "--connect", "udpin:127.0.0.1:0"]

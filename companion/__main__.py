@@ -210,6 +210,19 @@ class OutDirError(AvalancheError):
     """The run folder cannot be made or written."""
 
 
+RUN_FILES = ("report.json", "flight.tlog", "mission_state.json")
+"""What a run folder of ``sim`` or ``fly`` holds: another run must not write over them."""
+
+
+def _unused(out: pathlib.Path, files: Sequence[str], advice: str) -> pathlib.Path:
+    """``out``, refused (OutDirError) if it already holds one of ``files``: another run's
+    results are never written over."""
+    held = [name for name in files if (out / name).exists()]
+    if held:
+        raise OutDirError(f"--out-dir: {out} already holds a run ({held[0]}): {advice}")
+    return out
+
+
 def _writable(out: pathlib.Path) -> pathlib.Path:
     """Make the run folder and try a file in it, before anything starts (a folder that cannot
     be written would otherwise be found after the flight)."""
@@ -317,8 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--out-dir", type=_folder, help="campaign folder (default runs/<timestamp>)")
 
     rep = sub.add_parser("replay", help="re-stream a tlog to ground tools")
-    rep.add_argument("tlog", type=pathlib.Path)
-    rep.add_argument("--to", default="udpout:127.0.0.1:14550", metavar="ENDPOINT")
+    rep.add_argument("tlog", type=pathlib.Path, help="a flight.tlog (of any MAVLink tool)")
+    rep.add_argument(
+        "--to",
+        default="udpout:127.0.0.1:14550",
+        metavar="ENDPOINT",
+        help="where to send it: udpout:HOST:PORT (default udpout:127.0.0.1:14550, a GCS)",
+    )
     rep.add_argument("--speed", type=_positive, default=1.0, help="replay speed factor (default 1)")
     return p
 
@@ -459,7 +477,7 @@ def _sim(args: argparse.Namespace) -> int:
     # is known good, so that errors are quick.
     from companion.lockstep import SimRequest, simulate
 
-    out = _writable(_run_dir(args.out_dir))
+    out = _writable(_unused(_run_dir(args.out_dir), RUN_FILES, "give another folder"))
     with StopRequests().installed() as stops:
         result = simulate(
             SimRequest(
@@ -545,6 +563,8 @@ def _fly(args: argparse.Namespace) -> int:
 
     out = args.resume or _run_dir(args.out_dir)
     try:
+        if args.resume is None:
+            _unused(out, RUN_FILES, f"give another folder, or continue it with --resume {out}")
         _writable(out)
         resumed, tlog = _flight_log(out, state)
     except BaseException:
@@ -599,16 +619,19 @@ def _report(args: argparse.Namespace) -> int:
     truth = args.truth
     if truth is None and (args.tlog.parent / "sitl" / "truth.json").is_file():
         truth = args.tlog.parent / "sitl" / "truth.json"
-    if truth is not None and not truth.is_file():
-        print(f"companion: error: --truth: {truth}: no such file", file=sys.stderr)
+    why = None if truth is None else _not_a_file(truth)
+    if why is not None:
+        print(f"companion: error: --truth: {truth}: {why}", file=sys.stderr)
         return EXIT_USAGE
     from companion.outcome import EXIT_CODES, Outcome
     from companion.rebuild import rebuild
     from companion.report import table, write_outputs
 
-    report, plot, home = rebuild(args.tlog, config, truth)
     out = args.out_dir or args.tlog.parent / "rebuilt"
-    out.mkdir(parents=True, exist_ok=True)
+    # The rebuilt report must not replace a flight's own (a rebuild's, it may).
+    _unused(out, ("flight.tlog",), "give another folder (the default is <log folder>/rebuilt)")
+    report, plot, home = rebuild(args.tlog, config, truth)
+    _writable(out)
     write_outputs(out, report, home, plot)
     print(table(report))
     print(f"outputs in {out}")
@@ -642,7 +665,7 @@ def _campaign(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     from companion.campaign import run_campaign, table
 
-    out = _writable(_run_dir(args.out_dir))
+    out = _writable(_unused(_run_dir(args.out_dir), ("campaign.json",), "give another folder"))
 
     def progress(r: dict[str, Any], done: int, total: int) -> None:
         l1 = [v["error_m"]["l1"] for v in r.get("victims", []) if v.get("error_m")]

@@ -290,3 +290,36 @@ def test_resume_refuses_a_finished_search_and_another_config(tmp_path: pathlib.P
     proc = run([*fly, "--resume", str(done)], tmp_path)
     assert proc.returncode == 2
     assert "was flown with another search config: give it the same --search" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("command", "held"),
+    [
+        (["sim", "--fast"], "report.json"),
+        (["fly", "--connect", "udpin:127.0.0.1:0"], "flight.tlog"),
+        (["campaign", "--runs", "1"], "campaign.json"),
+    ],
+)
+def test_a_folder_holding_a_run_is_not_written_over(
+    tmp_path: pathlib.Path, command: list[str], held: str
+) -> None:
+    earlier = tmp_path / "earlier"
+    earlier.mkdir()
+    (earlier / held).write_text("the earlier run's")
+    proc = run([*command, "--out-dir", str(earlier)], tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(f"companion: error: --out-dir: {earlier} already holds a run")
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert [p.name for p in earlier.iterdir()] == [held]
+    assert (earlier / held).read_text() == "the earlier run's"
+
+
+def test_a_rebuilt_report_does_not_replace_the_flights_own(tmp_path: pathlib.Path) -> None:
+    flight = tmp_path / "flight"
+    flight.mkdir()
+    (flight / "flight.tlog").write_bytes(b"")
+    (flight / "report.json").write_text('{"outcome": "ALL_FOUND"}')
+    proc = run(["report", str(flight / "flight.tlog"), "--out-dir", str(flight)], tmp_path)
+    assert proc.returncode == 2
+    assert "already holds a run (flight.tlog)" in proc.stderr
+    assert (flight / "report.json").read_text() == '{"outcome": "ALL_FOUND"}'

@@ -645,9 +645,6 @@ def _terminated(signum: int, frame: object) -> NoReturn:
 def _campaign(args: argparse.Namespace) -> int:
     from companion.config import load_search_config
 
-    if args.runs < 1:
-        print(f"companion: error: --runs: {args.runs} must be at least 1", file=sys.stderr)
-        return EXIT_USAGE
     if args.workers is not None and args.workers < 1:
         print(f"companion: error: --workers: {args.workers} must be at least 1", file=sys.stderr)
         return EXIT_USAGE
@@ -663,7 +660,11 @@ def _campaign(args: argparse.Namespace) -> int:
     faults = _link_fault_args(args)
     if not _sitl_accepts(args.world, args.seed, faults):
         return EXIT_USAGE
-    from companion.campaign import run_campaign, table
+    from companion.campaign import MAX_RUNS, run_campaign, table
+
+    if not 1 <= args.runs <= MAX_RUNS:
+        print(f"companion: error: --runs: {args.runs} outside 1..{MAX_RUNS}", file=sys.stderr)
+        return EXIT_USAGE
 
     out = _writable(_unused(_run_dir(args.out_dir), ("campaign.json",), "give another folder"))
 

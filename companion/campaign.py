@@ -7,7 +7,8 @@ depends only on the seeds: recall, localisation error percentiles, mission time 
 outcomes.
 
 Ctrl-C (SIGINT to the campaign, or to its process group from a terminal) starts no more runs,
-ends the ones under way, and writes the summary of the runs done, marked ``interrupted``.
+ends the ones under way, and writes the summary of the runs done, marked ``interrupted``; a
+second Ctrl-C while the workers end their runs kills them (and with them their SITLs).
 """
 
 import contextlib
@@ -21,9 +22,10 @@ import resource
 import signal
 import threading
 import time
-from collections.abc import Callable, Generator, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
+from itertools import islice
 from typing import Any
 
 import numpy as np
@@ -37,6 +39,14 @@ from companion.report import write_json, write_text_atomic
 log = logging.getLogger(__name__)
 
 PERCENTILES = (50, 90, 95, 100)
+MAX_RUNS = 100_000
+"""The most runs one campaign flies (about a day of two workers on the tiny world)."""
+QUEUED_PER_WORKER = 2
+"""Runs handed to the local pool ahead of each worker: the rest wait in the campaign, not as
+futures (a million of them would hold gigabytes before the first run starts)."""
+WORKER_GRACE_S = 30.0
+"""After an interrupt, how long the workers are given to end their runs before they are
+killed."""
 
 
 class CampaignError(CompanionError):
@@ -163,9 +173,11 @@ def summarise(reports: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def table(summary: dict[str, Any]) -> str:
+    recall = summary["recall"]
     lines = [
         f"{summary['runs']} runs: {summary['victims_found']}/{summary['victims_expected']} victims "
-        f"found (recall {100 * (summary['recall'] or 0):.1f} %), outcomes {summary['outcomes']}",
+        f"found (recall {'—' if recall is None else f'{100 * recall:.1f} %'}), "
+        f"outcomes {summary['outcomes']}",
     ]
     for key, label in (("l1", "L1"), ("horizontal", "horizontal"), ("euclidean", "3-D")):
         p = summary["error_m"][key]
@@ -183,13 +195,19 @@ def table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _local(specs: Sequence[RunSpec], workers: int) -> Generator[dict[str, Any], None, None]:
+def _local(specs: Iterable[RunSpec], workers: int) -> Generator[dict[str, Any], None, None]:
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
     done = False
+    todo: Iterator[RunSpec] = iter(specs)
     try:
-        futures: list[Future[dict[str, Any]]] = [pool.submit(run_one, s) for s in specs]
-        for f in as_completed(futures):
-            yield f.result()
+        pending: set[Future[dict[str, Any]]] = {
+            pool.submit(run_one, s) for s in islice(todo, QUEUED_PER_WORKER * workers)
+        }
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            pending |= {pool.submit(run_one, s) for s in islice(todo, len(finished))}
+            for f in finished:
+                yield f.result()
         done = True
     finally:
         # Interrupted: no run more. The workers are told too (a terminal's Ctrl-C reached
@@ -200,6 +218,30 @@ def _local(specs: Sequence[RunSpec], workers: int) -> Generator[dict[str, Any], 
             for worker in multiprocessing.active_children():
                 with contextlib.suppress(OSError):
                     os.kill(worker.pid or 0, signal.SIGINT)
+
+
+def _end_workers(grace_s: float = WORKER_GRACE_S) -> None:
+    """After an interrupt: wait for the local pool's workers to end their runs (each stops at
+    its next control tick, its SITL with it); a second Ctrl-C, or the grace running out,
+    kills them. Without this, Python's exit would wait for them with no way to stop it."""
+    again = False
+
+    def _again(signum: int, frame: object) -> None:
+        nonlocal again
+        again = True
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, _again) if main else None
+    try:
+        deadline = time.monotonic() + grace_s
+        while multiprocessing.active_children() and not again and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for child in multiprocessing.active_children():
+            child.kill()  # its SITL dies with it (die_with_parent)
+            child.join(5.0)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _dask(specs: Sequence[RunSpec], scheduler: str) -> Generator[dict[str, Any], None, None]:
@@ -238,20 +280,17 @@ def run_campaign(
     on_result: Callable[[dict[str, Any], int, int], None] = lambda r, done, total: None,
 ) -> dict[str, Any]:
     """Fly ``runs`` missions with seeds ``seed .. seed+runs-1``; write and return the summary."""
+    if not 1 <= runs <= MAX_RUNS:
+        raise CampaignError(f"--runs: {runs} outside 1..{MAX_RUNS}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    specs = [
-        RunSpec(
-            seed + i,
-            config,
-            (out_dir / f"seed-{seed + i:05d}").resolve(),
-            world_path,
-            link_faults,
-        )
+    root = out_dir.resolve()
+    specs = (
+        RunSpec(seed + i, config, root / f"seed-{seed + i:05d}", world_path, link_faults)
         for i in range(runs)
-    ]
+    )
     started = time.perf_counter()
     if scheduler is not None:
-        results = _dask(specs, scheduler)
+        results = _dask(list(specs), scheduler)
     else:
         results = _local(specs, workers or max(1, os.cpu_count() or 1))
     reports: list[dict[str, Any]] = []
@@ -261,12 +300,10 @@ def run_campaign(
             reports.append(r)
             on_result(r, len(reports), runs)
     except KeyboardInterrupt:
-        if not reports:
-            raise
         interrupted = True
     finally:
         results.close()
-    if all(r["outcome"] == "ERROR" for r in reports):
+    if reports and all(r["outcome"] == "ERROR" for r in reports):
         raise CampaignError(f"every run failed (e.g. {reports[0].get('error', 'see the runs')})")
     summary = summarise(reports)
     if interrupted:
@@ -291,5 +328,7 @@ def run_campaign(
         json.dumps({k: v for k, v in r.items() if not k.startswith(("worker", "wall"))})
         for r in by_seed
     ]
-    write_text_atomic(out_dir / "runs.jsonl", "\n".join(lines) + "\n")
+    write_text_atomic(out_dir / "runs.jsonl", "".join(line + "\n" for line in lines))
+    if interrupted and scheduler is None:
+        _end_workers()
     return summary

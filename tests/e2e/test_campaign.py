@@ -144,6 +144,7 @@ def test_a_dask_campaign_gives_the_same_summary_as_the_local_pool(
     "args, field",
     [
         (("--runs", "0"), "--runs"),
+        (("--runs", "100001"), "--runs"),  # not a million futures before the first run
         (("--runs", "2", "--workers", "0"), "--workers"),
         (("--runs", "2", "--scheduler", "localhost:8786"), "--scheduler"),
     ],
@@ -171,7 +172,9 @@ def test_no_scheduler_at_the_address_is_a_one_line_error(tmp_path: pathlib.Path)
 
 
 @pytest.mark.parametrize(
-    "how", ["ctrl-c at a terminal", "sigterm", "sigkill"], ids=lambda how: how.replace(" ", "-")
+    "how",
+    ["ctrl-c at a terminal", "ctrl-c twice", "sigterm", "sigkill"],
+    ids=lambda how: how.replace(" ", "-"),
 )
 def test_a_stopped_campaign_keeps_the_runs_done_and_leaves_no_process(
     tmp_path: pathlib.Path, how: str
@@ -193,8 +196,11 @@ def test_a_stopped_campaign_keeps_the_runs_done_and_leaves_no_process(
         while "[1/8]" not in (tmp_path / "out.txt").read_text():
             assert proc.poll() is None and time.monotonic() < deadline, "no run ended"
             time.sleep(0.05)
-        if how == "ctrl-c at a terminal":
+        if how.startswith("ctrl-c"):
             os.killpg(proc.pid, signal.SIGINT)  # the campaign, its workers and their SITLs
+            if how == "ctrl-c twice":
+                time.sleep(0.3)  # while the workers end their runs: kills them
+                os.killpg(proc.pid, signal.SIGINT)
         else:
             os.kill(proc.pid, signal.SIGTERM if how == "sigterm" else signal.SIGKILL)
         code = proc.wait(timeout=60)

@@ -91,14 +91,21 @@ class LoggedMessage:
 def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
     """Every parseable message of a tlog, in order; corrupt records are skipped."""
     if not path.is_file():
-        raise TlogError(f"{path}: no such file")
+        why = "a directory, not a file" if path.is_dir() else "not a regular file"
+        raise TlogError(f"{path}: {why if path.exists() else 'no such file'}")
     size = path.stat().st_size
     if size == 0:
         raise TlogError(f"{path}: empty file")
     try:
-        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega", robust_parsing=True)
-    except Exception as exc:
-        raise TlogError(f"{path}: cannot open: {exc}") from None
+        # The tlog reader itself: mavutil.mavlink_connection() would choose by the name, reading
+        # a *.bin as a dataflash log, a *.log as a text log, and executing a file under a
+        # "/bin/" folder.
+        mavutil.set_dialect("ardupilotmega")
+        conn = mavutil.mavmmaplog(str(path))
+    except OSError as exc:
+        raise TlogError(f"{path}: cannot open: {exc.strerror or exc}") from None
+    except Exception:  # its index of the file failed: no MAVLink framing in it
+        raise TlogError(f"{path}: no MAVLink messages (is it a .tlog?)") from None
     count = 0
     last_good: float | None = None
     last_seen: float | None = None
@@ -111,8 +118,8 @@ def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
                 break
             if m is None:
                 break
-            if m.get_type() == "BAD_DATA":
-                continue
+            if m.get_type() == "BAD_DATA" or m.get_type().startswith("UNKNOWN_"):
+                continue  # no message of this dialect: noise that happened to frame
             t = float(getattr(m, "_timestamp", 0.0))
             # A stamp far from both the last kept one and the one just before is corrupt (a
             # flipped high bit): kept, it would make a replay sleep for years. A real jump

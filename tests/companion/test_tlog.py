@@ -188,8 +188,22 @@ def test_what_is_not_a_tlog_is_a_one_line_error(
 
 
 def test_a_folder_is_not_a_tlog(tmp_path: pathlib.Path) -> None:
-    with pytest.raises(TlogError, match="no such file"):
+    with pytest.raises(TlogError, match="a directory, not a file"):
         list(read_tlog(tmp_path))
+
+
+@pytest.mark.parametrize("name", ["flight.bin", "flight.log", "notes.yaml"])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_bytes_by_any_name_are_one_line_and_nothing_more(
+    tmp_path: pathlib.Path, capfd: pytest.CaptureFixture[str], name: str, seed: int
+) -> None:
+    # Not read as a dataflash log because of its name (which printed a "bad header" line per
+    # byte), and no noise that happens to frame as an unknown message passes for a tlog.
+    path = tmp_path / name
+    path.write_bytes(np.random.default_rng(seed).bytes(3000))
+    with pytest.raises(TlogError, match="no MAVLink messages"):
+        list(read_tlog(path))
+    assert capfd.readouterr().err == ""
 
 
 # --- replay ---------------------------------------------------------------------------------

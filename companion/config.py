@@ -39,6 +39,9 @@ __all__ = [
 
 # ArduCopter streams guided setpoints at up to ~50 Hz; above 100 Hz MAVLink itself saturates.
 MAX_CONTROL_RATE_HZ = 100.0
+MIN_CONTROL_RATE_HZ = 2.0
+"""The fewest setpoints a second: the vehicle flies each until the next, and the mission
+takes one step a tick (at 0.001 Hz, one pre-flight check every 1,000 s, never airborne)."""
 # A guard against typos such as `expected: 4000`.
 MAX_EXPECTED_VICTIMS = 1000
 # Avalanche victims are found down to about 5 m (deeper ones are rarely survivable, and beyond
@@ -293,9 +296,10 @@ class SearchConfig:
             f"must be a whole number in [0, {MAX_EXPECTED_VICTIMS}], got {self.expected_victims!r}",
         )
         _require(
-            0.0 < self.control_rate_hz <= MAX_CONTROL_RATE_HZ,
+            MIN_CONTROL_RATE_HZ <= self.control_rate_hz <= MAX_CONTROL_RATE_HZ,
             "control.rate_hz",
-            f"must be in (0, {MAX_CONTROL_RATE_HZ:g}] Hz, got {self.control_rate_hz:g}",
+            f"must be in [{MIN_CONTROL_RATE_HZ:g}, {MAX_CONTROL_RATE_HZ:g}] Hz, "
+            f"got {self.control_rate_hz:g}",
         )
         _positive(self.takeoff_alt_m, "takeoff.altitude_m")
         yamlfile.at_most(self.takeoff_alt_m, MAX_HEIGHT_M, "takeoff.altitude_m", "m")

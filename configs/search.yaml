@@ -50,7 +50,7 @@ victims:
   max_depth_m: 2.5           # the deepest burial planned for, metres below the snow surface
 
 control:
-  rate_hz: 25.0              # setpoint rate, Hz (one Ruckig step per setpoint)
+  rate_hz: 25.0              # setpoint rate, Hz (one Ruckig step per setpoint), 2..100
 
 takeoff:
   altitude_m: 10.0           # take-off height above home, metres

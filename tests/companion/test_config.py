@@ -134,9 +134,10 @@ def test_sections_with_everything_commented_out_take_the_defaults() -> None:
         ("victims.expected", -1, "victims.expected", "whole number"),
         ("victims.expected", 2.5, "victims.expected", "whole number"),
         ("victims.expected", True, "victims.expected", "whole number"),
-        ("control.rate_hz", 0.0, "control.rate_hz", "(0, 100]"),
-        ("control.rate_hz", -25.0, "control.rate_hz", "(0, 100]"),
-        ("control.rate_hz", 150.0, "control.rate_hz", "(0, 100]"),
+        ("control.rate_hz", 0.0, "control.rate_hz", "[2, 100]"),
+        ("control.rate_hz", -25.0, "control.rate_hz", "[2, 100]"),
+        ("control.rate_hz", 0.001, "control.rate_hz", "[2, 100]"),  # one tick per 1,000 s
+        ("control.rate_hz", 150.0, "control.rate_hz", "[2, 100]"),
         ("takeoff.altitude_m", 0.0, "takeoff.altitude_m", "> 0"),
         ("limits.speed_m_s", True, "limits.speed_m_s", "expected a number"),
         ("limits.speed_m_s", "fast", "limits.speed_m_s", "expected a number"),

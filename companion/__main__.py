@@ -165,9 +165,10 @@ class StopRequests:
         self.count += 1
         name = signal.Signals(signum).name
         if self.count == 1:
+            # It may land after the flight (while the report is written): said for both.
             print(
-                f"\ncompanion: {name}: the vehicle returns home (RTL); waiting for it to "
-                "disarm (again to stop waiting)",
+                f"\ncompanion: {name}: stopping; a vehicle still flying is sent home (RTL) and "
+                "waited for until it disarms (again to stop waiting)",
                 file=sys.stderr,
                 flush=True,
             )

@@ -211,16 +211,27 @@ class OutDirError(AvalancheError):
     """The run folder cannot be made or written."""
 
 
-RUN_FILES = ("report.json", "flight.tlog", "mission_state.json")
-"""What a run folder of ``sim`` or ``fly`` holds: another run must not write over them."""
+FLIGHT_MARKS = (
+    "flight.tlog",
+    "flight-resume-*.tlog",
+    "mission_state.json",
+    "campaign.json",
+    "runs.jsonl",
+    "seed-*",
+)
+"""What only a run folder holds (of ``sim``, ``fly`` or ``campaign``, even one killed before
+its report): another run must not write over it."""
+RUN_MARKS = ("report.json", *FLIGHT_MARKS)
+"""... and its report: a run's folder to anything but a rebuild (which may redo its own)."""
 
 
-def _unused(out: pathlib.Path, files: Sequence[str], advice: str) -> pathlib.Path:
-    """``out``, refused (OutDirError) if it already holds one of ``files``: another run's
-    results are never written over."""
-    held = [name for name in files if (out / name).exists()]
-    if held:
-        raise OutDirError(f"--out-dir: {out} already holds a run ({held[0]}): {advice}")
+def _unused(out: pathlib.Path, marks: Sequence[str], advice: str) -> pathlib.Path:
+    """``out``, refused (OutDirError) if it already holds one of ``marks`` (glob patterns):
+    another run's results are never written over."""
+    for pattern in marks:
+        held = next(iter(sorted(out.glob(pattern))), None)
+        if held is not None:
+            raise OutDirError(f"--out-dir: {out} already holds a run ({held.name}): {advice}")
     return out
 
 
@@ -478,7 +489,7 @@ def _sim(args: argparse.Namespace) -> int:
     # is known good, so that errors are quick.
     from companion.lockstep import SimRequest, simulate
 
-    out = _writable(_unused(_run_dir(args.out_dir), RUN_FILES, "give another folder"))
+    out = _writable(_unused(_run_dir(args.out_dir), RUN_MARKS, "give another folder"))
     with StopRequests().installed() as stops:
         result = simulate(
             SimRequest(
@@ -565,7 +576,7 @@ def _fly(args: argparse.Namespace) -> int:
     out = args.resume or _run_dir(args.out_dir)
     try:
         if args.resume is None:
-            _unused(out, RUN_FILES, f"give another folder, or continue it with --resume {out}")
+            _unused(out, RUN_MARKS, f"give another folder, or continue it with --resume {out}")
         _writable(out)
         resumed, tlog = _flight_log(out, state)
     except BaseException:
@@ -630,7 +641,7 @@ def _report(args: argparse.Namespace) -> int:
 
     out = args.out_dir or args.tlog.parent / "rebuilt"
     # The rebuilt report must not replace a flight's own (a rebuild's, it may).
-    _unused(out, ("flight.tlog",), "give another folder (the default is <log folder>/rebuilt)")
+    _unused(out, FLIGHT_MARKS, "give another folder (the default is <log folder>/rebuilt)")
     report, plot, home = rebuild(args.tlog, config, truth)
     _writable(out)
     write_outputs(out, report, home, plot)
@@ -667,7 +678,7 @@ def _campaign(args: argparse.Namespace) -> int:
         print(f"companion: error: --runs: {args.runs} outside 1..{MAX_RUNS}", file=sys.stderr)
         return EXIT_USAGE
 
-    out = _writable(_unused(_run_dir(args.out_dir), ("campaign.json",), "give another folder"))
+    out = _writable(_unused(_run_dir(args.out_dir), RUN_MARKS, "give another folder"))
 
     def progress(r: dict[str, Any], done: int, total: int) -> None:
         l1 = [v["error_m"]["l1"] for v in r.get("victims", []) if v.get("error_m")]

@@ -305,6 +305,12 @@ class _Loop:
         if stops == 1:
             mission.interrupt(t)
             link.flush()
+            if not link.telemetry.heartbeat_seen:
+                # No vehicle heard: none to bring home, nothing to wait for.
+                mission.end_now(
+                    Outcome.INTERRUPTED, t, "stopped before the vehicle was heard", Fault.USER_STOP
+                )
+                return True
         if not link.telemetry.heartbeat_seen and now - self.started > self.connect_timeout_s:
             mission.end_now(Outcome.ERROR, 0.0, self._not_heard(), Fault.LINK_LOST)
             return True

@@ -87,7 +87,7 @@ class MissionBase:
         self.yaw_rad = 0.0
         self.leave_tau_s = 0.0
         self.approach: Approach | None = None
-        self.mission_start_s: float | None = None
+        self.mission_start_s: float | None = resume.mission_start_s if resume is not None else None
         self.mission_end_s: float | None = None
         self.last_heartbeat_s = -math.inf
         self.streams_asked = False

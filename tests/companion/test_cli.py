@@ -7,9 +7,11 @@ without a traceback, and leave nothing behind (no run folder, no empty log).
 import json
 import os
 import pathlib
+import signal
 import socket
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -296,8 +298,12 @@ def test_resume_refuses_a_finished_search_and_another_config(tmp_path: pathlib.P
     ("command", "held"),
     [
         (["sim", "--fast"], "report.json"),
+        (["sim", "--fast"], "campaign.json"),  # a campaign's folder
+        (["sim", "--fast"], "flight-resume-1.tlog"),
         (["fly", "--connect", "udpin:127.0.0.1:0"], "flight.tlog"),
         (["campaign", "--runs", "1"], "campaign.json"),
+        (["campaign", "--runs", "1"], "mission_state.json"),  # a flight's folder
+        (["campaign", "--runs", "1"], "runs.jsonl"),  # a campaign killed before its summary
     ],
 )
 def test_a_folder_holding_a_run_is_not_written_over(
@@ -314,6 +320,16 @@ def test_a_folder_holding_a_run_is_not_written_over(
     assert (earlier / held).read_text() == "the earlier run's"
 
 
+def test_a_campaign_killed_before_its_summary_is_not_written_over(tmp_path: pathlib.Path) -> None:
+    earlier = tmp_path / "killed"
+    (earlier / "seed-00001").mkdir(parents=True)
+    (earlier / "seed-00001" / "flight.tlog").write_text("its log")
+    proc = run(["campaign", "--runs", "1", "--out-dir", str(earlier)], tmp_path)
+    assert proc.returncode == 2
+    assert "already holds a run (seed-00001)" in proc.stderr
+    assert (earlier / "seed-00001" / "flight.tlog").read_text() == "its log"
+
+
 def test_a_rebuilt_report_does_not_replace_the_flights_own(tmp_path: pathlib.Path) -> None:
     flight = tmp_path / "flight"
     flight.mkdir()
@@ -323,3 +339,34 @@ def test_a_rebuilt_report_does_not_replace_the_flights_own(tmp_path: pathlib.Pat
     assert proc.returncode == 2
     assert "already holds a run (flight.tlog)" in proc.stderr
     assert (flight / "report.json").read_text() == '{"outcome": "ALL_FOUND"}'
+
+
+def test_ctrl_c_before_any_vehicle_is_heard_ends_at_once(tmp_path: pathlib.Path) -> None:
+    out = tmp_path / "never"
+    proc = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "companion", "fly", "--connect", "udpin:127.0.0.1:0"),
+            *("--wait", "60", "--out-dir", str(out)),
+        ],
+        cwd=tmp_path,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 30.0
+        while not (out / "flight.tlog").exists():  # waiting for the vehicle's first heartbeat
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        time.sleep(0.5)
+        stopped = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=10)  # not the 60 s --wait
+        assert time.monotonic() - stopped < 5.0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert code == 130
+    assert json.loads((out / "report.json").read_text())["outcome"] == "INTERRUPTED"

@@ -235,6 +235,12 @@ class StartupPhases(MissionBase):
             self.link.command(
                 mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.config.takeoff_alt_m
             )
+            if self.resume is None:
+                # A new search: what an earlier one marked on the receiver (still powered since
+                # the last landing) must be heard again.
+                self.link.command(
+                    mavlink.MAV_CMD_USER_1, 0, 1, component=mavlink.MAV_COMP_ID_PERIPHERAL
+                )
 
     def _tick_takeoff(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry

@@ -300,6 +300,28 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in sent
 
 
+def test_a_second_search_after_a_landing_hears_the_victims_the_first_marked(
+    tmp_path: pathlib.Path,
+) -> None:
+    # The receiver stays powered between flights and keeps its marks: a new search that did not
+    # clear them ignored every victim found before and ended AREA_COVERED, 0 of 1, exit 0.
+    port = free_udp_port()
+    with sitl(tmp_path, [f"udpout:127.0.0.1:{port}"], speedup=10.0, world=TINY_WORLD):
+        for k in (1, 2):
+            fly = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--search", str(TINY_SEARCH)]
+            out = tmp_path / f"flight-{k}"
+            proc = _start(*fly, "--out-dir", str(out), out=tmp_path / f"log-{k}")
+            try:
+                code = proc.wait(timeout=300)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+            report = _report(out)
+            assert (code, report["outcome"]) == (0, "ALL_FOUND"), f"flight {k}: {report}"
+            assert isinstance(report["victims"], list) and len(report["victims"]) == 1
+
+
 def test_ctrl_c_at_a_terminal_reaches_both_programs_and_the_vehicle_still_comes_home(
     tmp_path: pathlib.Path,
 ) -> None:

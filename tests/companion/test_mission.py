@@ -470,8 +470,11 @@ def test_a_victim_is_found_marked_announced_and_the_search_goes_on(search_flight
     truth = f.transmitters[0]
     assert victim.channel == truth.channel
     assert math.dist(victim.estimate.pos_ned_m, truth.pos_ned_m) < 0.1
-    # Marked on the receiver: MAV_CMD_USER_1 to the ARVA (component 158) with the channel.
-    (mark,) = f.vehicle.commands(MARK)
+    # Marked on the receiver: MAV_CMD_USER_1 to the ARVA (component 158) with the channel, after
+    # the one at take-off that unmarked all (param2 1) that an earlier search had marked.
+    clear, mark = f.vehicle.commands(MARK)
+    assert (clear.msg.param1, clear.msg.param2) == (0, 1)
+    assert clear.t_s == pytest.approx(f.at(Phase.TAKEOFF))
     assert (mark.msg.target_system, mark.msg.target_component) == (1, ARVA_COMPID)
     assert mark.msg.param1 == truth.channel
     assert mark.t_s == pytest.approx(f.at(Phase.MARK))

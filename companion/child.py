@@ -3,6 +3,7 @@
 import ctypes
 import ctypes.util
 import signal
+import subprocess
 
 PR_SET_PDEATHSIG = 1
 
@@ -17,3 +18,15 @@ def die_with_parent(sig: int = signal.SIGTERM) -> None:
     except (OSError, AttributeError):  # not Linux: the parent's own clean-up still stops it
         pass
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop(proc: subprocess.Popen[bytes] | subprocess.Popen[str], grace_s: float = 10.0) -> None:
+    """Stop a child: SIGTERM, and SIGKILL if it is not gone within ``grace_s``; reaped."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

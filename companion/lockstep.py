@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from avalanche import signing
-from companion.child import die_with_parent
+from companion import child
 from companion.config import SearchConfig
 from companion.tlog import TlogWriter
 from companion.vehicle import COMPANION_COMPID, VehicleLink
@@ -97,7 +97,7 @@ class SitlProcess:
                 stdout=self._log,
                 stderr=subprocess.STDOUT,
                 env=env,
-                preexec_fn=die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
+                preexec_fn=child.die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
             )
         except BaseException:
             self._log.close()
@@ -118,13 +118,7 @@ class SitlProcess:
         return f"the SITL exited with code {code}"
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        child.stop(self.proc)
         self._log.close()
 
 

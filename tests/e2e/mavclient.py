@@ -19,6 +19,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion import child
+
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
@@ -224,13 +226,7 @@ class SitlProcess:
 
     def stop(self) -> str:
         """Stop it (SIGTERM, as a user's Ctrl-C) and return everything it printed."""
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        child.stop(self.proc)
         return self.output.read_text(errors="replace") if self.output.exists() else ""
 
 

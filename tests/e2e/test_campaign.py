@@ -12,6 +12,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from companion import child
 from tests.e2e.mavclient import REPO, processes_naming
 
 DATA = pathlib.Path(__file__).parent / "data"
@@ -119,12 +120,7 @@ def dask_cluster(tmp_path: pathlib.Path) -> Iterator[str]:
         yield address
     finally:
         for p in reversed(procs):
-            p.terminate()
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            child.stop(p, 20.0)
         for f in logs:
             f.close()
 

@@ -22,6 +22,7 @@ from contextlib import ExitStack
 import psutil  # type: ignore[import-untyped]
 import pytest
 
+from companion import child
 from sitl.autopilot.params import PARAMS
 from tests.e2e.mavclient import REPO, GroundStation, ground_station, sitl
 
@@ -101,12 +102,7 @@ class MavProxy:
                 self.proc.stdin.close()  # type: ignore[union-attr]
                 self.proc.wait(15)
             except (OSError, subprocess.TimeoutExpired):
-                self.proc.terminate()
-                try:
-                    self.proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait()
+                child.stop(self.proc)
 
 
 @pytest.fixture

@@ -199,7 +199,9 @@ class _Ticker:
     vehicle is handed to its own RTL, and the report is still written.
     """
 
-    def __init__(self, mission: Mission, link: VehicleLink, period_s: float, bar: ProgressSink):
+    def __init__(
+        self, mission: Mission, link: VehicleLink, period_s: float, bar: ProgressSink
+    ) -> None:
         self.mission = mission
         self.period_s = period_s
         self.bar = bar

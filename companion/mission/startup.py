@@ -2,7 +2,6 @@
 or take over a vehicle already in the air (a restarted companion, ``fly --resume``).
 """
 
-import dataclasses
 import functools
 import logging
 from collections.abc import Callable
@@ -235,12 +234,7 @@ class StartupPhases(MissionBase):
             self.link.command(
                 mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, self.config.takeoff_alt_m
             )
-            if self.resume is None:
-                # A new search: what an earlier one marked on the receiver (still powered since
-                # the last landing) must be heard again.
-                self.link.command(
-                    mavlink.MAV_CMD_USER_1, 0, 1, component=mavlink.MAV_COMP_ID_PERIPHERAL
-                )
+            self._forget_earlier_marks()
 
     def _tick_takeoff(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
@@ -292,22 +286,27 @@ class StartupPhases(MissionBase):
         tm = self.link.telemetry
         self.supervisor.start_listening(now_s)
         self.yaw_rad = tm.yaw_rad
+        self._forget_earlier_marks()
+        self._plan(now_s, took_over=True)
+
+    def _forget_earlier_marks(self) -> None:
+        """A new search (not a resumed one, whose marks are its own) unmarks every channel on
+        the receiver: what an earlier search marked (the receiver stays powered between
+        flights, or another companion flew it) must be heard again."""
         if self.resume is None:
-            # A new search: what an earlier companion marked must be heard again.
             self.link.command(
                 mavlink.MAV_CMD_USER_1, 0, 1, component=mavlink.MAV_COMP_ID_PERIPHERAL
             )
-        self._plan(now_s, took_over=True)
 
     def _restore(self, now_s: float) -> None:
-        """A resumed search: the victims found before, marked again on the receiver."""
+        """A resumed search takes over its saved state in the air: its start (which arming
+        moved), and the victims found before (the mission's since it began), marked again on
+        the receiver."""
         r = self.resume
         if r is None:
             return
         self._restored = True
         self.mission_start_s = r.mission_start_s if r.mission_start_s is not None else now_s
-        self.victims = [dataclasses.replace(v) for v in r.victims]  # its own, to mark
-        self.found_channels = {v.channel for v in r.victims}
         for v in r.victims:
             # Receivers keep their marks, but one restarted meanwhile would lock on it again.
             self.link.send_command(

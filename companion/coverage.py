@@ -301,16 +301,18 @@ def area_grid(area: Parallelogram, spacing_m: float) -> tuple[FloatArray, tuple[
 
 def _side_bands_ne_m(
     p0: FloatArray, line_vec: FloatArray, side_vec: FloatArray, band_m: float, spacing_m: float
-) -> FloatArray:
+) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Grid points of the parallelogram ``p0 + u·line_vec + v·side_vec`` whose along-line
-    distance from the side edge ``u = 0`` or ``u = 1`` is at most ``band_m``, (N, 2)."""
+    distance from the side edge ``u = 0`` or ``u = 1`` is at most ``band_m``, (N, 2), and which
+    of them lie on those edges."""
     length = float(np.linalg.norm(line_vec))
     nu = max(1, math.ceil(length / spacing_m))
     nv = max(1, math.ceil(float(np.linalg.norm(side_vec)) / spacing_m))
     u = np.linspace(0.0, 1.0, nu + 1)
     u = u[(u * length <= band_m) | ((1.0 - u) * length <= band_m)]
     uu, vv = np.meshgrid(u, np.linspace(0.0, 1.0, nv + 1))
-    return p0 + uu.reshape(-1, 1) * line_vec + vv.reshape(-1, 1) * side_vec
+    on_edge = (uu == 0.0) | (uu == 1.0)
+    return p0 + uu.reshape(-1, 1) * line_vec + vv.reshape(-1, 1) * side_vec, on_edge.reshape(-1)
 
 
 def _densify(track_ne_m: FloatArray, spacing_m: float) -> FloatArray:
@@ -592,6 +594,7 @@ def _worst_gap(
     spacing_m: float,
     range_m: float,
     tangent_cap_m: float,
+    first_above_m: float = math.inf,
 ) -> tuple[float, FloatArray]:
     """The largest distance from a point of the area to the path, metres, and that point.
 
@@ -602,28 +605,70 @@ def _worst_gap(
     edges can be that close to a checked point: one within ``D`` of it lies at most
     ``D / sin α`` farther along the lines from the side edge (the rest are left out of the
     search, which gives the same distances).
+
+    ``first_above_m``: a caller that only asks whether the gap exceeds this gets, if a corner
+    or a point on a side edge (where a gap between two turns opens first) is farther than
+    that, that point's distance instead of the worst.
     """
     cot_alpha = math.sqrt(max(1.0 - frame.sin_alpha**2, 0.0)) / frame.sin_alpha
     band = tangent_cap_m + 0.5 * spacing_m * cot_alpha + COVERAGE_GRID_M
-    check = np.vstack(
-        [
-            np.asarray(area.corners_ne_m),
-            _side_bands_ne_m(frame.p0, frame.line_vec, frame.side_vec, band, COVERAGE_GRID_M),
-        ]
+    bands, on_edge = _side_bands_ne_m(
+        frame.p0, frame.line_vec, frame.side_vec, band, COVERAGE_GRID_M
     )
+    check = np.vstack([np.asarray(area.corners_ne_m), bands])
     bound = range_m + spacing_m
-    cloud = _densify(path.sample_ne_m(_DENSIFY_M), _DENSIFY_M)
-    # Each point's distance along the lines from the start side edge (oblique coordinates).
-    line_n, line_e = frame.line_vec
-    side_n, side_e = frame.side_vec
-    length = float(np.hypot(line_n, line_e))
-    rel = cloud - frame.p0
-    along = (rel[:, 0] * side_e - rel[:, 1] * side_n) / (line_n * side_e - line_e * side_n)
-    reach = (band + bound / frame.sin_alpha) / length
-    near = (along <= reach) | (along >= 1.0 - reach)
-    dist = _nearest_m(check, cloud[near] if near.any() else cloud, bound)
+    reach = (band + bound / frame.sin_alpha) / float(np.linalg.norm(frame.line_vec))
+    tree = cKDTree(_samples_near_side_edges(path, frame, reach))
+    if math.isfinite(first_above_m):
+        first = check[np.concatenate([np.ones(4, dtype=bool), on_edge])]
+        dist = np.asarray(tree.query(first, distance_upper_bound=bound)[0], dtype=float)
+        worst = int(np.argmax(dist))
+        if dist[worst] > first_above_m:
+            return float(dist[worst]), first[worst]
+    dist = np.asarray(tree.query(check, distance_upper_bound=bound)[0], dtype=float)
     worst = int(np.argmax(dist))
     return float(dist[worst]), check[worst]
+
+
+def _along(frame: _Frame, points_ne_m: FloatArray) -> FloatArray:
+    """Each point's oblique coordinate ``u`` along the lines (0 on the start side edge, 1 on
+    the other)."""
+    line_n, line_e = frame.line_vec
+    side_n, side_e = frame.side_vec
+    rel = points_ne_m - frame.p0
+    return np.asarray(
+        (rel[:, 0] * side_e - rel[:, 1] * side_n) / (line_n * side_e - line_e * side_n)
+    )
+
+
+def _samples_near_side_edges(path: PatternPath, frame: _Frame, reach: float) -> FloatArray:
+    """The path's points ``_DENSIFY_M`` apart whose ``u`` is within ``reach`` of a side edge.
+
+    The samples are those of ``path.sample_ne_m(_DENSIFY_M)``, but only the ones that can be
+    near are evaluated: on a line ``u`` runs linearly, so its far middle is left out by arc
+    length before any point is computed (a long line is almost all middle); the turns are
+    evaluated whole. The exact test on the evaluated points then keeps the same points as
+    testing every sample would.
+    """
+    k = max(1, math.ceil(path.length_m / _DENSIFY_M))
+    s = np.linspace(0.0, path.length_m, k + 1)
+    keep = np.zeros(s.shape[0], dtype=bool)
+    starts = path.starts_m
+    # A sample this close (in u) to the threshold is evaluated and tested exactly.
+    slack = 1e-6
+    for i, seg in enumerate(path.segments):
+        lo, hi = np.searchsorted(s, (starts[i], starts[i + 1]), side="left")
+        hi = min(int(hi) + 1, s.shape[0])
+        if not isinstance(seg, LineSegment):
+            keep[lo:hi] = True
+            continue
+        u0, u1 = _along(frame, np.asarray([seg.start_ne_m, seg.end_ne_m]))
+        u = u0 + (u1 - u0) * (s[lo:hi] - starts[i]) / max(seg.length_m, _EPS_M)
+        keep[lo:hi] |= (u <= reach + slack) | (u >= 1.0 - reach - slack)
+    points = path.eval_array(s[keep])[:, :2]
+    u = _along(frame, points)
+    near = (u <= reach) | (u >= 1.0 - reach)
+    return points[near] if near.any() else path.sample_ne_m(_DENSIFY_M)
 
 
 def _too_sheared(
@@ -699,7 +744,7 @@ def plan_pattern(
         lines, path = _layout(
             frame, spacing_m, range_m, pattern_cfg.turn_radius_m, tangent_cap, down
         )
-        gap, point = _worst_gap(area, frame, path, spacing_m, range_m, tangent_cap)
+        gap, point = _worst_gap(area, frame, path, spacing_m, range_m, tangent_cap, range_m)
         return lines, path, gap, point
 
     lines, path, gap, point = attempt(spacing)
@@ -709,6 +754,8 @@ def plan_pattern(
             spacing -= 1.0
             lines, path, gap, point = attempt(spacing)
     if gap > range_m:
+        # The worst point, not the first found beyond range, for the message.
+        gap, point = _worst_gap(area, frame, path, spacing, range_m, tangent_cap)
         raise _too_sheared(
             gap, point, spacing, range_m, sensor.range_m, frame, lambda s: attempt(s)[2]
         )

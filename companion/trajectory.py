@@ -72,6 +72,7 @@ Frames: local NED metres; ``F`` is NED yawed about the down axis by ``frame_yaw_
 from __future__ import annotations
 
 import bisect
+import functools
 import logging
 import math
 import time
@@ -343,17 +344,26 @@ def _grid_times(
     return sd, np.concatenate([[0.0], np.cumsum(2.0 * np.diff(grid) / denom)])
 
 
-def _toppra_speeds(path: _FramePath, grid: FloatArray, lim: _AxisLimits) -> FloatArray | None:
-    """TOPPRA's path speed at each grid point, from rest to rest (``None``: no timing)."""
-    constraints = [
+@functools.lru_cache(maxsize=16)
+def _toppra_constraints(lim: _AxisLimits) -> list[Any]:
+    """TOPPRA's velocity and acceleration constraints for these limits.
+
+    Made once per limits: they hold no path, and making them formats their bounds into
+    strings, a millisecond of every plan.
+    """
+    return [
         toppra.constraint.JointVelocityConstraint(np.column_stack([lim.v_min, lim.v_max])),
         toppra.constraint.JointAccelerationConstraint(
             np.column_stack([[-a for a in lim.a_max], lim.a_max]),
             discretization_scheme=toppra.constraint.DiscretizationType.Interpolation,
         ),
     ]
+
+
+def _toppra_speeds(path: _FramePath, grid: FloatArray, lim: _AxisLimits) -> FloatArray | None:
+    """TOPPRA's path speed at each grid point, from rest to rest (``None``: no timing)."""
     instance = toppra.algorithm.TOPPRA(
-        constraints,
+        _toppra_constraints(lim),
         path,
         gridpoints=grid,
         solver_wrapper="seidel",

@@ -607,19 +607,23 @@ def _flight_log(
     """The flight's tlog in ``out``, and for a resumed search what it flew before: its track
     from the earlier logs (the new log is ``flight-resume-N.tlog`` beside them, and the
     earlier report is kept as ``report-before-resume-N.json``)."""
-    from companion.rebuild import flown_track
+    from companion.rebuild import RESUME_LOG, flown_track, search_logs
     from companion.runner import Resumed
     from companion.tlog import TlogWriter
 
-    logs = [out / "flight.tlog", *sorted(out.glob("flight-resume-*.tlog"))]
+    logs = search_logs(out)
     resumed = None
     if state is not None:
-        track, listening = flown_track([p for p in logs if p.is_file()])
+        track, listening = flown_track(logs)
         resumed = Resumed(state, track, listening)
-    name = f"flight-resume-{len(logs)}.tlog" if state is not None else "flight.tlog"
+    # After the highest take-over so far (not the count: a deleted log must not make the next
+    # take-over write over a later one).
+    taken = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]
+    n = max(taken, default=0) + 1
+    name = f"flight-resume-{n}.tlog" if state is not None else "flight.tlog"
     if state is not None and (out / "report.json").is_file():
         # The flight resumed writes its own report: the earlier one is kept beside it.
-        (out / "report.json").replace(out / f"report-before-resume-{len(logs)}.json")
+        (out / "report.json").replace(out / f"report-before-resume-{n}.json")
     out.mkdir(parents=True, exist_ok=True)
     return resumed, TlogWriter(out / name, start_unix_us=int(time.time() * 1e6))
 
@@ -636,13 +640,17 @@ def _report(args: argparse.Namespace) -> int:
         print(f"companion: error: --truth: {truth}: {why}", file=sys.stderr)
         return EXIT_USAGE
     from companion.outcome import EXIT_CODES, Outcome
-    from companion.rebuild import rebuild
+    from companion.rebuild import logs_up_to, rebuild
     from companion.report import table, write_outputs
 
     out = args.out_dir or args.tlog.parent / "rebuilt"
     # The rebuilt report must not replace a flight's own (a rebuild's, it may).
     _unused(out, FLIGHT_MARKS, "give another folder (the default is <log folder>/rebuilt)")
-    report, plot, home = rebuild(args.tlog, config, truth)
+    logs = logs_up_to(args.tlog)
+    if len(logs) > 1:
+        # A take-over's log continues a search: its victims found before are in the others.
+        print(f"the search taken over, from its logs: {', '.join(p.name for p in logs)}")
+    report, plot, home = rebuild(logs, config, truth)
     _writable(out)
     write_outputs(out, report, home, plot)
     print(table(report))

@@ -13,6 +13,7 @@ import logging
 import math
 import pathlib
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,12 +33,14 @@ from companion.report import (
     load_truth,
     with_truth,
 )
-from companion.tlog import read_tlog
+from companion.tlog import TlogError, read_tlog
 from companion.vehicle import VEHICLE_COMPONENTS, ArvaReading, TelemetryDecoder
 
 log = logging.getLogger(__name__)
 
 END = re.compile(r"MISSION (\w+) (\d+)/(\d+)")
+RESUME_LOG = re.compile(r"flight-resume-(\d+)\.tlog")
+"""The log of a search's N-th take-over, beside its ``flight.tlog``."""
 OUTCOMES = {o.value for o in Outcome}
 FAULT = re.compile(r"(\w+): ")
 
@@ -110,7 +113,13 @@ def flown_track(
     track: list[tuple[float, float, float, float]] = []
     listening: list[bool] = []
     for path in paths:
-        f = _read(path)
+        try:
+            f = _read(path)
+        except TlogError as exc:
+            # A companion killed before it wrote anything: no track from it, so the coverage
+            # counts none of what it flew (its holes are searched again, not claimed).
+            log.warning("%s; the track flown in it is not counted", exc)
+            continue
         track += f.track
         listening += f.listening
     return track, listening
@@ -141,9 +150,31 @@ def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
             f.first_setpoint = (pos[0], pos[1])
 
 
+def search_logs(folder: pathlib.Path) -> list[pathlib.Path]:
+    """The logs of the search in ``folder``, in the order they were flown: ``flight.tlog``,
+    then each take-over's ``flight-resume-N.tlog`` by N (2 before 10)."""
+    resumes = sorted(
+        (int(m.group(1)), p)
+        for p in folder.glob("flight-resume-*.tlog")
+        if (m := RESUME_LOG.fullmatch(p.name)) is not None
+    )
+    first = folder / "flight.tlog"
+    return ([first] if first.is_file() else []) + [p for _, p in resumes]
+
+
+def logs_up_to(path: pathlib.Path) -> list[pathlib.Path]:
+    """``path`` and, for a take-over's log, the search's earlier logs beside it, in order: the
+    search as it stood at the end of ``path``."""
+    if RESUME_LOG.fullmatch(path.name) is None:
+        return [path]
+    logs = search_logs(path.parent)
+    return logs[: logs.index(path) + 1] if path in logs else [path]
+
+
 def _check_announced(path: pathlib.Path, f: _Flight, config: SearchConfig, found: int) -> None:
     """The log must be one flight of this companion, flown with ``config``: what the flight
-    announced at its end ("MISSION ALL_FOUND 2/2") must be what the rebuild finds."""
+    announced at its end ("MISSION ALL_FOUND 2/2") must be what the rebuild finds (with the
+    search's earlier logs, for a take-over's: ``found`` counts theirs too)."""
     if len(f.ends) > 1:
         raise RebuildError(f"{path}: {len(f.ends)} flights in one log: one flight a log")
     if not f.ends:
@@ -156,10 +187,47 @@ def _check_announced(path: pathlib.Path, f: _Flight, config: SearchConfig, found
             f"{config.expected_victims}: give the config it was flown with (--search)"
         )
     if announced != found:
-        raise RebuildError(
-            f"{path}: the flight announced {outcome} with {announced} found, this log holds the "
-            f"marks and readings of {found}: not the companion's own flight.tlog?"
+        missing = (
+            "a take-over of a search whose earlier logs are not beside it, or a log whose start "
+            "is missing?"
+            if announced > found
+            else "not the companion's own flight.tlog?"
         )
+        raise RebuildError(
+            f"{path}: the flight announced {outcome} with {announced} found, the log holds the "
+            f"marks and readings of {found}: {missing}"
+        )
+
+
+def _joined(flights: list[_Flight]) -> tuple[_Flight, list[int]]:
+    """One search flown in several logs (take-overs) as one flight, and how many victims
+    each log had marked by its end (the earlier logs' included). The vehicle's clock runs on
+    across a take-over, so the logs' times are one timeline."""
+    if len(flights) == 1:
+        return flights[0], [len(flights[0].marks)]
+    first, last = flights[0], flights[-1]
+    out = _Flight(
+        decoder=last.decoder,
+        origin=next((f.origin for f in flights if f.origin is not None), None),
+        armed_s=first.armed_s,
+        disarmed_s=last.disarmed_s,
+        first_setpoint=first.first_setpoint,
+        outcome=last.outcome,
+        fault=last.fault,
+        ends=last.ends,
+    )
+    marked = []
+    for f in flights:
+        for channel, readings in f.readings.items():
+            out.readings.setdefault(channel, []).extend(readings)
+        for t, channel in f.marks:
+            if all(c != channel for _, c in out.marks):
+                out.marks.append((t, channel))
+                out.gnss[channel] = f.gnss[channel]
+        out.track += f.track
+        out.listening += f.listening
+        marked.append(len(out.marks))
+    return out, marked
 
 
 def _victims(
@@ -204,12 +272,18 @@ def _flux_marks(f: _Flight, config: SearchConfig) -> list[tuple[float, float, fl
 
 
 def rebuild(
-    path: pathlib.Path, config: SearchConfig, truth_path: pathlib.Path | None = None
+    paths: pathlib.Path | Sequence[pathlib.Path],
+    config: SearchConfig,
+    truth_path: pathlib.Path | None = None,
 ) -> tuple[MissionReport, PlotData, Geodetic]:
-    """The flight's report, plot data and home, from its tlog."""
-    f = _read(path)
+    """The flight's report, plot data and home, from its tlog (or, for a search taken over,
+    from its logs in flight order)."""
+    logs = [paths] if isinstance(paths, pathlib.Path) else list(paths)
+    flights = [_read(p) for p in logs]
+    f, marked = _joined(flights)
     tm = f.decoder.telemetry
     home = f.origin or tm.origin
+    path = logs[-1]
     if home is None:
         raise RebuildError(f"{path}: no HOME_POSITION in the log: not a flight of this companion")
     area, terrain = config.area.resolve(home)
@@ -227,7 +301,10 @@ def rebuild(
         np.asarray(f.listening, dtype=bool),
         config.detection,
     )
-    _check_announced(path, f, config, len(victims))
+    located = {v.channel for v in victims}
+    for p, fi, n_marked in zip(logs, flights, marked, strict=True):
+        found = sum(1 for _, c in f.marks[:n_marked] if c in located)
+        _check_announced(p, fi, config, found)
     end = f.disarmed_s if f.disarmed_s is not None else (f.track[-1][0] if f.track else start)
     # A log that ends before the flight said how it ended was cut short: no success claimed.
     outcome = f.outcome or Outcome.ERROR.value

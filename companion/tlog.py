@@ -10,13 +10,13 @@ import contextlib
 import logging
 import os
 import pathlib
+import re
 import struct
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import BinaryIO
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.errors import CompanionError
@@ -88,57 +88,118 @@ class LoggedMessage:
     msg: mavlink.MAVLink_message
 
 
-def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
-    """Every parseable message of a tlog, in order; corrupt records are skipped."""
+_MAGIC = re.compile(b"[\xfd\xfe]")
+_HEADER_LEN = {0xFD: 10, 0xFE: 6}
+"""Bytes of a MAVLink 2 and a MAVLink 1 frame before the payload (the magic included)."""
+
+
+@dataclass
+class _Damage:
+    """The bytes of a log that are no message: between messages, and after the last one."""
+
+    size: int
+    gaps: list[tuple[int, int]]
+    end_of_messages: int = 0
+
+    def warn(self, path: pathlib.Path) -> None:
+        if self.gaps:
+            skipped = sum(n for _, n in self.gaps)
+            log.warning(
+                "%s: skipped %d bytes in %d places that are no MAVLink message (the first at "
+                "byte %d): a damaged log",
+                path,
+                skipped,
+                len(self.gaps),
+                self.gaps[0][0],
+            )
+        tail = self.size - self.end_of_messages
+        if tail > 0:
+            log.warning(
+                "%s: its last %d bytes are no whole message: cut short, or damaged?", path, tail
+            )
+
+
+def _frames(data: bytes, damage: _Damage) -> Iterator[tuple[float, mavlink.MAVLink_message]]:
+    """Each record of ``data`` that is a whole, valid message of the dialect, with its stamp.
+
+    A record is an 8-byte stamp and a MAVLink frame; a frame counts only if its checksum holds
+    (the CRC covers the dialect's own check byte for each message, so noise, a message of
+    another dialect or one cut in two fails). Past anything that fails, the next frame's
+    magic is searched for byte by byte, so that damage costs the damaged bytes, not the rest of
+    the log.
+    """
+    parser = mavlink.MAVLink(None)
+    pos = 0
+    while True:
+        found = _MAGIC.search(data, pos + 8)
+        if found is None:
+            return
+        magic = found.start()
+        start = magic - 8
+        header = _HEADER_LEN[data[magic]]
+        if magic + header > len(data):
+            return
+        length = header + data[magic + 1] + 2
+        if data[magic] == 0xFD and data[magic + 2] & mavlink.MAVLINK_IFLAG_SIGNED:
+            length += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+        try:
+            if magic + length > len(data):
+                raise mavlink.MAVError("cut short")
+            msg = parser.decode(bytearray(data[magic : magic + length]))
+            if isinstance(msg, mavlink.MAVLink_unknown):
+                raise mavlink.MAVError("not of this dialect")
+        except Exception:  # pymavlink raises more than MAVError on noise
+            pos = start + 1
+            continue
+        if start > damage.end_of_messages:
+            damage.gaps.append((damage.end_of_messages, start - damage.end_of_messages))
+        damage.end_of_messages = pos = magic + length
+        yield _STAMP.unpack_from(data, start)[0] * 1.0e-6, msg
+
+
+def _contents(path: pathlib.Path) -> bytes:
     if not path.is_file():
         why = "a directory, not a file" if path.is_dir() else "not a regular file"
         raise TlogError(f"{path}: {why if path.exists() else 'no such file'}")
-    size = path.stat().st_size
-    if size == 0:
-        raise TlogError(f"{path}: empty file")
     try:
-        # The tlog reader itself: mavutil.mavlink_connection() would choose by the name, reading
-        # a *.bin as a dataflash log, a *.log as a text log, and executing a file under a
-        # "/bin/" folder.
-        mavutil.set_dialect("ardupilotmega")
-        conn = mavutil.mavmmaplog(str(path))
+        data = path.read_bytes()
     except OSError as exc:
         raise TlogError(f"{path}: cannot open: {exc.strerror or exc}") from None
-    except Exception:  # its index of the file failed: no MAVLink framing in it
-        raise TlogError(f"{path}: no MAVLink messages (is it a .tlog?)") from None
+    if not data:
+        raise TlogError(f"{path}: empty file")
+    return data
+
+
+def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
+    """Every whole, valid message of a tlog, in order.
+
+    What is no message (a damaged record, noise, a log cut in the middle of one) is skipped,
+    and said in one warning at the end: how many bytes, where the first were.
+    """
+    data = _contents(path)
+    damage = _Damage(len(data), [])
     count = 0
     last_good: float | None = None
     last_seen: float | None = None
-    try:
-        while True:
-            try:
-                m = conn.recv_msg()
-            except Exception as exc:
-                log.warning("%s: stopped at a corrupt record: %s", path, exc)
-                break
-            if m is None:
-                break
-            if m.get_type() == "BAD_DATA" or m.get_type().startswith("UNKNOWN_"):
-                continue  # no message of this dialect: noise that happened to frame
-            t = float(getattr(m, "_timestamp", 0.0))
-            # A stamp far from both the last kept one and the one just before is corrupt (a
-            # flipped high bit): kept, it would make a replay sleep for years. A real jump
-            # (a log appended to later) costs one message: the next is near this one.
-            plausible = last_good is None or any(
-                prev is not None and abs(t - prev) <= MAX_STAMP_JUMP_S
-                for prev in (last_good, last_seen)
-            )
-            last_seen = t
-            if not plausible:
-                log.warning("%s: skipped a message with a corrupt timestamp (%.0f)", path, t)
-                continue
-            last_good = t
-            count += 1
-            yield LoggedMessage(t, m)
-    finally:
-        conn.close()
+    for t, msg in _frames(data, damage):
+        # A stamp far from both the last kept one and the one just before is corrupt (a
+        # flipped high bit): kept, it would make a replay sleep for years. A real jump
+        # (a log appended to later) costs one message: the next is near this one.
+        plausible = last_good is None or any(
+            prev is not None and abs(t - prev) <= MAX_STAMP_JUMP_S
+            for prev in (last_good, last_seen)
+        )
+        last_seen = t
+        if not plausible:
+            log.warning("%s: skipped a message with a corrupt timestamp (%.0f)", path, t)
+            continue
+        last_good = t
+        count += 1
+        msg._timestamp = t
+        yield LoggedMessage(t, msg)
     if count == 0:
         raise TlogError(f"{path}: no MAVLink messages (is it a .tlog?)")
+    damage.warn(path)
 
 
 def replay(

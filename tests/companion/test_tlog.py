@@ -148,6 +148,47 @@ def test_a_damaged_record_loses_itself_not_the_log(
     assert stamps == sorted(stamps)
 
 
+@pytest.mark.parametrize("where", ["before", "middle", "after"])
+@pytest.mark.parametrize("size", [1000, 20_000])
+def test_noise_anywhere_costs_its_own_bytes_and_is_said(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture, where: str, size: int
+) -> None:
+    """Random bytes in front of a good log, over its middle or after it (a disk's garbage, a
+    log written over): every message outside them is read, and the damage is said. Before,
+    1,000 bytes after a good log made it "no MAVLink messages", and in front of one made the
+    rebuild find no victims."""
+    path = tmp_path / "flight.tlog"
+    stream = write(path, TIMES)
+    data = path.read_bytes()
+    noise = np.random.default_rng(size).bytes(size)
+    offsets = record_offsets(stream)
+    cut = offsets[5]  # over nothing: inserted between two records
+    damaged = {
+        "before": noise + data,
+        "middle": data[:cut] + noise + data[cut:],
+        "after": data + noise,
+    }[where]
+    path.write_bytes(damaged)
+    with caplog.at_level(logging.WARNING):
+        logged = list(read_tlog(path))
+    assert [round(m.timestamp_s - START_S, 6) for m in logged] == TIMES
+    said = " ".join(r.getMessage() for r in caplog.records)
+    if where == "after":
+        assert f"its last {size} bytes are no whole message" in said
+    else:
+        assert f"skipped {size} bytes in 1 places" in said
+
+
+def test_a_whole_log_is_read_without_a_warning(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "flight.tlog"
+    write(path, TIMES)
+    with caplog.at_level(logging.WARNING):
+        assert len(list(read_tlog(path))) == len(TIMES)
+    assert caplog.records == []
+
+
 def test_a_log_appended_to_days_later_keeps_both_sessions(tmp_path: pathlib.Path) -> None:
     """MAVProxy appends to its log on a restart: a real jump costs at most one message."""
     first, second = tmp_path / "a.tlog", tmp_path / "b.tlog"

@@ -7,6 +7,7 @@ must end with a named outcome and a non-zero exit, the vehicle disarmed, and no 
 
 import contextlib
 import json
+import math
 import os
 import pathlib
 import signal
@@ -298,6 +299,26 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     ]
     assert mavlink.MAV_CMD_NAV_TAKEOFF not in sent
     assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in sent
+    # The take-over's log rebuilds the whole search, with the victim found before it from the
+    # first log beside it (alone, it holds that victim's announcement but not its readings).
+    rebuilt = subprocess.run(
+        [
+            *(sys.executable, "-m", "companion", "report", str(out / "flight-resume-1.tlog")),
+            *("--search", str(SEARCH), "--out-dir", str(tmp_path / "rebuilt")),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert rebuilt.returncode == 0, rebuilt.stderr
+    assert "from its logs: flight.tlog, flight-resume-1.tlog" in rebuilt.stdout
+    again = _report(tmp_path / "rebuilt")
+    assert again["outcome"] == "ALL_FOUND"
+    assert isinstance(again["victims"], list) and len(again["victims"]) == 2
+    for own, other in zip(victims, again["victims"], strict=True):
+        assert math.dist(own["estimate_ned_m"], other["estimate_ned_m"]) < 0.05
+        assert abs(own["time_found_s"] - other["time_found_s"]) < 1.0
 
 
 def test_a_second_search_after_a_landing_hears_the_victims_the_first_marked(

@@ -614,8 +614,7 @@ def _flight_log(
     logs = search_logs(out)
     resumed = None
     if state is not None:
-        track, listening = flown_track(logs)
-        resumed = Resumed(state, track, listening)
+        resumed = Resumed(state, *flown_track(logs))
     # After the highest take-over so far (not the count: a deleted log must not make the next
     # take-over write over a later one).
     taken = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]

@@ -69,10 +69,11 @@ def _close_ups(fig: Any, report: MissionReport) -> None:
     """Below the map: the first :data:`INSETS` victims, each close up."""
     shown = report.victims[:INSETS]
     if shown:
+        truth = "; green: the truth" if any(v.truth_ned_m is not None for v in shown) else ""
         fig.text(
             0.08,
             0.245,
-            "Close up, metres from each estimate: the circle is its 95 % radius; green: the truth",
+            f"Close up, metres from each estimate: the circle is its 95 % radius{truth}",
             fontsize=8,
         )
     for i, v in enumerate(shown):

@@ -107,11 +107,13 @@ def _read(path: pathlib.Path) -> _Flight:
 
 def flown_track(
     paths: list[pathlib.Path],
-) -> tuple[list[tuple[float, float, float, float]], list[bool]]:
+) -> tuple[list[tuple[float, float, float, float]], list[bool], Geodetic | None]:
     """The reported track (t, n, e, d) while armed, and the receiver's liveness along it, of
-    the flight logs ``paths`` in order (a search taken over by another companion)."""
+    the flight logs ``paths`` in order (a search taken over by another companion), and the
+    frame's origin the first of them took."""
     track: list[tuple[float, float, float, float]] = []
     listening: list[bool] = []
+    origin: Geodetic | None = None
     for path in paths:
         try:
             f = _read(path)
@@ -122,7 +124,8 @@ def flown_track(
             continue
         track += f.track
         listening += f.listening
-    return track, listening
+        origin = origin or f.origin
+    return track, listening, origin
 
 
 def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:

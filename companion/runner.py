@@ -21,11 +21,12 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import AvalancheError
+from avalanche import AvalancheError, Geodetic
 from companion import realtime
 from companion.config import SearchConfig
+from companion.flown import flown_coverage
 from companion.mission import Mission
-from companion.mission.model import LINK_LOST_S
+from companion.mission.model import LINK_LOST_S, Site
 from companion.outcome import Fault, Outcome
 from companion.report import (
     NAV_ERROR_FILE,
@@ -103,6 +104,9 @@ class Resumed:
     state: MissionState
     track: list[tuple[float, float, float, float]]
     listening: list[bool]
+    origin: Geodetic | None = None
+    """The frame's origin the earlier flight took: the report's site if this one never hears
+    the vehicle."""
 
 
 class StateWriter:
@@ -398,6 +402,7 @@ def run_mission(
     if resume is not None:
         mission.record.track = list(resume.track)
         mission.record.listening = list(resume.listening)
+        mission.record.origin_before = resume.origin
     bar = progress or _Silent()
     loop = _Loop(
         mission,
@@ -432,15 +437,21 @@ def build_report(
     track = mission.record.track
     pts = np.array([p[1:] for p in track]) if track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
-    flown = mission.flown_coverage()
+    site = _report_site(mission)
+    flown = None
+    if site is not None and track:
+        track_array, listening = mission.record.track_arrays()
+        flown = flown_coverage(
+            site.area, site.terrain, site.origin.alt_m, track_array, listening,
+            mission.config.detection,
+        )  # fmt: skip
     coverage = flown.fraction if flown is not None else 0.0
     holes = flown.holes if flown is not None else ()
     start = mission.mission_start_s or 0.0
-    end = (
-        mission.mission_end_s
-        if mission.mission_end_s is not None
-        else (track[-1][0] if track else start)
-    )
+    # A resumed search that never heard the vehicle ends at its time 0: the search so far
+    # ended where its track does.
+    ended = mission.mission_end_s
+    end = ended if ended is not None and ended >= start else (track[-1][0] if track else start)
     victims = tuple(
         VictimReport(
             id=v.id,
@@ -480,17 +491,30 @@ def build_report(
         holes=holes,
     )
     plot_data = None
-    if mission.site is not None:
+    if site is not None:
         planned = []
         if mission.plan is not None:
             planned = [(float(w[0]), float(w[1])) for w in mission.plan.pattern.waypoints_ned_m]
         plot_data = PlotData(
-            area=mission.site.area,
+            area=site.area,
             planned_ne_m=planned,
             track_ne_m=[(p[1], p[2]) for p in track],
             flux=[(f[0], f[1], f[2], f[3]) for f in mission.record.flux],
         )
     return report, plot_data
+
+
+def _report_site(mission: Mission) -> Site | None:
+    """Where the report places the search: the mission's site, or for a resumed search that
+    never heard the vehicle, the one its earlier flight had (so that what it flew is still
+    covered, drawn and exported)."""
+    if mission.site is not None:
+        return mission.site
+    origin = mission.record.origin_before
+    if origin is None:
+        return None
+    area, terrain = mission.config.area.resolve(origin)
+    return Site(origin, area, terrain)
 
 
 def finish(
@@ -504,7 +528,8 @@ def finish(
     report, plot_data = build_report(mission, seed=seed, truth_path=truth_path)
     code = Outcome(report.outcome).exit_code
     try:
-        write_outputs(out_dir, report, mission.site.origin if mission.site else None, plot_data)
+        site = _report_site(mission)
+        write_outputs(out_dir, report, site.origin if site else None, plot_data)
     except OSError as exc:
         # The flight is over and the report is in memory: say which file, never a traceback.
         where = exc.filename or out_dir

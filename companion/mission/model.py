@@ -186,6 +186,8 @@ class MissionRecord:
     flux: list[tuple[float, float, float, float, float, int]] = field(default_factory=list)
     """(n, e, flux_n, flux_e, distance, channel) where a signal was tracked."""
     readings: dict[int, list[ArvaReading]] = field(default_factory=dict)
+    origin_before: Geodetic | None = None
+    """A resumed search's: the frame's origin its earlier flight took (from its logs)."""
     _arrays: tuple[np.ndarray, np.ndarray] = field(
         default_factory=lambda: (np.zeros((0, 4)), np.zeros(0, dtype=bool)),
         init=False,

@@ -310,6 +310,7 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
         capture_output=True,
         text=True,
         timeout=120,
+        check=False,
     )
     assert rebuilt.returncode == 0, rebuilt.stderr
     assert "from its logs: flight.tlog, flight-resume-1.tlog" in rebuilt.stdout

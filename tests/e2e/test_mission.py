@@ -9,6 +9,7 @@ import ast
 import json
 import math
 import pathlib
+import shutil
 import subprocess
 import sys
 
@@ -428,3 +429,28 @@ def test_report_says_when_a_log_is_not_the_flight_it_claims(
     assert res.returncode == 1, res.stderr
     assert json.loads((cut.parent / "rebuilt" / "report.json").read_text())["outcome"] == "ERROR"
     assert "ends before the flight said how it ended" in res.stderr
+
+
+def test_a_resume_that_never_hears_the_vehicle_reports_the_search_so_far(
+    fast_run: pathlib.Path, tmp_path: pathlib.Path
+) -> None:
+    """The vehicle is gone when the search is resumed: the report is still the search's, with
+    what the earlier flight flew (its time, its coverage, its picture), not 0 s and 0 %."""
+    run = tmp_path / "run"
+    shutil.copytree(fast_run, run)
+    before = json.loads((run / "report.json").read_text())
+    # As if the first flight had been stopped: a search that can be resumed.
+    (run / "report.json").write_text(json.dumps({**before, "outcome": "INTERRUPTED"}))
+    (run / "mission.png").write_bytes(b"the earlier picture")
+    res = _companion(
+        "fly", "--resume", str(run), "--search", str(SEARCH),
+        "--connect", "udpin:127.0.0.1:0", "--wait", "1",
+    )  # fmt: skip
+    assert res.returncode == 1, res.stderr
+    after = json.loads((run / "report.json").read_text())
+    assert after["outcome"] == "ERROR" and after["fault"] == "LINK_LOST"
+    assert len(after["victims"]) == len(before["victims"])
+    assert after["mission_time_s"] == pytest.approx(before["mission_time_s"], abs=5.0)
+    assert after["coverage_fraction"] == pytest.approx(before["coverage_fraction"], abs=0.02)
+    assert after["path_length_m"] == pytest.approx(before["path_length_m"], rel=0.01)
+    assert (run / "mission.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

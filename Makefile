@@ -27,9 +27,9 @@ unit: $(STAMP)
 
 test: lint typecheck unit
 
-# The stated uncertainty against 800 simulated victims (issue 8's calibration; about 4 minutes).
+# The stated uncertainty against 2,000 simulated victims (issue 8's calibration; about 5 minutes).
 calibration: $(STAMP)
-	CALIBRATION_VICTIMS=800 $(BIN)/python -m pytest tests/companion/test_calibration.py
+	CALIBRATION_VICTIMS=2000 $(BIN)/python -m pytest tests/companion/test_calibration.py
 
 # The bundled SITL against ArduPilot's ArduCopter 4.6.3 SITL, every scripted command side by side
 # (issue 8's conformance table; about 4 minutes; needs ../shared/ardupilot or ARDUCOPTER_SITL).

@@ -2,6 +2,7 @@
 
     python -m benchmarks.bench_trust survey [--seeds 10] [--workers 2]
     python -m benchmarks.bench_trust profiles [--seeds 10] [--workers 2]
+    python -m benchmarks.bench_trust gnss [--seeds 10] [--workers 2]
     python -m benchmarks.bench_trust random [--runs 200] [--workers 2]
 
 ``survey``: the default avalanche, seeds 1..N, from four starts — home at the south edge's
@@ -12,6 +13,10 @@ and the ``ideal`` one (the estimate the truth: the method alone).
 
 ``profiles``: the default avalanche, seeds 1..N, in the ``ideal``, ``realistic`` and
 ``harsh`` worlds side by side.
+
+``gnss``: the same avalanche and seeds in the ``realistic`` world with its GNSS wander set to
+0.25, 0.5 and 0.8 m (1 σ per horizontal axis; 0.8 is the profile's): how the error against the
+truth follows the vehicle's own position error, and the error against that position does not.
 
 Each campaign gives the mean L1 error against the truth and against the vehicle's own position
 (the simulator's navigation log), and the calibration of the stated uncertainty: how often the
@@ -184,6 +189,20 @@ def profiles(seeds: int, workers: int) -> dict[str, Any]:
     return out
 
 
+def gnss(seeds: int, workers: int) -> dict[str, Any]:
+    """The realistic profile with its GNSS wander (1 σ per horizontal axis) set to each value,
+    the rest as the profile has it: how the error against the truth follows the GNSS."""
+    search = yaml.safe_load(default_search_path().read_text())
+    world = yaml.safe_load(WORLD.read_text())
+    out = {}
+    for sigma in (0.25, 0.5, 0.8):
+        w = json.loads(json.dumps(world))
+        w["realism"] = "realistic"
+        w["gps"] = {**(w.get("gps") or {}), "horizontal_m": sigma}
+        out[f"gnss-{sigma:g}"] = _campaign(f"gnss-{sigma:g}", search, w, seeds, workers)
+    return out
+
+
 def random_worlds(runs: int, workers: int) -> dict[str, Any]:
     search = yaml.safe_load(default_search_path().read_text())
     world = yaml.safe_load(WORLD.read_text())
@@ -200,6 +219,9 @@ def main() -> None:
     c = sub.add_parser("profiles")
     c.add_argument("--seeds", type=int, default=10)
     c.add_argument("--workers", type=int, default=2)
+    g = sub.add_parser("gnss")
+    g.add_argument("--seeds", type=int, default=10)
+    g.add_argument("--workers", type=int, default=2)
     b = sub.add_parser("random")
     b.add_argument("--runs", type=int, default=200)
     b.add_argument("--workers", type=int, default=2)
@@ -208,6 +230,8 @@ def main() -> None:
         result = survey(args.seeds, args.workers)
     elif args.what == "profiles":
         result = profiles(args.seeds, args.workers)
+    elif args.what == "gnss":
+        result = gnss(args.seeds, args.workers)
     else:
         result = random_worlds(args.runs, args.workers)
     print(json.dumps(result, indent=2))

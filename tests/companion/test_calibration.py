@@ -9,9 +9,11 @@ vehicle states (GPS_RAW_INT h_acc) or its configuration gives (navigation.height
 
 A stated 1-σ must hold 68 % ± 5 % of the errors on each axis, and the stated 95 % horizontal
 radius at least 93 % of them (issue 8). ±5 % is three binomial standard deviations only from
-about 800 victims on: ``make calibration`` runs 800 (``CALIBRATION_VICTIMS``, about four
-minutes). ``make test`` runs 240, and holds them to three standard deviations of 240 (±9 %):
-a σ stated 25 % too small or too large fails either.
+about 800 victims on, and the share the stated σ holds in this world is about 71.5 % (the
+README's calibration section says why), 1.5 points inside the band: ``make calibration`` runs
+2,000 (``CALIBRATION_VICTIMS``, about five minutes), where one binomial standard deviation is
+1 point. ``make test`` runs 240, and holds them to three standard deviations of 240 (±9 %): a
+σ stated 25 % too small or too large fails either.
 """
 
 import math

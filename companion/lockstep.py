@@ -59,11 +59,13 @@ class SimRequest:
 
 def sitl_command(req: SimRequest, port: int, sitl_dir: pathlib.Path) -> list[str]:
     """``python -m sitl`` with the request's options, sending to the companion on ``port``."""
+    # Every path absolute: the SITL runs in the repository (SitlProcess), not where the user
+    # is, and a relative --world would be another file there (the repository's own world).
     cmd = [sys.executable, *req.sitl_python_args, "-m", "sitl", "--seed", str(req.seed)]
-    cmd += ["--log-dir", str(sitl_dir)]
+    cmd += ["--log-dir", str(sitl_dir.resolve())]
     cmd += ["--out", f"udpout:127.0.0.1:{port}"]
     if req.world_path is not None:
-        cmd += ["--world", str(req.world_path)]
+        cmd += ["--world", str(req.world_path.resolve())]
     if req.sign_key_path is not None:
         cmd += ["--sign-key", str(req.sign_key_path.resolve())]
     cmd += req.link_faults

@@ -454,3 +454,31 @@ def test_a_resume_that_never_hears_the_vehicle_reports_the_search_so_far(
     assert after["coverage_fraction"] == pytest.approx(before["coverage_fraction"], abs=0.02)
     assert after["path_length_m"] == pytest.approx(before["path_length_m"], rel=0.01)
     assert (run / "mission.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_relative_paths_are_the_users_from_wherever_sim_is_run(tmp_path: pathlib.Path) -> None:
+    """A team's own configs/world.yaml, given relative from its own folder: the SITL (which
+    runs in the repository) flew the repository's configs/world.yaml instead (4 transmitters,
+    where the team's has 1), wrote its truth into the repository, and the report claimed
+    ALL_FOUND 2 of 2 for a world of 1."""
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    shutil.copy(DATA / "tiny_world.yaml", configs / "world.yaml")
+    shutil.copy(DATA / "tiny_search.yaml", configs / "search.yaml")
+    res = subprocess.run(
+        [
+            *(sys.executable, "-m", "companion", "sim", "--fast", "--world", "configs/world.yaml"),
+            *("--search", "configs/search.yaml", "--out-dir", "out"),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["outcome"] == "ALL_FOUND" and report["expected_victims"] == 1
+    truth = json.loads((tmp_path / "out" / "sitl" / "truth.json").read_text())
+    assert len(truth["transmitters"]) == 1
+    assert all(v["truth_ned_m"] is not None for v in report["victims"])

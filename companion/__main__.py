@@ -613,6 +613,12 @@ def _flight_log(
 
     logs = search_logs(out)
     resumed = None
+    if state is not None and not (out / "flight.tlog").is_file():
+        logging.getLogger("companion").warning(
+            "%s: no flight.tlog: the track flown before the take-over is not counted (its "
+            "area is searched again, not claimed)",
+            out,
+        )
     if state is not None:
         resumed = Resumed(state, *flown_track(logs))
     # After the highest take-over so far (not the count: a deleted log must not make the next

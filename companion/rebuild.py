@@ -9,6 +9,7 @@ estimates are the flight's own. The search configuration gives the area for the 
 coverage; a truth file, when there is one, the evaluation.
 """
 
+import itertools
 import logging
 import math
 import pathlib
@@ -19,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import Geodetic, geodetic_from_ned
+from avalanche import Geodetic, geodetic_from_ned, ned_from_geodetic
 from companion.config import SearchConfig
 from companion.coverage import plan_pattern
 from companion.errors import CompanionError
@@ -67,6 +68,8 @@ class _Flight:
     outcome: str | None = None
     ends: list[tuple[str, int, int]] = field(default_factory=list)
     """Each end the flight announced: outcome, victims found, victims expected."""
+    first_s: float | None = None
+    """The vehicle's clock at the first message that carried it (None: never)."""
     origin: Geodetic | None = None
     """The frame's origin as the companion took it for its site: the first one known (the
     companion takes its site as soon as the vehicle is healthy; a later HOME_POSITION, or the
@@ -76,15 +79,24 @@ class _Flight:
 def _read(path: pathlib.Path) -> _Flight:
     f = _Flight()
     tm = f.decoder.telemetry
+    seq: dict[tuple[int, int], int] = {}
+    missing = 0
     for item in read_tlog(path):
         msg = item.msg
         if msg.get_srcComponent() not in VEHICLE_COMPONENTS:
             # The companion's tlog holds what it sent and what it took from the vehicle's
             # autopilot and receiver: anything else is its own (whatever --sysid/--compid).
+            # All of it is logged as sent, so a gap in its sequence numbers is a record lost.
+            key = (msg.get_srcSystem(), msg.get_srcComponent())
+            if key in seq:
+                missing += (msg.get_seq() - seq[key] - 1) % 256
+            seq[key] = msg.get_seq()
             _ours(f, msg)
             continue
         if not f.decoder.feed(msg):
             continue
+        if f.first_s is None and tm.clock_known:
+            f.first_s = tm.time_s
         for r in f.decoder.readings:
             f.last_reading_s = tm.time_s
             if r.has_signal:
@@ -102,7 +114,58 @@ def _read(path: pathlib.Path) -> _Flight:
             f.track.append((tm.time_s, msg.x, msg.y, msg.z))
             last = f.last_reading_s
             f.listening.append(last is not None and tm.time_s - last <= LISTEN_S)
+    if missing:
+        log.warning(
+            "%s: at least %d of the companion's own messages are missing by their sequence "
+            "numbers: records cut out of the log?",
+            path,
+            missing,
+        )
     return f
+
+
+def _readable(paths: Sequence[pathlib.Path]) -> list[tuple[pathlib.Path, _Flight]]:
+    """The logs of a search that can be read, each read; one that cannot (a companion killed
+    before it wrote anything) is left out and said."""
+    out = []
+    for path in paths:
+        try:
+            out.append((path, _read(path)))
+        except TlogError as exc:
+            log.warning("%s; left out of the search's logs", exc)
+    return out
+
+
+CLOCK_SLACK_S = 1.0
+"""A take-over's log may begin this much before the earlier one ended (both heard the vehicle
+at once for a moment); more, and the vehicle's clock ran backwards: not one vehicle's flight."""
+SITE_SLACK_M = 5.0
+"""The earlier and the later log's origins this far apart: not one site."""
+
+
+def _not_continued(
+    earlier: tuple[pathlib.Path, _Flight], later: tuple[pathlib.Path, _Flight]
+) -> str | None:
+    """Why the ``later`` log cannot be a take-over of the search in the ``earlier`` (None: it
+    can). A take-over continues a search that did not end complete, of the same vehicle (whose
+    clock runs on) at the same site."""
+    (p0, f0), (p1, f1) = earlier, later
+    ended = [o for o, _, _ in f0.ends if o in ("ALL_FOUND", "AREA_COVERED")]
+    if ended:
+        return f"{p1.name} cannot continue {p0.name}: that search had ended {ended[0]}"
+    last = f0.decoder.telemetry.time_s
+    if f1.first_s is not None and f0.first_s is not None and f1.first_s < last - CLOCK_SLACK_S:
+        return (
+            f"{p1.name} cannot continue {p0.name}: its vehicle's clock starts at "
+            f"{f1.first_s:.1f} s, before {p0.name} ended ({last:.1f} s): another vehicle, or "
+            "one restarted"
+        )
+    if f0.origin is not None and f1.origin is not None:
+        north, east, _ = ned_from_geodetic(f0.origin, f1.origin)
+        apart = math.hypot(north, east)
+        if apart > SITE_SLACK_M:
+            return f"{p1.name} cannot continue {p0.name}: its home is {apart:.0f} m from that one"
+    return None
 
 
 def flown_track(
@@ -110,21 +173,22 @@ def flown_track(
 ) -> tuple[list[tuple[float, float, float, float]], list[bool], Geodetic | None]:
     """The reported track (t, n, e, d) while armed, and the receiver's liveness along it, of
     the flight logs ``paths`` in order (a search taken over by another companion), and the
-    frame's origin the first of them took."""
+    frame's origin the first of them took. A log that cannot be read, or that cannot continue
+    the ones before it (another search's, another vehicle's), is left out and said: its track
+    counts for nothing, so its area is searched again rather than claimed."""
+    logs: list[tuple[pathlib.Path, _Flight]] = []
+    for item in _readable(paths):
+        why = _not_continued(logs[-1], item) if logs else None
+        if why is not None:
+            log.warning("%s: the track flown in it is not counted", why)
+            continue
+        logs.append(item)
     track: list[tuple[float, float, float, float]] = []
     listening: list[bool] = []
-    origin: Geodetic | None = None
-    for path in paths:
-        try:
-            f = _read(path)
-        except TlogError as exc:
-            # A companion killed before it wrote anything: no track from it, so the coverage
-            # counts none of what it flew (its holes are searched again, not claimed).
-            log.warning("%s; the track flown in it is not counted", exc)
-            continue
+    for _, f in logs:
         track += f.track
         listening += f.listening
-        origin = origin or f.origin
+    origin = next((f.origin for _, f in logs if f.origin is not None), None)
     return track, listening, origin
 
 
@@ -174,32 +238,46 @@ def logs_up_to(path: pathlib.Path) -> list[pathlib.Path]:
     return logs[: logs.index(path) + 1] if path in logs else [path]
 
 
-def _check_announced(path: pathlib.Path, f: _Flight, config: SearchConfig, found: int) -> None:
+def _check_announced(
+    path: pathlib.Path, f: _Flight, config: SearchConfig, found: int, taken_over: bool = False
+) -> bool:
     """The log must be one flight of this companion, flown with ``config``: what the flight
     announced at its end ("MISSION ALL_FOUND 2/2") must be what the rebuild finds (with the
-    search's earlier logs, for a take-over's: ``found`` counts theirs too)."""
+    search's earlier logs, for a take-over's: ``found`` counts theirs too). Whether the log
+    holds all of it: False (said) where it ends before the end was announced, or holds fewer
+    victims than were announced (a damaged log, one cut at its start, a take-over's without
+    its earlier logs); what it holds is still rebuilt, as no success. A log whose search was
+    ``taken_over`` by a later one need not have announced an end (its companion was killed)."""
     if len(f.ends) > 1:
         raise RebuildError(f"{path}: {len(f.ends)} flights in one log: one flight a log")
+    if not f.ends and taken_over:
+        return True
     if not f.ends:
         log.warning("%s ends before the flight said how it ended: cut short?", path)
-        return
+        return False
     outcome, announced, expected = f.ends[0]
     if expected != config.expected_victims:
         raise RebuildError(
             f"{path}: flown for {expected} victims, the search config says "
             f"{config.expected_victims}: give the config it was flown with (--search)"
         )
-    if announced != found:
-        missing = (
-            "a take-over of a search whose earlier logs are not beside it, or a log whose start "
-            "is missing?"
-            if announced > found
-            else "not the companion's own flight.tlog?"
-        )
+    if announced < found:
         raise RebuildError(
             f"{path}: the flight announced {outcome} with {announced} found, the log holds the "
-            f"marks and readings of {found}: {missing}"
+            f"marks and readings of {found}: not the companion's own flight.tlog?"
         )
+    if announced > found:
+        log.warning(
+            "%s: the flight announced %s with %d found, the log holds the marks and readings of "
+            "%d: part of it is missing (a damaged log, one cut at its start, or a take-over's "
+            "without the search's earlier logs beside it); rebuilt as ERROR",
+            path,
+            outcome,
+            announced,
+            found,
+        )
+        return False
+    return True
 
 
 def _joined(flights: list[_Flight]) -> tuple[_Flight, list[int]]:
@@ -281,8 +359,15 @@ def rebuild(
 ) -> tuple[MissionReport, PlotData, Geodetic]:
     """The flight's report, plot data and home, from its tlog (or, for a search taken over,
     from its logs in flight order)."""
-    logs = [paths] if isinstance(paths, pathlib.Path) else list(paths)
-    flights = [_read(p) for p in logs]
+    asked = [paths] if isinstance(paths, pathlib.Path) else list(paths)
+    # The log asked for must be read; the earlier ones of its search where they can be.
+    readable = [*_readable(asked[:-1]), (asked[-1], _read(asked[-1]))]
+    for earlier, later in itertools.pairwise(readable):
+        why = _not_continued(earlier, later)
+        if why is not None:
+            raise RebuildError(f"{asked[-1]}: {why}")
+    logs = [p for p, _ in readable]
+    flights = [f for _, f in readable]
     f, marked = _joined(flights)
     tm = f.decoder.telemetry
     home = f.origin or tm.origin
@@ -305,12 +390,14 @@ def rebuild(
         config.detection,
     )
     located = {v.channel for v in victims}
-    for p, fi, n_marked in zip(logs, flights, marked, strict=True):
+    whole = True
+    for i, (p, fi, n_marked) in enumerate(zip(logs, flights, marked, strict=True)):
         found = sum(1 for _, c in f.marks[:n_marked] if c in located)
-        _check_announced(p, fi, config, found)
+        whole = _check_announced(p, fi, config, found, taken_over=i < len(logs) - 1) and whole
     end = f.disarmed_s if f.disarmed_s is not None else (f.track[-1][0] if f.track else start)
-    # A log that ends before the flight said how it ended was cut short: no success claimed.
-    outcome = f.outcome or Outcome.ERROR.value
+    # A log that ends before the flight said how it ended was cut short, and one that holds
+    # fewer victims than it announced lost some: no success claimed.
+    outcome = f.outcome if f.outcome is not None and whole else Outcome.ERROR.value
     report = MissionReport(
         seed=None,
         outcome=outcome,

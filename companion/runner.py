@@ -452,6 +452,8 @@ def build_report(
     # ended where its track does.
     ended = mission.mission_end_s
     end = ended if ended is not None and ended >= start else (track[-1][0] if track else start)
+    # Not before its last victim was found (a resumed search whose earlier logs are gone).
+    end = max([end, *(v.time_found_s for v in mission.victims)])
     victims = tuple(
         VictimReport(
             id=v.id,

@@ -14,7 +14,7 @@ import re
 import struct
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import BinaryIO
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -95,11 +95,16 @@ _HEADER_LEN = {0xFD: 10, 0xFE: 6}
 
 @dataclass
 class _Damage:
-    """The bytes of a log that are no message: between messages, and after the last one."""
+    """What of a log is not as written: bytes that are no message (between messages, and
+    after the last one), stamps that are corrupt, and stamps that run backwards."""
 
     size: int
-    gaps: list[tuple[int, int]]
+    gaps: list[tuple[int, int]] = field(default_factory=list)
     end_of_messages: int = 0
+    bad_stamps: list[int] = field(default_factory=list)
+    """Index of each message whose stamp was corrupt (given its neighbour's)."""
+    backwards: list[int] = field(default_factory=list)
+    """Index of each message stamped before the one it follows."""
 
     def warn(self, path: pathlib.Path) -> None:
         if self.gaps:
@@ -117,16 +122,55 @@ class _Damage:
             log.warning(
                 "%s: its last %d bytes are no whole message: cut short, or damaged?", path, tail
             )
+        if self.bad_stamps:
+            log.warning(
+                "%s: %d messages had a corrupt timestamp (the first is message %d): each given "
+                "the time of the message before it",
+                path,
+                len(self.bad_stamps),
+                self.bad_stamps[0] + 1,
+            )
+        if self.backwards:
+            log.warning(
+                "%s: its time runs backwards %d times (the first at message %d): records "
+                "repeated, or out of order?",
+                path,
+                len(self.backwards),
+                self.backwards[0] + 1,
+            )
+
+
+def _frame_at(
+    parser: mavlink.MAVLink, data: bytes, magic: int
+) -> tuple[mavlink.MAVLink_message, int] | None:
+    """The whole, valid message of the dialect whose frame starts at ``magic``, and the frame's
+    length; None if there is none (its checksum fails, it runs past the end, another dialect).
+
+    The CRC covers the dialect's own check byte for each message, so that noise, a message of
+    another dialect or one cut in two fails it.
+    """
+    header = _HEADER_LEN.get(data[magic])
+    if header is None or magic + header > len(data):
+        return None
+    length = header + data[magic + 1] + 2
+    if data[magic] == 0xFD and data[magic + 2] & mavlink.MAVLINK_IFLAG_SIGNED:
+        length += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+    if magic + length > len(data):
+        return None
+    try:
+        msg = parser.decode(bytearray(data[magic : magic + length]))
+    except Exception:  # pymavlink raises more than MAVError on noise
+        return None
+    if isinstance(msg, mavlink.MAVLink_unknown):
+        return None
+    return msg, length
 
 
 def _frames(data: bytes, damage: _Damage) -> Iterator[tuple[float, mavlink.MAVLink_message]]:
-    """Each record of ``data`` that is a whole, valid message of the dialect, with its stamp.
-
-    A record is an 8-byte stamp and a MAVLink frame; a frame counts only if its checksum holds
-    (the CRC covers the dialect's own check byte for each message, so noise, a message of
-    another dialect or one cut in two fails). Past anything that fails, the next frame's
-    magic is searched for byte by byte, so that damage costs the damaged bytes, not the rest of
-    the log.
+    """Each record of ``data`` that is a whole, valid message (:func:`_frame_at`), with its
+    stamp: a record is an 8-byte stamp and a MAVLink frame. Past anything that fails, the next
+    frame's magic is searched for byte by byte, so that damage costs the damaged bytes, not the
+    rest of the log.
     """
     parser = mavlink.MAVLink(None)
     pos = 0
@@ -136,25 +180,29 @@ def _frames(data: bytes, damage: _Damage) -> Iterator[tuple[float, mavlink.MAVLi
             return
         magic = found.start()
         start = magic - 8
-        header = _HEADER_LEN[data[magic]]
-        if magic + header > len(data):
-            return
-        length = header + data[magic + 1] + 2
-        if data[magic] == 0xFD and data[magic + 2] & mavlink.MAVLINK_IFLAG_SIGNED:
-            length += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
-        try:
-            if magic + length > len(data):
-                raise mavlink.MAVError("cut short")
-            msg = parser.decode(bytearray(data[magic : magic + length]))
-            if isinstance(msg, mavlink.MAVLink_unknown):
-                raise mavlink.MAVError("not of this dialect")
-        except Exception:  # pymavlink raises more than MAVError on noise
+        frame = _frame_at(parser, data, magic)
+        if frame is None:
             pos = start + 1
             continue
+        msg, length = frame
         if start > damage.end_of_messages:
             damage.gaps.append((damage.end_of_messages, start - damage.end_of_messages))
         damage.end_of_messages = pos = magic + length
         yield _STAMP.unpack_from(data, start)[0] * 1.0e-6, msg
+
+
+def _raw_capture(data: bytes) -> bool:
+    """Whether ``data`` is MAVLink frames back to back with no stamps (what pymavlink writes
+    for a connection opened to write, or a capture of the bytes): a tlog begins with a stamp,
+    whose first byte is 0 until the year 4253."""
+    parser = mavlink.MAVLink(None)
+    first = _frame_at(parser, data, 0) if data[0] in _HEADER_LEN else None
+    if first is None:
+        return False
+    end = first[1]
+    return end == len(data) or (
+        data[end] in _HEADER_LEN and _frame_at(parser, data, end) is not None
+    )
 
 
 def _contents(path: pathlib.Path) -> bytes:
@@ -167,36 +215,48 @@ def _contents(path: pathlib.Path) -> bytes:
         raise TlogError(f"{path}: cannot open: {exc.strerror or exc}") from None
     if not data:
         raise TlogError(f"{path}: empty file")
+    if _raw_capture(data):
+        raise TlogError(
+            f"{path}: MAVLink messages with no timestamps (a raw capture), not a tlog: record "
+            "one with MAVProxy (--logfile) or QGroundControl's telemetry log"
+        )
     return data
+
+
+def _plausible(t: float, *neighbours: float | None) -> bool:
+    return any(n is not None and abs(t - n) <= MAX_STAMP_JUMP_S for n in neighbours)
 
 
 def read_tlog(path: pathlib.Path) -> Iterator[LoggedMessage]:
     """Every whole, valid message of a tlog, in order.
 
-    What is no message (a damaged record, noise, a log cut in the middle of one) is skipped,
-    and said in one warning at the end: how many bytes, where the first were.
+    What is no message (a damaged record, noise, a log cut in the middle of one) is skipped.
+    A stamp far from both the message's neighbours' (a flipped high bit: kept, it would make a
+    replay sleep for years) is corrupt, and the message gets its predecessor's time instead
+    (the first message, its successor's); a real jump, a log appended to later, is near the
+    next message's. All of it is said in one warning each, at the end.
     """
     data = _contents(path)
-    damage = _Damage(len(data), [])
+    damage = _Damage(len(data))
+    frames = _frames(data, damage)
     count = 0
-    last_good: float | None = None
-    last_seen: float | None = None
-    for t, msg in _frames(data, damage):
-        # A stamp far from both the last kept one and the one just before is corrupt (a
-        # flipped high bit): kept, it would make a replay sleep for years. A real jump
-        # (a log appended to later) costs one message: the next is near this one.
-        plausible = last_good is None or any(
-            prev is not None and abs(t - prev) <= MAX_STAMP_JUMP_S
-            for prev in (last_good, last_seen)
-        )
-        last_seen = t
-        if not plausible:
-            log.warning("%s: skipped a message with a corrupt timestamp (%.0f)", path, t)
-            continue
-        last_good = t
+    previous: float | None = None
+    item = next(frames, None)
+    while item is not None:
+        t, msg = item
+        following = next(frames, None)
+        after = following[0] if following is not None else None
+        neighbour = previous if previous is not None else after
+        if neighbour is not None and not _plausible(t, previous, after):
+            damage.bad_stamps.append(count)
+            t = neighbour
+        elif previous is not None and t < previous:
+            damage.backwards.append(count)
+        previous = t
         count += 1
         msg._timestamp = t
         yield LoggedMessage(t, msg)
+        item = following
     if count == 0:
         raise TlogError(f"{path}: no MAVLink messages (is it a .tlog?)")
     damage.warn(path)

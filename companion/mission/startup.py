@@ -130,6 +130,10 @@ class StartupPhases(MissionBase):
                 why = f"the vehicle is flying its own {'RTL' if tm.custom_mode == RTL else 'LAND'}"
                 self.fail(Outcome.ERROR, now_s, f"not taking over: {why}", Fault.MODE_CHANGED)
                 return
+            restarted = self._restarted_since_saved()
+            if restarted is not None and not self._airborne():
+                self._error(now_s, restarted)
+                return
             battery = tm.battery_remaining_pct
             if not self._airborne() and 0 <= battery < TAKEOFF_MIN_BATTERY_PCT:
                 self._error(
@@ -155,6 +159,27 @@ class StartupPhases(MissionBase):
             # was silent) asks once, not once a tick until a count catches up.
             self.home_asked_s = now_s
             self.link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def _restarted_since_saved(self) -> str | None:
+        """Why a resumed search must not go on with this vehicle: its clock is behind the
+        saved search's (a vehicle restarted since, as a battery swap restarts it, or another
+        one), so that the saved times and the new ones would be two clocks in one report."""
+        r = self.resume
+        if r is None:
+            return None
+        saved = max(
+            [t for t in (r.mission_start_s,) if t is not None]
+            + [v.time_found_s for v in r.victims],
+            default=None,
+        )
+        now = self.link.telemetry.time_s
+        if saved is None or now >= saved:
+            return None
+        return (
+            f"not resuming: the vehicle's clock ({now:.0f} s) is behind the saved search's "
+            f"({saved:.0f} s): it has been restarted since; a take-over continues one flight "
+            "(start a new search with fly, without --resume)"
+        )
 
     def _error(self, now_s: float, why: str) -> None:
         self.error = why

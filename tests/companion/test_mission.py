@@ -18,6 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.config import SearchConfig, parse_search_config
 from companion.mission import NEAR_FLOOR_M, Fault, Mission, Outcome, Phase
+from companion.resume import MissionState
 from companion.runner import finish, run_mission
 from companion.supervise import Bounds, Supervisor
 from companion.vehicle import ARVA_COMPID, VehicleLink
@@ -657,4 +658,21 @@ def test_a_receiver_that_falls_silent_sends_the_vehicle_home(
     # Sent home by the autopilot's own RTL, about 10 s after the last reading.
     (rtl,) = [r for r in vehicle.commands(SET_MODE) if r.msg.param2 == RTL]
     assert 9.0 < rtl.t_s - t_silent < 11.5
+    assert not vehicle.armed
+
+
+def test_a_resume_on_a_vehicle_restarted_since_does_not_take_off(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """The saved search began at 300 s of its vehicle's clock; this vehicle booted 20 s ago (a
+    battery swap restarts it): resumed, it took off and mixed the two clocks in one report."""
+    state = MissionState("search", (0.0, 0.0), 12.0, False, 300.0)
+    vehicle.time_s = 20.0
+    mission = Mission(search_config(), link, resume=state)
+    fly(mission, vehicle, lambda m: m.done, max_s=30.0)
+    assert mission.outcome is Outcome.ERROR
+    assert mission.error is not None
+    assert mission.error.startswith("not resuming: the vehicle's clock (")
+    assert "is behind the saved search's (300 s): it has been restarted since" in mission.error
+    assert vehicle.commands(TAKEOFF) == []
     assert not vehicle.armed

@@ -2,8 +2,9 @@
 
 import pathlib
 
+from avalanche import Geodetic, geodetic_from_ned
 from companion.__main__ import _flight_log
-from companion.rebuild import logs_up_to, search_logs
+from companion.rebuild import _Flight, _not_continued, logs_up_to, search_logs
 from companion.resume import MissionState
 
 
@@ -47,3 +48,44 @@ def test_the_next_take_over_never_writes_over_a_log(tmp_path: pathlib.Path) -> N
     finally:
         tlog.close()
     assert (tmp_path / "flight-resume-2.tlog").read_bytes() == b""
+
+
+def flight(first_s: float, last_s: float, origin: Geodetic, ends: tuple[str, ...] = ()) -> _Flight:
+    f = _Flight(first_s=first_s, origin=origin, ends=[(e, 1, 2) for e in ends])
+    f.decoder.telemetry.time_s = last_s
+    return f
+
+
+HOME = Geodetic(47.4210, 10.9850, 2600.0)
+
+
+def test_a_take_over_continues_one_vehicles_unfinished_search_at_one_site() -> None:
+    a, b = pathlib.Path("flight.tlog"), pathlib.Path("flight-resume-1.tlog")
+    earlier = (a, flight(10.0, 300.0, HOME))
+    # The same vehicle's clock running on, the same home (to a few millimetres): a take-over.
+    assert _not_continued(earlier, (b, flight(300.4, 600.0, HOME))) is None
+    restarted = _not_continued(earlier, (b, flight(12.0, 200.0, HOME)))
+    assert restarted == (
+        "flight-resume-1.tlog cannot continue flight.tlog: its vehicle's clock starts at 12.0 s, "
+        "before flight.tlog ended (300.0 s): another vehicle, or one restarted"
+    )
+    elsewhere = _not_continued(
+        earlier, (b, flight(301.0, 600.0, geodetic_from_ned(HOME, 30.0, -40.0, 0.0)))
+    )
+    assert (
+        elsewhere
+        == "flight-resume-1.tlog cannot continue flight.tlog: its home is 50 m from that one"
+    )
+    done = _not_continued(
+        (a, flight(10.0, 300.0, HOME, ("ALL_FOUND",))), (b, flight(301.0, 600.0, HOME))
+    )
+    assert (
+        done == "flight-resume-1.tlog cannot continue flight.tlog: that search had ended ALL_FOUND"
+    )
+    # A search that ended otherwise (the link lost, a low battery) may be taken over.
+    assert (
+        _not_continued(
+            (a, flight(10.0, 300.0, HOME, ("INTERRUPTED",))), (b, flight(301.0, 600.0, HOME))
+        )
+        is None
+    )

@@ -179,6 +179,55 @@ def test_noise_anywhere_costs_its_own_bytes_and_is_said(
         assert f"skipped {size} bytes in 1 places" in said
 
 
+@pytest.mark.parametrize("which", [0, 4, len(TIMES) - 1])
+def test_a_corrupt_stamp_costs_its_time_not_its_message(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture, which: int
+) -> None:
+    """The stamp is outside the checksum: the message is good. Before, a corrupt first stamp
+    was kept and the good second message dropped (and a replay then sent all at once)."""
+    path = tmp_path / "flight.tlog"
+    stream = write(path, TIMES)
+    data = bytearray(path.read_bytes())
+    data[record_offsets(stream)[which] + 1] ^= 0x40  # decades away
+    path.write_bytes(bytes(data))
+    with caplog.at_level(logging.WARNING):
+        logged = list(read_tlog(path))
+    assert len(logged) == len(TIMES)
+    expected = list(TIMES)
+    expected[which] = TIMES[which - 1] if which > 0 else TIMES[1]
+    assert [round(m.timestamp_s - START_S, 6) for m in logged] == expected
+    (warning,) = [r.getMessage() for r in caplog.records]
+    assert f"1 messages had a corrupt timestamp (the first is message {which + 1})" in warning
+
+
+def test_records_repeated_are_said(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "flight.tlog"
+    stream = write(path, TIMES)
+    data = path.read_bytes()
+    at = record_offsets(stream)
+    path.write_bytes(data[: at[7]] + data[at[3] : at[7]] + data[at[7] :])
+    with caplog.at_level(logging.WARNING):
+        logged = list(read_tlog(path))
+    assert len(logged) == len(TIMES) + 4
+    (warning,) = [r.getMessage() for r in caplog.records]
+    assert "its time runs backwards 1 times (the first at message 8)" in warning
+
+
+def test_a_capture_without_stamps_is_named_not_read_as_noise(tmp_path: pathlib.Path) -> None:
+    """pymavlink's own log of a connection opened to write: frames back to back. It printed a
+    warning per message, then called itself "not a flight of this companion"."""
+    path = tmp_path / "capture.tlog"
+    path.write_bytes(b"".join(raw for _, raw, _ in messages(TIMES)))
+    with pytest.raises(TlogError) as err:
+        list(read_tlog(path))
+    assert str(err.value) == (
+        f"{path}: MAVLink messages with no timestamps (a raw capture), not a tlog: record one "
+        "with MAVProxy (--logfile) or QGroundControl's telemetry log"
+    )
+
+
 def test_a_whole_log_is_read_without_a_warning(
     tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
 ) -> None:

@@ -10,6 +10,7 @@ import json
 import math
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -313,6 +314,7 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
         check=False,
     )
     assert rebuilt.returncode == 0, rebuilt.stderr
+    assert "WARNING" not in rebuilt.stderr  # the killed companion's log has no end: expected
     assert "from its logs: flight.tlog, flight-resume-1.tlog" in rebuilt.stdout
     again = _report(tmp_path / "rebuilt")
     assert again["outcome"] == "ALL_FOUND"
@@ -320,6 +322,33 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     for own, other in zip(victims, again["victims"], strict=True):
         assert math.dist(own["estimate_ned_m"], other["estimate_ned_m"]) < 0.05
         assert abs(own["time_found_s"] - other["time_found_s"]) < 1.0
+    # Beside another search's log (one that ended ALL_FOUND), the take-over's log is refused,
+    # not rebuilt with that search's victims as its own.
+    other = tmp_path / "other"
+    sim = subprocess.run(
+        [
+            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(TINY_SEARCH)),
+            *("--world", str(TINY_WORLD), "--out-dir", str(other)),
+        ],
+        cwd=REPO, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert sim.returncode == 0, sim.stderr
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    shutil.copy(other / "flight.tlog", foreign / "flight.tlog")
+    shutil.copy(out / "flight-resume-1.tlog", foreign / "flight-resume-1.tlog")
+    mixed = subprocess.run(
+        [
+            *(sys.executable, "-m", "companion", "report", str(foreign / "flight-resume-1.tlog")),
+            *("--search", str(SEARCH), "--out-dir", str(tmp_path / "mixed")),
+        ],
+        cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert mixed.returncode == 2, mixed.stdout + mixed.stderr
+    assert (
+        "flight-resume-1.tlog cannot continue flight.tlog: that search had ended ALL_FOUND"
+        in mixed.stderr
+    )
 
 
 def test_a_second_search_after_a_landing_hears_the_victims_the_first_marked(

@@ -429,6 +429,16 @@ def test_report_says_when_a_log_is_not_the_flight_it_claims(
     assert res.returncode == 1, res.stderr
     assert json.loads((cut.parent / "rebuilt" / "report.json").read_text())["outcome"] == "ERROR"
     assert "ends before the flight said how it ended" in res.stderr
+    # Its start cut off instead (a victim's readings and mark with it): what is left is rebuilt,
+    # as no success. Before, a log that held fewer victims than it announced was refused.
+    headless = tmp_path / "headless" / "flight.tlog"
+    headless.parent.mkdir()
+    headless.write_bytes(tlog[len(tlog) // 2 :])
+    res = _companion("report", str(headless), "--search", str(SEARCH))
+    assert res.returncode == 1, res.stderr
+    rebuilt = json.loads((headless.parent / "rebuilt" / "report.json").read_text())
+    assert rebuilt["outcome"] == "ERROR"
+    assert "part of it is missing" in res.stderr
 
 
 def test_a_resume_that_never_hears_the_vehicle_reports_the_search_so_far(

@@ -439,7 +439,8 @@ def build_report(
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
     site = _report_site(mission)
     flown = None
-    if site is not None and track:
+    if site is not None:
+        # With no track yet (stopped before take-off), the whole area is the one hole.
         track_array, listening = mission.record.track_arrays()
         flown = flown_coverage(
             site.area, site.terrain, site.origin.alt_m, track_array, listening,

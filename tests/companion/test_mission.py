@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.config import SearchConfig, parse_search_config
 from companion.mission import NEAR_FLOOR_M, Fault, Mission, Outcome, Phase
 from companion.resume import MissionState
-from companion.runner import finish, run_mission
+from companion.runner import build_report, finish, run_mission
 from companion.supervise import Bounds, Supervisor
 from companion.vehicle import ARVA_COMPID, VehicleLink
 from tests.companion.scripted import (
@@ -676,3 +676,15 @@ def test_a_resume_on_a_vehicle_restarted_since_does_not_take_off(
     assert "is behind the saved search's (300 s): it has been restarted since" in mission.error
     assert vehicle.commands(TAKEOFF) == []
     assert not vehicle.armed
+
+
+def test_a_mission_stopped_before_take_off_reports_the_whole_area_as_a_hole(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    mission = Mission(search_config(), link)
+    fly(mission, vehicle, in_phase(Phase.ARM))
+    assert mission.site is not None and mission.record.track == []
+    report, _ = build_report(mission, seed=None, truth_path=None)
+    assert report.coverage_fraction == 0.0
+    (hole,) = report.holes
+    assert hole.area_m2 >= mission.site.area.area_m2  # grid cells on the boundary: a bit more

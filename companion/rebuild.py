@@ -9,6 +9,7 @@ estimates are the flight's own. The search configuration gives the area for the 
 coverage; a truth file, when there is one, the evaluation.
 """
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -28,10 +29,13 @@ from companion.flown import LISTEN_S, flown_coverage
 from companion.localise import locate
 from companion.outcome import Fault, Outcome
 from companion.report import (
+    NAV_ERROR_FILE,
     MissionReport,
     PlotData,
     VictimReport,
+    load_nav_errors,
     load_truth,
+    nav_error_before,
     with_truth,
 )
 from companion.tlog import TlogError, read_tlog
@@ -379,6 +383,15 @@ def rebuild(
     victims = _victims(f, config, home, start)
     if truth_path is not None:
         victims = list(with_truth(victims, load_truth(truth_path, home)))
+        nav = load_nav_errors(truth_path.parent / NAV_ERROR_FILE)
+        if nav is not None:
+            # The error against the vehicle's own position too, as the flight's report has it.
+            victims = [
+                dataclasses.replace(
+                    v, nav_error_ned_m=nav_error_before(nav, v.time_found_s + start)
+                )
+                for v in victims
+            ]
     pts = np.array([p[1:] for p in f.track]) if f.track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
     flown = flown_coverage(

@@ -349,6 +349,7 @@ def test_the_report_is_rebuilt_from_the_tlog_alone(
     for a, b in zip(live["victims"], rebuilt["victims"], strict=True):
         assert a["estimate_ned_m"] == b["estimate_ned_m"]
         assert a["error_m"] == b["error_m"]
+        assert a["error_own_m"] is not None and a["error_own_m"] == b["error_own_m"]
         assert a["time_found_s"] == pytest.approx(b["time_found_s"], abs=0.1)
     for name in ("victims.geojson", "victims.kml", "mission.png"):
         assert (out / name).stat().st_size > 0

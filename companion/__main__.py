@@ -620,7 +620,7 @@ def _flight_log(
             out,
         )
     if state is not None:
-        resumed = Resumed(state, *flown_track(logs))
+        resumed = Resumed(state, *flown_track(logs, state.search_id))
     # After the highest take-over so far (not the count: a deleted log must not make the next
     # take-over write over a later one).
     taken = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]

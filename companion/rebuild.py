@@ -44,6 +44,9 @@ from companion.vehicle import VEHICLE_COMPONENTS, ArvaReading, TelemetryDecoder
 log = logging.getLogger(__name__)
 
 END = re.compile(r"MISSION (\w+) (\d+)/(\d+)")
+SEARCH = re.compile(r"SEARCH ([0-9a-f]{12})( RESUMED)?$")
+"""The search's name, which the companion announces once its plan is made (a take-over's
+with RESUMED): every log of one search says the same."""
 RESUME_LOG = re.compile(r"flight-resume-(\d+)\.tlog")
 """The log of a search's N-th take-over, beside its ``flight.tlog``."""
 OUTCOMES = {o.value for o in Outcome}
@@ -74,6 +77,9 @@ class _Flight:
     """Each end the flight announced: outcome, victims found, victims expected."""
     first_s: float | None = None
     """The vehicle's clock at the first message that carried it (None: never)."""
+    search_id: str | None = None
+    """The search the log names (None: a log from before searches were named, or one that
+    ended before its plan was made)."""
     origin: Geodetic | None = None
     """The frame's origin as the companion took it for its site: the first one known (the
     companion takes its site as soon as the vehicle is healthy; a later HOME_POSITION, or the
@@ -154,6 +160,11 @@ def _not_continued(
     can). A take-over continues a search that did not end complete, of the same vehicle (whose
     clock runs on) at the same site."""
     (p0, f0), (p1, f1) = earlier, later
+    if f0.search_id is not None and f1.search_id is not None and f0.search_id != f1.search_id:
+        return (
+            f"{p1.name} cannot continue {p0.name}: it is search {f1.search_id}'s log, that one "
+            f"search {f0.search_id}'s"
+        )
     ended = [o for o, _, _ in f0.ends if o in ("ALL_FOUND", "AREA_COVERED")]
     if ended:
         return f"{p1.name} cannot continue {p0.name}: that search had ended {ended[0]}"
@@ -173,20 +184,28 @@ def _not_continued(
 
 
 def flown_track(
-    paths: list[pathlib.Path],
+    paths: list[pathlib.Path], search_id: str = ""
 ) -> tuple[list[tuple[float, float, float, float]], list[bool], Geodetic | None]:
     """The reported track (t, n, e, d) while armed, and the receiver's liveness along it, of
     the flight logs ``paths`` in order (a search taken over by another companion), and the
-    frame's origin the first of them took. A log that cannot be read, or that cannot continue
-    the ones before it (another search's, another vehicle's), is left out and said: its track
-    counts for nothing, so its area is searched again rather than claimed."""
+    frame's origin the first of them took. A log that cannot be read, that names another
+    search than ``search_id`` (the saved state's), that cannot continue the ones before it
+    (another search's, another vehicle's), or whose search had ended complete, is left out
+    and said: its track counts for nothing, so its area is searched again rather than
+    claimed."""
     logs: list[tuple[pathlib.Path, _Flight]] = []
-    for item in _readable(paths):
-        why = _not_continued(logs[-1], item) if logs else None
+    for path, f in _readable(paths):
+        if search_id and f.search_id is not None and f.search_id != search_id:
+            why: str | None = f"{path.name} is search {f.search_id}'s log, not {search_id}'s"
+        elif logs:
+            why = _not_continued(logs[-1], (path, f))
+        else:
+            done = [o for o, _, _ in f.ends if o in ("ALL_FOUND", "AREA_COVERED")]
+            why = f"{path.name}'s search had ended {done[0]}" if done else None
         if why is not None:
             log.warning("%s: the track flown in it is not counted", why)
             continue
-        logs.append(item)
+        logs.append((path, f))
     track: list[tuple[float, float, float, float]] = []
     listening: list[bool] = []
     for _, f in logs:
@@ -208,6 +227,9 @@ def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
             f.gnss[channel] = (tm.gps_h_acc_m, tm.gps_v_acc_m)
     elif mtype == "STATUSTEXT":
         text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+        named_search = SEARCH.match(text)
+        if named_search and f.search_id is None:
+            f.search_id = named_search.group(1)
         m = END.match(text)
         if m and m.group(1) in OUTCOMES:
             f.outcome = m.group(1)

@@ -43,6 +43,9 @@ class MissionState:
     victims: tuple[FoundVictim, ...] = field(default=())
     config_digest: str = ""
     """:func:`config_digest` of the search config flown ("": a state from before it was kept)."""
+    search_id: str = ""
+    """The search's identity, announced in every log of it ("": a state from before it was
+    kept), so that a take-over's log is only ever joined to its own search's."""
 
     def to_json(self) -> dict[str, Any]:
         return {"version": VERSION, **asdict(self)}
@@ -75,6 +78,7 @@ class MissionState:
                 else float(data["mission_start_s"]),
                 victims=victims,
                 config_digest=str(data.get("config_digest", "")),
+                search_id=str(data.get("search_id", "")),
             )
         except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
             raise ResumeError(

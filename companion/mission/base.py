@@ -6,6 +6,7 @@ import dataclasses
 import functools
 import logging
 import math
+import uuid
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -60,6 +61,8 @@ class MissionBase:
         self.config = config
         self.resume = resume
         self.on_change = on_change
+        # An identity, not a model's draw: it names the search in its logs and its saved state.
+        self.search_id = (resume.search_id if resume is not None else "") or uuid.uuid4().hex[:12]
         self.start_ne_m: tuple[float, float] | None = None
         self.pattern_done = False
         self.taking_over = False
@@ -169,11 +172,18 @@ class MissionBase:
             mission_start_s=self.mission_start_s,
             victims=tuple(dataclasses.replace(v) for v in self.victims),  # a snapshot
             config_digest=config_digest(self.config),
+            search_id=self.search_id,
         )
 
     def _changed(self) -> None:
         if self.on_change is not None:
             self.on_change(self.state())
+
+    def _announce_search(self) -> None:
+        """Name the search on the ground (and in the log), once its plan is made: every log of
+        one search, its take-overs' too, says the same name ("SEARCH 1f0c... RESUMED")."""
+        resumed = " RESUMED" if self.resume is not None else ""
+        self.link.statustext(f"SEARCH {self.search_id}{resumed}", mavlink.MAV_SEVERITY_INFO)
 
     def _announce_end(self) -> None:
         """Tell the ground (and the log: a report can be rebuilt from it) how it ended."""

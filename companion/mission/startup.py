@@ -119,6 +119,7 @@ class StartupPhases(MissionBase):
                 trajectory.planning_time_s * 1e3,
             )
             self._ground_plan = (pattern, trajectory)
+            self._announce_search()
             # The detection radius of every height band the search flies at, beside the loop
             # and never taken: coverage in the air then only looks them up.
             highest = self.config.pattern.altitude_m + WARM_UP_ABOVE_M

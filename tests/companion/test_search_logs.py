@@ -50,8 +50,14 @@ def test_the_next_take_over_never_writes_over_a_log(tmp_path: pathlib.Path) -> N
     assert (tmp_path / "flight-resume-2.tlog").read_bytes() == b""
 
 
-def flight(first_s: float, last_s: float, origin: Geodetic, ends: tuple[str, ...] = ()) -> _Flight:
-    f = _Flight(first_s=first_s, origin=origin, ends=[(e, 1, 2) for e in ends])
+def flight(
+    first_s: float,
+    last_s: float,
+    origin: Geodetic,
+    ends: tuple[str, ...] = (),
+    search_id: str | None = None,
+) -> _Flight:
+    f = _Flight(first_s=first_s, origin=origin, ends=[(e, 1, 2) for e in ends], search_id=search_id)
     f.decoder.telemetry.time_s = last_s
     return f
 
@@ -89,3 +95,17 @@ def test_a_take_over_continues_one_vehicles_unfinished_search_at_one_site() -> N
         )
         is None
     )
+
+
+def test_a_take_over_joins_only_its_own_searchs_log() -> None:
+    """Another search at the same home, stopped (not complete), its clock ending before the
+    take-over's began: every other check passes, and its victims were rebuilt as the
+    take-over's own (ALL_FOUND, exit 0). The searches' names tell them apart."""
+    a, b = pathlib.Path("flight.tlog"), pathlib.Path("flight-resume-1.tlog")
+    other = (a, flight(10.0, 300.0, HOME, ("INTERRUPTED",), search_id="0123456789ab"))
+    assert _not_continued(other, (b, flight(301.0, 600.0, HOME, search_id="ba9876543210"))) == (
+        "flight-resume-1.tlog cannot continue flight.tlog: it is search ba9876543210's log, "
+        "that one search 0123456789ab's"
+    )
+    own = (a, flight(10.0, 300.0, HOME, ("INTERRUPTED",), search_id="ba9876543210"))
+    assert _not_continued(own, (b, flight(301.0, 600.0, HOME, search_id="ba9876543210"))) is None

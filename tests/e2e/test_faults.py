@@ -300,6 +300,20 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     ]
     assert mavlink.MAV_CMD_NAV_TAKEOFF not in sent
     assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in sent
+    # Both logs name the one search (the take-over's as resumed), as its saved state does.
+    named = {
+        name: [
+            m.msg.text
+            for m in read_tlog(out / name)
+            if m.msg.get_type() == "STATUSTEXT" and m.msg.text.startswith("SEARCH ")
+        ]
+        for name in ("flight.tlog", "flight-resume-1.tlog")
+    }
+    search_id = json.loads((out / "mission_state.json").read_text())["search_id"]
+    assert named == {
+        "flight.tlog": [f"SEARCH {search_id}"],
+        "flight-resume-1.tlog": [f"SEARCH {search_id} RESUMED"],
+    }
     # The take-over's log rebuilds the whole search, with the victim found before it from the
     # first log beside it (alone, it holds that victim's announcement but not its readings).
     rebuilt = subprocess.run(
@@ -345,9 +359,8 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
         cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
     )  # fmt: skip
     assert mixed.returncode == 2, mixed.stdout + mixed.stderr
-    assert (
-        "flight-resume-1.tlog cannot continue flight.tlog: that search had ended ALL_FOUND"
-        in mixed.stderr
+    assert f"flight-resume-1.tlog cannot continue flight.tlog: it is search {search_id}'s" in (
+        mixed.stderr
     )
 
 

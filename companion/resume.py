@@ -46,6 +46,9 @@ class MissionState:
     search_id: str = ""
     """The search's identity, announced in every log of it ("": a state from before it was
     kept), so that a take-over's log is only ever joined to its own search's."""
+    vehicle_boot_unix_s: float | None = None
+    """When the vehicle flown booted (Unix seconds, from its SYSTEM_TIME; None: not known): a
+    take-over of a vehicle booted since would mix two clocks."""
 
     def to_json(self) -> dict[str, Any]:
         return {"version": VERSION, **asdict(self)}
@@ -79,6 +82,9 @@ class MissionState:
                 victims=victims,
                 config_digest=str(data.get("config_digest", "")),
                 search_id=str(data.get("search_id", "")),
+                vehicle_boot_unix_s=None
+                if data.get("vehicle_boot_unix_s") is None
+                else float(data["vehicle_boot_unix_s"]),
             )
         except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
             raise ResumeError(

@@ -167,6 +167,9 @@ class Telemetry:
     home: Geodetic | None = None
     home_ned_m: Vec3 | None = None
     battery_remaining_pct: int = -1
+    boot_unix_s: float | None = None
+    """When the vehicle booted, Unix seconds (SYSTEM_TIME's time minus its boot time): one
+    value a boot, so a restarted vehicle tells itself apart (None: not sent, or no GNSS time)."""
     rangefinder_m: float | None = None
     """The downward rangefinder's last valid reading (DISTANCE_SENSOR), along the body."""
     rangefinder_time_s: float = -math.inf
@@ -363,6 +366,10 @@ class TelemetryDecoder:
         tm.home = Geodetic(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         tm.home_ned_m = (msg.x, msg.y, msg.z)
 
+    def _on_system_time(self, msg: mavlink.MAVLink_message, comp: int) -> None:
+        if msg.time_unix_usec > 0:
+            self.telemetry.boot_unix_s = msg.time_unix_usec * 1e-6 - msg.time_boot_ms * 1e-3
+
     def _on_sys_status(self, msg: mavlink.MAVLink_message, comp: int) -> None:
         self.telemetry.battery_remaining_pct = msg.battery_remaining
 
@@ -453,6 +460,7 @@ _HANDLERS: dict[str, _Handler] = {
     "EXTENDED_SYS_STATE": TelemetryDecoder._on_extended_sys_state,
     "HOME_POSITION": TelemetryDecoder._on_home_position,
     "SYS_STATUS": TelemetryDecoder._on_sys_status,
+    "SYSTEM_TIME": TelemetryDecoder._on_system_time,
     "STATUSTEXT": TelemetryDecoder._on_statustext,
     "PARAM_VALUE": TelemetryDecoder._on_param_value,
     "COMMAND_ACK": TelemetryDecoder._on_command_ack,

@@ -173,6 +173,7 @@ class MissionBase:
             victims=tuple(dataclasses.replace(v) for v in self.victims),  # a snapshot
             config_digest=config_digest(self.config),
             search_id=self.search_id,
+            vehicle_boot_unix_s=self.link.telemetry.boot_unix_s,
         )
 
     def _changed(self) -> None:

@@ -34,6 +34,12 @@ from companion.vehicle import COMMAND_ATTEMPTS, GUIDED, LAND, NOT_ANSWERED, RTL,
 log = logging.getLogger("companion.mission")
 
 HOME_RETRY_S = 2.0
+BOOT_TIME_WAIT_S = 5.0
+"""How long a take-over waits for the vehicle's boot time (SYSTEM_TIME) before it goes on
+without (on the vehicle's clock alone, to tell a restarted vehicle)."""
+BOOT_SLACK_S = 5.0
+"""Two boot times this far apart are two boots (one boot's wanders by the GNSS clock's
+corrections, milliseconds)."""
 """HOME_POSITION is asked for again this often (vehicle seconds) until it comes."""
 WARM_UP_ABOVE_M = 2.0
 """Detection radii are computed on the ground up to this far above the pattern's height."""
@@ -77,25 +83,34 @@ class StartupPhases(MissionBase):
             return
         self.ask_for_streams()
         link.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        if self.resume is not None:
+            # When the vehicle booted: a take-over must know whether it was restarted since.
+            link.request_message(mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)
         self.home_asked_s = now_s
         link.request_parameters()
         self._goto(Phase.WAIT_HEALTHY, now_s, "heartbeat, vehicle clock")
 
-    def _health(self) -> list[tuple[str, bool]]:
+    def _health(self, now_s: float) -> list[tuple[str, bool]]:
         """What a search needs before take-off, each by the name said when it is missing."""
         tm = self.link.telemetry
-        return [
+        needs = [
             ("GPS fix", tm.gps_fix >= 3),
             ("EKF position (EKF_STATUS_REPORT)", tm.ekf_ok),
             ("position (LOCAL_POSITION_NED)", tm.pos_ned_m is not None),
             ("home position", tm.origin is not None),
             ("ARVA receiver (component 158) heard", tm.receiver_seen),
         ]
+        r = self.resume
+        if r is not None and r.vehicle_boot_unix_s is not None:
+            # For a while: a vehicle that does not send it is taken over on its clock alone.
+            waited = now_s - self.phase_since_s >= BOOT_TIME_WAIT_S
+            needs.append(("vehicle boot time (SYSTEM_TIME)", tm.boot_unix_s is not None or waited))
+        return needs
 
     def _tick_wait_healthy(self, now_s: float, readings: list[ArvaReading]) -> None:
         tm = self.link.telemetry
         origin = tm.origin
-        missing = [what for what, ok in self._health() if not ok]
+        missing = [what for what, ok in self._health(now_s) if not ok]
         if not missing and origin is not None:
             area, terrain = self.config.area.resolve(origin)
             self.site = Site(origin, area, terrain)
@@ -168,11 +183,21 @@ class StartupPhases(MissionBase):
         r = self.resume
         if r is None:
             return None
-        saved = max(
-            [t for t in (r.mission_start_s,) if t is not None]
-            + [v.time_found_s for v in r.victims],
-            default=None,
-        )
+        booted = self.link.telemetry.boot_unix_s
+        if (
+            booted is not None
+            and r.vehicle_boot_unix_s is not None
+            and abs(booted - r.vehicle_boot_unix_s) > BOOT_SLACK_S
+        ):
+            return (
+                f"not resuming: the vehicle booted {booted - r.vehicle_boot_unix_s:.0f} s after "
+                "the one the saved search flew: it has been restarted since; a take-over "
+                "continues one flight (start a new search with fly, without --resume)"
+            )
+        times = [v.time_found_s for v in r.victims]
+        if r.mission_start_s is not None:
+            times.append(r.mission_start_s)
+        saved = max(times, default=None)
         now = self.link.telemetry.time_s
         if saved is None or now >= saved:
             return None

@@ -109,6 +109,8 @@ class ScriptedVehicle:
     answers: dict[int, Answer] = field(default_factory=dict)
     """Per command, how to answer it (overrides the default autopilot behaviour)."""
     time_s: float = 0.0
+    boot_unix_s: float | None = None
+    """When this vehicle booted, for SYSTEM_TIME at 1 Hz (None: no SYSTEM_TIME sent)."""
     received: list[Received] = field(default_factory=list)
     climb_to_d: float | None = None
     sent_count: int = 0
@@ -212,6 +214,9 @@ class ScriptedVehicle:
                 mavlink.MAV_VTOL_STATE_UNDEFINED, self.landed_state
             )
         )
+        if self.boot_unix_s is not None:
+            unix_us = round((self.boot_unix_s + self.time_s) * 1e6)
+            self.send(mavlink.MAVLink_system_time_message(unix_us, self.time_ms))
         if self.battery_pct is not None:
             self.send(
                 mavlink.MAVLink_sys_status_message(

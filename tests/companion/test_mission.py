@@ -688,3 +688,28 @@ def test_a_mission_stopped_before_take_off_reports_the_whole_area_as_a_hole(
     assert report.coverage_fraction == 0.0
     (hole,) = report.holes
     assert hole.area_m2 >= mission.site.area.area_m2  # grid cells on the boundary: a bit more
+
+
+@pytest.mark.parametrize("booted_later_s", [0.0, 600.0])
+def test_a_resume_tells_a_restarted_vehicle_by_its_boot_time(
+    link: VehicleLink, vehicle: ScriptedVehicle, booted_later_s: float
+) -> None:
+    """Restarted long enough ago, a vehicle's clock has passed the saved search's: its boot
+    time (SYSTEM_TIME) still tells it from the one the search flew, which it took off again."""
+    saved_boot = 1_765_000_000.0
+    state = MissionState("search", (0.0, 0.0), 12.0, False, 5.0, vehicle_boot_unix_s=saved_boot)
+    vehicle.time_s = 100.0
+    vehicle.boot_unix_s = saved_boot + booted_later_s
+    mission = Mission(search_config(), link, resume=state)
+    if booted_later_s:
+        fly(mission, vehicle, lambda m: m.done, max_s=30.0)
+        assert mission.outcome is Outcome.ERROR
+        assert mission.error == (
+            "not resuming: the vehicle booted 600 s after the one the saved search flew: it has "
+            "been restarted since; a take-over continues one flight (start a new search with "
+            "fly, without --resume)"
+        )
+        assert vehicle.commands(TAKEOFF) == [] and not vehicle.armed
+    else:
+        fly(mission, vehicle, in_phase(Phase.TAKEOFF), max_s=30.0)
+        assert mission.error is None

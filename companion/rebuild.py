@@ -90,17 +90,19 @@ def _read(path: pathlib.Path) -> _Flight:
     f = _Flight()
     tm = f.decoder.telemetry
     seq: dict[tuple[int, int], int] = {}
-    missing = 0
+    missing = lost = 0
     for item in read_tlog(path):
         msg = item.msg
+        key = (msg.get_srcSystem(), msg.get_srcComponent())
+        gap = (msg.get_seq() - seq[key] - 1) % 256 if key in seq else 0
+        seq[key] = msg.get_seq()
+        if msg.get_srcComponent() in VEHICLE_COMPONENTS:
+            lost += gap
         if msg.get_srcComponent() not in VEHICLE_COMPONENTS:
             # The companion's tlog holds what it sent and what it took from the vehicle's
             # autopilot and receiver: anything else is its own (whatever --sysid/--compid).
             # All of it is logged as sent, so a gap in its sequence numbers is a record lost.
-            key = (msg.get_srcSystem(), msg.get_srcComponent())
-            if key in seq:
-                missing += (msg.get_seq() - seq[key] - 1) % 256
-            seq[key] = msg.get_seq()
+            missing += gap
             _ours(f, msg)
             continue
         if not f.decoder.feed(msg):
@@ -130,6 +132,14 @@ def _read(path: pathlib.Path) -> _Flight:
             "numbers: records cut out of the log?",
             path,
             missing,
+        )
+    if lost:
+        # Not always damage: a lossy link loses the vehicle's messages before they are logged.
+        log.warning(
+            "%s: at least %d of the vehicle's messages are missing by their sequence numbers "
+            "(a lossy link, or records cut out of the log)",
+            path,
+            lost,
         )
     return f
 

@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 _STAMP = struct.Struct(">Q")
 MAX_STAMP_JUMP_S = 3600.0
 """No flight pauses an hour between two messages: a stamp that jumps further is corrupt."""
+UNPACED_AFTER = 100
+"""A log of this many messages or more whose stamps never advance is said to be unpaced."""
 REPLAY_MAX_GAP_S = 60.0
 """A replay waits at most this long (log time) between two messages: longer than any outage a
 flight rides out (the companion gives the link up after 30 s), shorter than a break between two
@@ -294,4 +296,6 @@ def replay(
         raw = item.msg.get_msgbuf()
         send(bytes(raw))
         sent += 1
+    if sent >= UNPACED_AFTER and first_stamp is not None and previous - first_stamp < 1e-3:
+        log.warning("%s: its %d messages all bear one time: replayed unpaced", path, sent)
     return sent

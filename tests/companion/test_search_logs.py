@@ -1,11 +1,16 @@
 """The logs of one search in its run folder: the first flight's and each take-over's, in order."""
 
+import logging
 import pathlib
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import Geodetic, geodetic_from_ned
 from companion.__main__ import _flight_log
-from companion.rebuild import _Flight, _not_continued, logs_up_to, search_logs
+from companion.rebuild import _Flight, _not_continued, _read, logs_up_to, search_logs
 from companion.resume import MissionState
+from companion.tlog import TlogWriter
 
 
 def touch(folder: pathlib.Path, *names: str) -> None:
@@ -109,3 +114,27 @@ def test_a_take_over_joins_only_its_own_searchs_log() -> None:
     )
     own = (a, flight(10.0, 300.0, HOME, ("INTERRUPTED",), search_id="ba9876543210"))
     assert _not_continued(own, (b, flight(301.0, 600.0, HOME, search_id="ba9876543210"))) is None
+
+
+def test_records_cut_out_show_as_gaps_in_the_sequence_numbers(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Whole records cut out of a log leave every checksum valid: the sequence numbers of
+    what the companion sent (all of it logged) show the cut, and the vehicle's too (which a
+    lossy link also leaves)."""
+    path = tmp_path / "flight.tlog"
+    tlog = TlogWriter(path, 1_765_000_000_000_000)
+    encoders = {c: mavlink.MAVLink(None, srcSystem=1, srcComponent=c) for c in (1, 191)}
+    for k in range(600):
+        for mav in encoders.values():
+            msg = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 4, 3)
+            raw = bytes(msg.pack(mav))
+            mav.seq = (mav.seq + 1) % 256
+            if not 200 <= k < 300:  # a hundred of each cut out
+                tlog.write(k * 20_000, raw)
+    tlog.close()
+    with caplog.at_level(logging.WARNING):
+        _read(path)
+    said = [r.getMessage() for r in caplog.records]
+    assert any("at least 100 of the companion's own messages are missing" in m for m in said)
+    assert any("at least 100 of the vehicle's messages are missing" in m for m in said)

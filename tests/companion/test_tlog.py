@@ -388,6 +388,19 @@ def test_a_long_silence_in_the_log_is_replayed_short_and_said(
     assert "2999 s with no message in the log, replayed as 60 s" in caplog.text
 
 
+def test_a_replay_of_a_log_whose_stamps_never_advance_says_it_is_unpaced(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "flight.tlog"
+    write(path, [0.0] * 150)
+    clock = FakeClock()
+    with caplog.at_level(logging.WARNING):
+        assert replay(path, lambda raw: None, sleep=clock.sleep, clock=clock.clock) == 150
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{path}: its 150 messages all bear one time: replayed unpaced"
+    ]
+
+
 def test_replay_of_a_bad_file_is_a_tlog_error(tmp_path: pathlib.Path) -> None:
     path = tmp_path / "flight.tlog"
     path.write_bytes(b"")

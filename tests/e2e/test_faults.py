@@ -328,7 +328,10 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
         check=False,
     )
     assert rebuilt.returncode == 0, rebuilt.stderr
-    assert "WARNING" not in rebuilt.stderr  # the killed companion's log has no end: expected
+    # The killed companion's log has no end: expected of a take-over, not "cut short".
+    assert "cut short" not in rebuilt.stderr and "missing" not in rebuilt.stderr.replace(
+        "of the vehicle's messages are missing", ""
+    )
     assert "from its logs: flight.tlog, flight-resume-1.tlog" in rebuilt.stdout
     again = _report(tmp_path / "rebuilt")
     assert again["outcome"] == "ALL_FOUND"

@@ -271,7 +271,16 @@ def logs_up_to(path: pathlib.Path) -> list[pathlib.Path]:
     if RESUME_LOG.fullmatch(path.name) is None:
         return [path]
     logs = search_logs(path.parent)
-    return logs[: logs.index(path) + 1] if path in logs else [path]
+    logs = logs[: logs.index(path) + 1] if path in logs else [path]
+    numbers = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]
+    gone = [f"flight-resume-{n}.tlog" for n in range(1, max(numbers) + 1) if n not in numbers]
+    if not (path.parent / "flight.tlog").is_file():
+        gone.insert(0, "flight.tlog")
+    if gone:
+        # Its flights' tracks and victims are not in the rebuild: what it says is less.
+        verb = "is" if len(gone) == 1 else "are"
+        log.warning("%s: the search's %s %s not beside it", path, " and ".join(gone), verb)
+    return logs
 
 
 def _check_announced(

@@ -42,6 +42,18 @@ def test_a_take_overs_log_brings_the_earlier_ones_and_no_later(tmp_path: pathlib
     assert logs_up_to(tmp_path / "copy.tlog") == [tmp_path / "copy.tlog"]
 
 
+def test_a_take_overs_earlier_log_deleted_is_said(
+    tmp_path: pathlib.Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    touch(tmp_path, "flight-resume-2.tlog")
+    with caplog.at_level(logging.WARNING):
+        assert logs_up_to(tmp_path / "flight-resume-2.tlog") == [tmp_path / "flight-resume-2.tlog"]
+    (said,) = [r.getMessage() for r in caplog.records]
+    assert said.endswith(
+        "flight-resume-2.tlog: the search's flight.tlog and flight-resume-1.tlog are not beside it"
+    )
+
+
 def test_the_next_take_over_never_writes_over_a_log(tmp_path: pathlib.Path) -> None:
     # flight-resume-1.tlog deleted: counting the logs would name the next one -2 again.
     touch(tmp_path, "flight.tlog", "flight-resume-2.tlog")

@@ -30,6 +30,7 @@ if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored
 # The imports below come after the handler (E402 ignored for this file in pyproject.toml).
 import argparse
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -620,7 +621,11 @@ def _flight_log(
             out,
         )
     if state is not None:
-        resumed = Resumed(state, *flown_track(logs, state.search_id))
+        track, listening, origin, named = flown_track(logs, state.search_id)
+        if not state.search_id and named:
+            # A state from before searches were named: the search is the one its logs name.
+            state = dataclasses.replace(state, search_id=named)
+        resumed = Resumed(state, track, listening, origin)
     # After the highest take-over so far (not the count: a deleted log must not make the next
     # take-over write over a later one).
     taken = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]
@@ -652,10 +657,10 @@ def _report(args: argparse.Namespace) -> int:
     # The rebuilt report must not replace a flight's own (a rebuild's, it may).
     _unused(out, FLIGHT_MARKS, "give another folder (the default is <log folder>/rebuilt)")
     logs = logs_up_to(args.tlog)
+    report, plot, home = rebuild(logs, config, truth)
     if len(logs) > 1:
         # A take-over's log continues a search: its victims found before are in the others.
         print(f"the search taken over, from its logs: {', '.join(p.name for p in logs)}")
-    report, plot, home = rebuild(logs, config, truth)
     _writable(out)
     write_outputs(out, report, home, plot)
     print(table(report))

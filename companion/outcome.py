@@ -65,6 +65,9 @@ class Fault(Enum):
     """No reading delivered for too long: the receiver is gone."""
     RECEIVER_CLOCK = "RECEIVER_CLOCK"
     """Readings arrive stale or stamped on a clock the companion cannot map."""
+    WRONG_VEHICLE = "WRONG_VEHICLE"
+    """A take-over's saved search was flown by another vehicle, or by this one before it was
+    restarted: its saved times are another clock's, its victims perhaps another world's."""
     LINK_LOST = "LINK_LOST"
     MISSION_FAULT = "MISSION_FAULT"
     """A fault in the companion's own logic (an exception): the vehicle is sent home."""

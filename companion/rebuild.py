@@ -195,10 +195,11 @@ def _not_continued(
 
 def flown_track(
     paths: list[pathlib.Path], search_id: str = ""
-) -> tuple[list[tuple[float, float, float, float]], list[bool], Geodetic | None]:
+) -> tuple[list[tuple[float, float, float, float]], list[bool], Geodetic | None, str | None]:
     """The reported track (t, n, e, d) while armed, and the receiver's liveness along it, of
     the flight logs ``paths`` in order (a search taken over by another companion), and the
-    frame's origin the first of them took. A log that cannot be read, that names another
+    frame's origin the first of them took, and the search's name they give. A log that
+    cannot be read, that names another
     search than ``search_id`` (the saved state's), that cannot continue the ones before it
     (another search's, another vehicle's), or whose search had ended complete, is left out
     and said: its track counts for nothing, so its area is searched again rather than
@@ -222,7 +223,8 @@ def flown_track(
         track += f.track
         listening += f.listening
     origin = next((f.origin for _, f in logs if f.origin is not None), None)
-    return track, listening, origin
+    named = next((f.search_id for _, f in logs if f.search_id is not None), None)
+    return track, listening, origin, named
 
 
 def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
@@ -303,7 +305,8 @@ def _check_announced(
     outcome, announced, expected = f.ends[0]
     if expected != config.expected_victims:
         raise RebuildError(
-            f"{path}: flown for {expected} victims, the search config says "
+            f"{path}: flown for {expected} victim{'' if expected == 1 else 's'}, the search "
+            "config says "
             f"{config.expected_victims}: give the config it was flown with (--search)"
         )
     if announced < found:

@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import pathlib
+import re
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -81,15 +82,29 @@ class MissionState:
                 else float(data["mission_start_s"]),
                 victims=victims,
                 config_digest=str(data.get("config_digest", "")),
-                search_id=str(data.get("search_id", "")),
-                vehicle_boot_unix_s=None
-                if data.get("vehicle_boot_unix_s") is None
-                else float(data["vehicle_boot_unix_s"]),
+                search_id=_search_id(data.get("search_id", "")),
+                vehicle_boot_unix_s=_finite_or_none(data.get("vehicle_boot_unix_s")),
             )
         except (AttributeError, KeyError, TypeError, ValueError, IndexError) as exc:
             raise ResumeError(
                 f"{source}: not a mission state this companion wrote ({exc})"
             ) from None
+
+
+def _search_id(value: object) -> str:
+    text = str(value)
+    if text and re.fullmatch(r"[0-9a-f]{12}", text) is None:
+        raise ValueError(f"search_id {text[:40]!r} is not a search's name")
+    return text
+
+
+def _finite_or_none(value: object) -> float | None:
+    if value is None:
+        return None
+    out = float(value)  # type: ignore[arg-type]
+    if not math.isfinite(out):
+        raise ValueError(f"vehicle_boot_unix_s {out} is not a time")
+    return out
 
 
 def config_digest(config: object) -> str:

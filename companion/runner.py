@@ -451,7 +451,7 @@ def build_report(
     start = mission.mission_start_s or 0.0
     # A resumed search that never heard the vehicle ends at its time 0: the search so far
     # ended where its track does.
-    ended = mission.mission_end_s
+    ended = None if mission.clock_is_another else mission.mission_end_s
     end = ended if ended is not None and ended >= start else (track[-1][0] if track else start)
     # Not before its last victim was found (a resumed search whose earlier logs are gone).
     end = max([end, *(v.time_found_s for v in mission.victims)])

@@ -83,6 +83,9 @@ class MissionBase:
         self.found_channels: set[int] = {v.channel for v in self.victims}
         self._restored = False
         """Whether a resumed search has taken over its saved state (in the air)."""
+        self.clock_is_another = False
+        """A take-over refused because the vehicle is not the saved search's: its clock is not
+        the one the search's times are on (the report ends where the earlier flight did)."""
         self.record = MissionRecord()
         self.site: Site | None = None
         self._ground_plan: tuple[Pattern, PathTrajectory] | None = None

@@ -147,8 +147,12 @@ class StartupPhases(MissionBase):
                 self.fail(Outcome.ERROR, now_s, f"not taking over: {why}", Fault.MODE_CHANGED)
                 return
             restarted = self._restarted_since_saved()
-            if restarted is not None and not self._airborne():
-                self._error(now_s, restarted)
+            if restarted is not None:
+                # Not this search's vehicle: nothing of it is taken over, and one in the air is
+                # brought home (left hovering, it would wait for a companion that is not coming).
+                self.clock_is_another = True
+                action = RTL if self._airborne() else None
+                self.fail(Outcome.ERROR, now_s, restarted, Fault.WRONG_VEHICLE, action)
                 return
             battery = tm.battery_remaining_pct
             if not self._airborne() and 0 <= battery < TAKEOFF_MIN_BATTERY_PCT:

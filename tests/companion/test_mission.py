@@ -673,6 +673,7 @@ def test_a_resume_on_a_vehicle_restarted_since_does_not_take_off(
     assert mission.outcome is Outcome.ERROR
     assert mission.error is not None
     assert mission.error.startswith("not resuming: the vehicle's clock (")
+    assert mission.fault is Fault.WRONG_VEHICLE
     assert "is behind the saved search's (300 s): it has been restarted since" in mission.error
     assert vehicle.commands(TAKEOFF) == []
     assert not vehicle.armed
@@ -713,3 +714,23 @@ def test_a_resume_tells_a_restarted_vehicle_by_its_boot_time(
     else:
         fly(mission, vehicle, in_phase(Phase.TAKEOFF), max_s=30.0)
         assert mission.error is None
+
+
+def test_another_vehicle_in_the_air_is_brought_home_not_taken_over(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """Another run's folder resumed by mistake against a vehicle in the air: it flew that
+    search's plan and claimed a victim of another world, exit 0. Now nothing of the saved
+    search is taken over, and the vehicle, whose companion is gone, is sent home."""
+    saved_boot = 1_765_000_000.0
+    state = MissionState("search", (0.0, 0.0), 12.0, False, 5.0, vehicle_boot_unix_s=saved_boot)
+    vehicle.time_s = 400.0
+    vehicle.boot_unix_s = saved_boot - 600.0
+    vehicle.armed, vehicle.mode = True, GUIDED
+    vehicle.pos_ned_m = (30.0, 20.0, -10.0)
+    vehicle.landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
+    mission = Mission(search_config(), link, resume=state)
+    fly(mission, vehicle, in_phase(Phase.ABORTED), max_s=30.0)
+    assert mission.fault is Fault.WRONG_VEHICLE and mission.outcome is Outcome.ERROR
+    assert vehicle.commands(SET_MODE)[-1].msg.param2 == RTL
+    assert vehicle.setpoints() == []

@@ -1,7 +1,9 @@
 """The logs of one search in its run folder: the first flight's and each take-over's, in order."""
 
 import logging
+import math
 import pathlib
+import re
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -9,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from avalanche import Geodetic, geodetic_from_ned
 from companion.__main__ import _flight_log
 from companion.rebuild import _Flight, _not_continued, _read, logs_up_to, search_logs
-from companion.resume import MissionState
+from companion.resume import MissionState, ResumeError
 from companion.tlog import TlogWriter
 
 
@@ -150,3 +152,33 @@ def test_records_cut_out_show_as_gaps_in_the_sequence_numbers(
     said = [r.getMessage() for r in caplog.records]
     assert any("at least 100 of the companion's own messages are missing" in m for m in said)
     assert any("at least 100 of the vehicle's messages are missing" in m for m in said)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "words"),
+    [
+        ("vehicle_boot_unix_s", math.nan, "vehicle_boot_unix_s nan is not a time"),
+        ("vehicle_boot_unix_s", math.inf, "vehicle_boot_unix_s inf is not a time"),
+        ("search_id", "SEARCH 1 RESUMED", "search_id 'SEARCH 1 RESUMED' is not a search's name"),
+    ],
+)
+def test_a_state_file_edited_to_nonsense_is_refused(key: str, value: object, words: str) -> None:
+    data = {**MissionState("search", (0.0, 0.0), 12.0, False, 5.0).to_json(), key: value}
+    with pytest.raises(ResumeError, match=re.escape(words)):
+        MissionState.from_json(data, "mission_state.json")
+
+
+def test_a_state_from_before_searches_were_named_takes_its_logs_name(
+    tmp_path: pathlib.Path,
+) -> None:
+    """Without it, the take-over named itself anew, and report then refused to join its log
+    to the first one."""
+    tlog = TlogWriter(tmp_path / "flight.tlog", 1_765_000_000_000_000)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191)
+    text = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"SEARCH 0123456789ab")
+    tlog.write(1_000_000, bytes(text.pack(mav)))
+    tlog.close()
+    state = MissionState("search", (0.0, 0.0), 12.0, False, 5.0)  # no search_id
+    resumed, new_log = _flight_log(tmp_path, state)
+    new_log.close()
+    assert resumed is not None and resumed.state.search_id == "0123456789ab"

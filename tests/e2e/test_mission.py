@@ -18,7 +18,7 @@ import pytest
 
 from avalanche import Geodetic
 from companion.config import load_search_config
-from companion.tlog import read_tlog
+from companion.tlog import TlogWriter, read_tlog
 from tests.e2e.mavclient import REPO, free_udp_port, mavlink, sitl
 
 DATA = pathlib.Path(__file__).parent / "data"
@@ -450,8 +450,18 @@ def test_a_resume_that_never_hears_the_vehicle_reports_the_search_so_far(
     run = tmp_path / "run"
     shutil.copytree(fast_run, run)
     before = json.loads((run / "report.json").read_text())
-    # As if the first flight had been stopped: a search that can be resumed.
+    # As if the first companion had been killed before it said how the search ended: a search
+    # that can be resumed (its log without the end's announcement, its report not complete).
     (run / "report.json").write_text(json.dumps({**before, "outcome": "INTERRUPTED"}))
+    kept = [
+        m
+        for m in read_tlog(fast_run / "flight.tlog")
+        if not (m.msg.get_type() == "STATUSTEXT" and m.msg.text.startswith("MISSION "))
+    ]
+    log = TlogWriter(run / "flight.tlog", start_unix_us=0)
+    for m in kept:
+        log.write(round(m.timestamp_s * 1e6), bytes(m.msg.get_msgbuf()))
+    log.close()
     (run / "mission.png").write_bytes(b"the earlier picture")
     res = _companion(
         "fly", "--resume", str(run), "--search", str(SEARCH),

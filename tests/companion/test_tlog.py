@@ -239,7 +239,8 @@ def test_a_whole_log_is_read_without_a_warning(
 
 
 def test_a_log_appended_to_days_later_keeps_both_sessions(tmp_path: pathlib.Path) -> None:
-    """MAVProxy appends to its log on a restart: a real jump costs at most one message."""
+    """MAVProxy appends to its log on a restart: a real jump is near the message after it, and
+    costs nothing (a corrupt stamp is far from both its neighbours)."""
     first, second = tmp_path / "a.tlog", tmp_path / "b.tlog"
     write(first, TIMES)
     later = TlogWriter(second, START_US + 2 * 86_400_000_000)
@@ -250,8 +251,7 @@ def test_a_log_appended_to_days_later_keeps_both_sessions(tmp_path: pathlib.Path
     both.write_bytes(first.read_bytes() + second.read_bytes())
     stamps = [m.timestamp_s - START_S for m in read_tlog(both)]
     assert stamps[: len(TIMES)] == pytest.approx(TIMES, abs=1e-6)
-    assert len(stamps) >= 2 * len(TIMES) - 1
-    assert stamps[-1] == pytest.approx(2 * 86_400 + TIMES[-1], abs=1e-6)
+    assert stamps[len(TIMES) :] == pytest.approx([2 * 86_400 + t for t in TIMES], abs=1e-6)
 
 
 @pytest.mark.parametrize(

@@ -209,6 +209,21 @@ def ground_station() -> GroundStation:
     return GroundStation(conn)
 
 
+def companion(
+    *args: str, timeout: float = 300.0, cwd: pathlib.Path = REPO
+) -> subprocess.CompletedProcess[str]:
+    """``python -m companion ARGS`` to its end, its output captured (run from the repository
+    unless ``cwd`` says otherwise)."""
+    return subprocess.run(
+        [sys.executable, "-m", "companion", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
 def free_udp_port() -> int:
     """A loopback UDP port free now (for a companion's udpin that the SITL sends to)."""
     probe = ground_station()

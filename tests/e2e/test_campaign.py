@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 
 from companion import child
-from tests.e2e.mavclient import REPO, processes_naming
+from tests.e2e.mavclient import REPO, companion, processes_naming
 
 DATA = pathlib.Path(__file__).parent / "data"
 # The point is the campaign, not the search: the smallest world with a whole mission.
@@ -21,14 +21,7 @@ TINY = ("--search", str(DATA / "tiny_search.yaml"), "--world", str(DATA / "tiny_
 
 
 def _campaign(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "companion", "campaign", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
+    return companion("campaign", *args, timeout=timeout)
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,7 @@ from companion.tlog import read_tlog
 from tests.e2e.mavclient import (
     REPO,
     GroundStation,
+    companion,
     free_udp_port,
     ground_station,
     mavlink,
@@ -47,6 +48,17 @@ def _start(*args: str, out: pathlib.Path) -> subprocess.Popen[str]:
         stderr=(out / "stderr.txt").open("w"),
         text=True,
     )
+
+
+def _finished(proc: subprocess.Popen[str], timeout_s: float) -> int:
+    """The exit code of a companion left to end by itself; killed if it has not within
+    ``timeout_s`` (the test then fails on the timeout, with nothing left running)."""
+    try:
+        return proc.wait(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def _searching(gs: GroundStation, sim_s: float = 20.0, timeout_s: float = 300.0) -> None:
@@ -276,12 +288,7 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
             str(vehicle.log_dir / "truth.json"),
             out=tmp_path / "second",
         )
-        try:
-            code = second.wait(timeout=300)
-        finally:
-            if second.poll() is None:
-                second.kill()
-                second.wait()
+        code = _finished(second, 300.0)
     stderr = (tmp_path / "second" / "stderr.txt").read_text()
     assert code == 0, stderr
     report = _report(out)
@@ -316,16 +323,10 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     }
     # The take-over's log rebuilds the whole search, with the victim found before it from the
     # first log beside it (alone, it holds that victim's announcement but not its readings).
-    rebuilt = subprocess.run(
-        [
-            *(sys.executable, "-m", "companion", "report", str(out / "flight-resume-1.tlog")),
-            *("--search", str(SEARCH), "--out-dir", str(tmp_path / "rebuilt")),
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
+    rebuilt = companion(
+        *("report", str(out / "flight-resume-1.tlog"), "--search", str(SEARCH)),
+        *("--out-dir", str(tmp_path / "rebuilt")),
         timeout=120,
-        check=False,
     )
     assert rebuilt.returncode == 0, rebuilt.stderr
     # The killed companion's log has no end: expected of a take-over, not "cut short".
@@ -342,25 +343,20 @@ def test_a_search_resumed_after_a_sigkill_finds_every_victim_exactly_once(
     # Beside another search's log (one that ended ALL_FOUND), the take-over's log is refused,
     # not rebuilt with that search's victims as its own.
     other = tmp_path / "other"
-    sim = subprocess.run(
-        [
-            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(TINY_SEARCH)),
-            *("--world", str(TINY_WORLD), "--out-dir", str(other)),
-        ],
-        cwd=REPO, capture_output=True, text=True, timeout=300, check=False,
-    )  # fmt: skip
+    sim = companion(
+        *("sim", "--fast", "--search", str(TINY_SEARCH), "--world", str(TINY_WORLD)),
+        *("--out-dir", str(other)),
+    )
     assert sim.returncode == 0, sim.stderr
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     shutil.copy(other / "flight.tlog", foreign / "flight.tlog")
     shutil.copy(out / "flight-resume-1.tlog", foreign / "flight-resume-1.tlog")
-    mixed = subprocess.run(
-        [
-            *(sys.executable, "-m", "companion", "report", str(foreign / "flight-resume-1.tlog")),
-            *("--search", str(SEARCH), "--out-dir", str(tmp_path / "mixed")),
-        ],
-        cwd=REPO, capture_output=True, text=True, timeout=120, check=False,
-    )  # fmt: skip
+    mixed = companion(
+        *("report", str(foreign / "flight-resume-1.tlog"), "--search", str(SEARCH)),
+        *("--out-dir", str(tmp_path / "mixed")),
+        timeout=120,
+    )
     assert mixed.returncode == 2, mixed.stdout + mixed.stderr
     assert f"flight-resume-1.tlog cannot continue flight.tlog: it is search {search_id}'s" in (
         mixed.stderr
@@ -377,13 +373,7 @@ def test_a_second_search_after_a_landing_hears_the_victims_the_first_marked(
         for k in (1, 2):
             fly = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--search", str(TINY_SEARCH)]
             out = tmp_path / f"flight-{k}"
-            proc = _start(*fly, "--out-dir", str(out), out=tmp_path / f"log-{k}")
-            try:
-                code = proc.wait(timeout=300)
-            finally:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+            code = _finished(_start(*fly, "--out-dir", str(out), out=tmp_path / f"log-{k}"), 300.0)
             report = _report(out)
             assert (code, report["outcome"]) == (0, "ALL_FOUND"), f"flight {k}: {report}"
             assert isinstance(report["victims"], list) and len(report["victims"]) == 1

@@ -10,28 +10,19 @@ import json
 import pathlib
 import re
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from companion.tlog import read_tlog
-from tests.e2e.mavclient import REPO
+from tests.e2e.mavclient import companion
 
 DATA = pathlib.Path(__file__).parent / "data"
 TINY = ("--search", str(DATA / "tiny_search.yaml"), "--world", str(DATA / "tiny_world.yaml"))
 
 
 def _sim(out: pathlib.Path, *faults: str, seed: int = 1) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-m", "companion", "sim", "--fast", "--seed", str(seed), *TINY]
-    return subprocess.run(
-        [*cmd, *faults, "--out-dir", str(out)],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    return companion("sim", "--fast", "--seed", str(seed), *TINY, *faults, "--out-dir", str(out))
 
 
 def _report(out: pathlib.Path) -> dict[str, object]:

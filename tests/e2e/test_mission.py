@@ -20,23 +20,13 @@ from avalanche import Geodetic
 from companion.config import load_search_config
 from companion.tlog import TlogWriter, read_tlog
 from tests.e2e.mavclient import REPO, free_udp_port, mavlink, sitl
+from tests.e2e.mavclient import companion as _companion
 
 DATA = pathlib.Path(__file__).parent / "data"
 SEARCH = DATA / "small_search.yaml"
 WORLD = DATA / "small_world.yaml"
 TINY_SEARCH, TINY_WORLD = DATA / "tiny_search.yaml", DATA / "tiny_world.yaml"
 OUTPUTS = ("report.json", "flight.tlog", "victims.geojson", "victims.kml", "mission.png")
-
-
-def _companion(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "companion", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-    )
 
 
 def _sim(out: pathlib.Path, seed: int) -> subprocess.CompletedProcess[str]:
@@ -486,16 +476,10 @@ def test_relative_paths_are_the_users_from_wherever_sim_is_run(tmp_path: pathlib
     configs.mkdir()
     shutil.copy(DATA / "tiny_world.yaml", configs / "world.yaml")
     shutil.copy(DATA / "tiny_search.yaml", configs / "search.yaml")
-    res = subprocess.run(
-        [
-            *(sys.executable, "-m", "companion", "sim", "--fast", "--world", "configs/world.yaml"),
-            *("--search", "configs/search.yaml", "--out-dir", "out"),
-        ],
+    res = _companion(
+        *("sim", "--fast", "--world", "configs/world.yaml", "--search", "configs/search.yaml"),
+        *("--out-dir", "out"),
         cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
     )
     assert res.returncode == 0, res.stderr
     report = json.loads((tmp_path / "out" / "report.json").read_text())

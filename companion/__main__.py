@@ -608,7 +608,7 @@ def _flight_log(
     """The flight's tlog in ``out``, and for a resumed search what it flew before: its track
     from the earlier logs (the new log is ``flight-resume-N.tlog`` beside them, and the
     earlier report is kept as ``report-before-resume-N.json``)."""
-    from companion.rebuild import RESUME_LOG, flown_track, search_logs
+    from companion.rebuild import flown_track, search_logs, take_over_number
     from companion.runner import Resumed
     from companion.tlog import TlogWriter
 
@@ -628,8 +628,7 @@ def _flight_log(
         resumed = Resumed(state, track, listening, origin)
     # After the highest take-over so far (not the count: a deleted log must not make the next
     # take-over write over a later one).
-    taken = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]
-    n = max(taken, default=0) + 1
+    n = max((k for p in logs if (k := take_over_number(p)) is not None), default=0) + 1
     name = f"flight-resume-{n}.tlog" if state is not None else "flight.tlog"
     if state is not None and (out / "report.json").is_file():
         # The flight resumed writes its own report: the earlier one is kept beside it.

@@ -9,7 +9,6 @@ estimates are the flight's own. The search configuration gives the area for the 
 coverage; a truth file, when there is one, the evaluation.
 """
 
-import dataclasses
 import itertools
 import logging
 import math
@@ -29,15 +28,14 @@ from companion.flown import LISTEN_S, flown_coverage
 from companion.localise import locate
 from companion.outcome import Fault, Outcome
 from companion.report import (
-    NAV_ERROR_FILE,
     MissionReport,
     PlotData,
     VictimReport,
-    load_nav_errors,
     load_truth,
-    nav_error_before,
+    with_nav_errors,
     with_truth,
 )
+from companion.resume import COMPLETE
 from companion.tlog import TlogError, read_tlog
 from companion.vehicle import VEHICLE_COMPONENTS, ArvaReading, TelemetryDecoder
 
@@ -96,8 +94,6 @@ def _read(path: pathlib.Path) -> _Flight:
         key = (msg.get_srcSystem(), msg.get_srcComponent())
         gap = (msg.get_seq() - seq[key] - 1) % 256 if key in seq else 0
         seq[key] = msg.get_seq()
-        if msg.get_srcComponent() in VEHICLE_COMPONENTS:
-            lost += gap
         if msg.get_srcComponent() not in VEHICLE_COMPONENTS:
             # The companion's tlog holds what it sent and what it took from the vehicle's
             # autopilot and receiver: anything else is its own (whatever --sysid/--compid).
@@ -105,6 +101,7 @@ def _read(path: pathlib.Path) -> _Flight:
             missing += gap
             _ours(f, msg)
             continue
+        lost += gap
         if not f.decoder.feed(msg):
             continue
         if f.first_s is None and tm.clock_known:
@@ -163,6 +160,11 @@ SITE_SLACK_M = 5.0
 """The earlier and the later log's origins this far apart: not one site."""
 
 
+def _complete_end(f: _Flight) -> str | None:
+    """The outcome the log's search ended with, if it left nothing to take over."""
+    return next((o for o, _, _ in f.ends if o in COMPLETE), None)
+
+
 def _not_continued(
     earlier: tuple[pathlib.Path, _Flight], later: tuple[pathlib.Path, _Flight]
 ) -> str | None:
@@ -175,9 +177,9 @@ def _not_continued(
             f"{p1.name} cannot continue {p0.name}: it is search {f1.search_id}'s log, that one "
             f"search {f0.search_id}'s"
         )
-    ended = [o for o, _, _ in f0.ends if o in ("ALL_FOUND", "AREA_COVERED")]
-    if ended:
-        return f"{p1.name} cannot continue {p0.name}: that search had ended {ended[0]}"
+    ended = _complete_end(f0)
+    if ended is not None:
+        return f"{p1.name} cannot continue {p0.name}: that search had ended {ended}"
     last = f0.decoder.telemetry.time_s
     if f1.first_s is not None and f0.first_s is not None and f1.first_s < last - CLOCK_SLACK_S:
         return (
@@ -211,8 +213,8 @@ def flown_track(
         elif logs:
             why = _not_continued(logs[-1], (path, f))
         else:
-            done = [o for o, _, _ in f.ends if o in ("ALL_FOUND", "AREA_COVERED")]
-            why = f"{path.name}'s search had ended {done[0]}" if done else None
+            done = _complete_end(f)
+            why = None if done is None else f"{path.name}'s search had ended {done}"
         if why is not None:
             log.warning("%s: the track flown in it is not counted", why)
             continue
@@ -255,13 +257,19 @@ def _ours(f: _Flight, msg: mavlink.MAVLink_message) -> None:
             f.first_setpoint = (pos[0], pos[1])
 
 
+def take_over_number(path: pathlib.Path) -> int | None:
+    """N of a take-over's ``flight-resume-N.tlog`` (None: not a take-over's log)."""
+    m = RESUME_LOG.fullmatch(path.name)
+    return None if m is None else int(m.group(1))
+
+
 def search_logs(folder: pathlib.Path) -> list[pathlib.Path]:
     """The logs of the search in ``folder``, in the order they were flown: ``flight.tlog``,
     then each take-over's ``flight-resume-N.tlog`` by N (2 before 10)."""
     resumes = sorted(
-        (int(m.group(1)), p)
+        (n, p)
         for p in folder.glob("flight-resume-*.tlog")
-        if (m := RESUME_LOG.fullmatch(p.name)) is not None
+        if (n := take_over_number(p)) is not None
     )
     first = folder / "flight.tlog"
     return ([first] if first.is_file() else []) + [p for _, p in resumes]
@@ -270,11 +278,11 @@ def search_logs(folder: pathlib.Path) -> list[pathlib.Path]:
 def logs_up_to(path: pathlib.Path) -> list[pathlib.Path]:
     """``path`` and, for a take-over's log, the search's earlier logs beside it, in order: the
     search as it stood at the end of ``path``."""
-    if RESUME_LOG.fullmatch(path.name) is None:
+    if take_over_number(path) is None:
         return [path]
     logs = search_logs(path.parent)
     logs = logs[: logs.index(path) + 1] if path in logs else [path]
-    numbers = [int(m.group(1)) for p in logs if (m := RESUME_LOG.fullmatch(p.name)) is not None]
+    numbers = [n for p in logs if (n := take_over_number(p)) is not None]
     gone = [f"flight-resume-{n}.tlog" for n in range(1, max(numbers) + 1) if n not in numbers]
     if not (path.parent / "flight.tlog").is_file():
         gone.insert(0, "flight.tlog")
@@ -427,15 +435,9 @@ def rebuild(
     victims = _victims(f, config, home, start)
     if truth_path is not None:
         victims = list(with_truth(victims, load_truth(truth_path, home)))
-        nav = load_nav_errors(truth_path.parent / NAV_ERROR_FILE)
-        if nav is not None:
-            # The error against the vehicle's own position too, as the flight's report has it.
-            victims = [
-                dataclasses.replace(
-                    v, nav_error_ned_m=nav_error_before(nav, v.time_found_s + start)
-                )
-                for v in victims
-            ]
+        # The error against the vehicle's own position too, as the flight's report has it.
+        found_at = [v.time_found_s + start for v in victims]
+        victims = list(with_nav_errors(victims, truth_path, found_at))
     pts = np.array([p[1:] for p in f.track]) if f.track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
     flown = flown_coverage(

@@ -13,7 +13,7 @@ import math
 import os
 import pathlib
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -183,6 +183,21 @@ def load_nav_errors(path: pathlib.Path) -> list[tuple[float, Vec3]] | None:
             raise TruthError(f"{path}:{number}: not time_s,north_m,east_m,down_m") from None
         out.append((t, (n, e, d)))
     return out
+
+
+def with_nav_errors(
+    victims: Iterable[VictimReport], truth_path: pathlib.Path, found_at_s: Sequence[float]
+) -> tuple[VictimReport, ...]:
+    """The victims with the vehicle's own position error before each was found (vehicle
+    times ``found_at_s``), from the simulator's navigation log beside ``truth_path``; as they
+    are where there is none."""
+    nav = load_nav_errors(truth_path.parent / NAV_ERROR_FILE)
+    if nav is None:
+        return tuple(victims)
+    return tuple(
+        dataclasses.replace(v, nav_error_ned_m=nav_error_before(nav, t))
+        for v, t in zip(victims, found_at_s, strict=True)
+    )
 
 
 def nav_error_before(

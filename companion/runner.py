@@ -6,7 +6,6 @@ TIMESYNC request; the mission then runs the ticks due and answers, and only then
 simulator advance, so the run depends on nothing but its seed.
 """
 
-import dataclasses
 import gc
 import logging
 import math
@@ -24,18 +23,15 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from avalanche import AvalancheError, Geodetic
 from companion import realtime
 from companion.config import SearchConfig
-from companion.flown import flown_coverage
 from companion.mission import Mission
 from companion.mission.model import LINK_LOST_S, Site
 from companion.outcome import Fault, Outcome
 from companion.report import (
-    NAV_ERROR_FILE,
     MissionReport,
     PlotData,
     VictimReport,
-    load_nav_errors,
     load_truth,
-    nav_error_before,
+    with_nav_errors,
     with_truth,
     write_json,
     write_outputs,
@@ -438,14 +434,7 @@ def build_report(
     pts = np.array([p[1:] for p in track]) if track else np.zeros((0, 3))
     length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
     site = _report_site(mission)
-    flown = None
-    if site is not None:
-        # With no track yet (stopped before take-off), the whole area is the one hole.
-        track_array, listening = mission.record.track_arrays()
-        flown = flown_coverage(
-            site.area, site.terrain, site.origin.alt_m, track_array, listening,
-            mission.config.detection,
-        )  # fmt: skip
+    flown = mission.flown_coverage(site)
     coverage = flown.fraction if flown is not None else 0.0
     holes = flown.holes if flown is not None else ()
     start = mission.mission_start_s or 0.0
@@ -470,15 +459,10 @@ def build_report(
     )
     if truth_path is not None:
         try:
-            origin = mission.site.origin if mission.site else None
+            origin = site.origin if site else None
             victims = with_truth(victims, load_truth(truth_path, origin))
-            nav = load_nav_errors(truth_path.parent / NAV_ERROR_FILE)
-            if nav is not None:
-                found_at = [v.time_found_s for v in mission.victims]
-                victims = tuple(
-                    dataclasses.replace(v, nav_error_ned_m=nav_error_before(nav, t))
-                    for v, t in zip(victims, found_at, strict=True)
-                )
+            found_at = [v.time_found_s for v in mission.victims]
+            victims = with_nav_errors(victims, truth_path, found_at)
         except Exception as exc:
             log.warning("evaluation skipped: %s", exc)
     outcome = mission.outcome or Outcome.ERROR

@@ -376,11 +376,12 @@ class MissionBase:
         """Brake to a hover (while a result is awaited)."""
         self._send(self._need_plan().gen.track_velocity((0.0, 0.0, 0.0)))
 
-    def flown_coverage(self) -> Coverage | None:
-        """Coverage of the area by the track the vehicle reported so far."""
-        if self.site is None or not self.record.track:
+    def flown_coverage(self, site: Site | None = None) -> Coverage | None:
+        """Coverage of ``site``'s area (default: the mission's) by the track the vehicle
+        reported so far; with no track yet, the whole area is the one hole. None: no site."""
+        site = site or self.site
+        if site is None:
             return None
-        site = self.site
         track, listening = self.record.track_arrays()
         return flown_coverage(
             site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection

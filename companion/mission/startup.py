@@ -37,6 +37,7 @@ HOME_RETRY_S = 2.0
 BOOT_TIME_WAIT_S = 5.0
 """How long a take-over waits for the vehicle's boot time (SYSTEM_TIME) before it goes on
 without (on the vehicle's clock alone, to tell a restarted vehicle)."""
+_ONE_FLIGHT = "a take-over continues one flight (start a new search with fly, without --resume)"
 BOOT_SLACK_S = 5.0
 """Two boot times this far apart are two boots (one boot's wanders by the GNSS clock's
 corrections, milliseconds)."""
@@ -195,8 +196,7 @@ class StartupPhases(MissionBase):
         ):
             return (
                 f"not resuming: the vehicle booted {booted - r.vehicle_boot_unix_s:.0f} s after "
-                "the one the saved search flew: it has been restarted since; a take-over "
-                "continues one flight (start a new search with fly, without --resume)"
+                f"the one the saved search flew: it has been restarted since; {_ONE_FLIGHT}"
             )
         times = [v.time_found_s for v in r.victims]
         if r.mission_start_s is not None:
@@ -207,8 +207,7 @@ class StartupPhases(MissionBase):
             return None
         return (
             f"not resuming: the vehicle's clock ({now:.0f} s) is behind the saved search's "
-            f"({saved:.0f} s): it has been restarted since; a take-over continues one flight "
-            "(start a new search with fly, without --resume)"
+            f"({saved:.0f} s): it has been restarted since; {_ONE_FLIGHT}"
         )
 
     def _error(self, now_s: float, why: str) -> None:

@@ -79,23 +79,26 @@ def _hover(v: Vehicle, seconds: float) -> None:
 
 
 def _pattern(v: Vehicle, seconds: float) -> None:
-    """Corners of a 40 m square, each until reached; then 3 m/s east, streamed at 50 Hz."""
+    """Corners of a 40 m square, each until reached; then 3 m/s east, streamed at 50 Hz.
+
+    Between two 50 Hz frames (the SITL's I/O frames, where a setpoint can arrive) the vehicle
+    runs its eight ticks at once, as ``python -m sitl`` runs it."""
     corners = [(40.0, 0.0), (40.0, 40.0), (0.0, 40.0), (0.0, 0.0)]
-    end = v.time_s + seconds
+    frame = v.outer_every
+    end = v.clock.tick + v.clock.ticks(seconds)
     k = 0
-    while v.time_s < end:
+    while v.clock.tick < end:
         leg = k % 5
         if leg < 4:
             n, e = corners[leg]
             _target(v, 3576, pos=(n, e, -10.0))
-            while v.time_s < end and math.dist(v.state.pos_ned_m, (n, e, -10.0)) > 0.5:
-                v.tick()
+            while v.clock.tick < end and math.dist(v.state.pos_ned_m, (n, e, -10.0)) > 0.5:
+                v.advance(frame)
         else:
-            leg_end = min(end, v.time_s + 8.0)
-            while v.time_s < leg_end:
+            leg_end = min(end, v.clock.tick + v.clock.ticks(8.0))
+            while v.clock.tick < leg_end:
                 _target(v, 3527, vel=(0.0, 3.0, 0.0))
-                for _ in range(8):  # one setpoint per 20 ms
-                    v.tick()
+                v.advance(frame)
         k += 1
 
 

@@ -99,6 +99,72 @@ StepFn = Callable[..., RigidBodyState]
 """``step(state, motor_cmd, wind_ned_m_s, ground_down_m, battery_v=voltage_max_v)``."""
 
 
+class StepConstants(NamedTuple):
+    """What ``make_step``'s step function computes with, derived once from the airframe.
+
+    The same numbers, in this order, are what ``sitl._kernel`` (the compiled loop) is given.
+    """
+
+    alpha: float
+    """The rotors' first-order lag per step: 1 - exp(-dt / motor_tau)."""
+    tmax_rho: float
+    """One rotor's full thrust per unit of air density."""
+    inv_vmax2: float
+    vfull: float
+    k: float
+    """Roll and pitch torque per newton of a rotor's thrust (the X frame's lever arm)."""
+    km: float
+    m: float
+    half_cda: float
+    k_mom: float
+    ixx: float
+    iyy: float
+    izz: float
+    weight: float
+    dt_m: float
+    g_dt: float
+    r_e: float
+    h_top: float
+    lapse: float
+    rho0: float
+    n_rho: float
+    home_alt_m: float
+    dt_s: float
+
+
+def step_constants(af: Airframe, dt_s: float, home_alt_m: float = 0.0) -> StepConstants:
+    """The airframe's constants as the step function uses them."""
+    # Torques of the X frame: rotor i at body (x_i, y_i) lifts with T_i, so tau_x = -sum y_i T_i
+    # and tau_y = sum x_i T_i; counter-clockwise rotors (1, 2) react with a clockwise (+yaw) torque.
+    # Momentum drag of rotor r: mdrag·√(ρ·A/4)·√T_r, and √T_r = ω_r·√(thrust at full speed).
+    # The 1976 atmosphere is airframe.air_density_kg_m3's: the troposphere inlined in the step,
+    # the function called above it.
+    return StepConstants(
+        alpha=1.0 - math.exp(-dt_s / af.motor_tau_s),
+        tmax_rho=af.thrust_max_n / SEA_LEVEL_DENSITY_KG_M3,
+        inv_vmax2=1.0 / (af.voltage_max_v * af.voltage_max_v),
+        vfull=af.voltage_max_v,
+        k=af.arm_m * math.sqrt(0.5),
+        km=af.torque_per_thrust_m,
+        m=af.mass_kg,
+        half_cda=0.5 * af.drag_area_m2,
+        k_mom=af.momentum_drag_coef * math.sqrt(0.25 * af.rotor_disc_area_m2),
+        ixx=af.ixx_kg_m2,
+        iyy=af.iyy_kg_m2,
+        izz=af.izz_kg_m2,
+        weight=af.weight_n,
+        dt_m=dt_s / af.mass_kg,
+        g_dt=GRAVITY_M_S2 * dt_s,
+        r_e=EARTH_RADIUS_M,
+        h_top=TROPOPAUSE_M,
+        lapse=ISA_LAPSE_PER_M,
+        rho0=SEA_LEVEL_DENSITY_KG_M3,
+        n_rho=ISA_DENSITY_EXPONENT,
+        home_alt_m=home_alt_m,
+        dt_s=dt_s,
+    )
+
+
 def make_step(af: Airframe, dt_s: float, home_alt_m: float = 0.0) -> StepFn:
     """The pure step function ``(state, motor_cmd, wind_ned_m_s, ground_down_m, battery_v)``.
 
@@ -113,30 +179,31 @@ def make_step(af: Airframe, dt_s: float, home_alt_m: float = 0.0) -> StepFn:
     the vehicle comes from it. Thrust, density and drag are the models described in
     ``sitl.airframe``. Integration: semi-implicit Euler, exact rotation increment.
     """
-    alpha = 1.0 - math.exp(-dt_s / af.motor_tau_s)
-    tmax_rho = af.thrust_max_n / SEA_LEVEL_DENSITY_KG_M3  # thrust per unit density at full speed
-    inv_vmax2 = 1.0 / (af.voltage_max_v * af.voltage_max_v)
-    vfull = af.voltage_max_v
-    # Torques of the X frame: rotor i at body (x_i, y_i) lifts with T_i, so tau_x = -sum y_i T_i
-    # and tau_y = sum x_i T_i; counter-clockwise rotors (1, 2) react with a clockwise (+yaw) torque.
-    k = af.arm_m * math.sqrt(0.5)
-    km = af.torque_per_thrust_m
-    m = af.mass_kg
-    half_cda = 0.5 * af.drag_area_m2
-    # Momentum drag of rotor r: mdrag·√(ρ·A/4)·√T_r, and √T_r = ω_r·√(thrust at full speed).
-    k_mom = af.momentum_drag_coef * math.sqrt(0.25 * af.rotor_disc_area_m2)
-    ixx, iyy, izz = af.ixx_kg_m2, af.iyy_kg_m2, af.izz_kg_m2
-    weight = af.weight_n
-    dt_m = dt_s / m
-    g_dt = GRAVITY_M_S2 * dt_s
-    # The 1976 atmosphere, as airframe.air_density_kg_m3: the troposphere inlined, the
-    # function called above it.
-    r_e = EARTH_RADIUS_M
-    h_top = TROPOPAUSE_M
+    (
+        alpha,
+        tmax_rho,
+        inv_vmax2,
+        vfull,
+        k,
+        km,
+        _m,
+        half_cda,
+        k_mom,
+        ixx,
+        iyy,
+        izz,
+        weight,
+        dt_m,
+        g_dt,
+        r_e,
+        h_top,
+        lapse,
+        rho0,
+        n_rho,
+        home_alt_m,
+        dt_s,
+    ) = step_constants(af, dt_s, home_alt_m)
     density_above = air_density_kg_m3
-    lapse = ISA_LAPSE_PER_M
-    rho0 = SEA_LEVEL_DENSITY_KG_M3
-    n_rho = ISA_DENSITY_EXPONENT
     sqrt, cos, sin, atan2 = math.sqrt, math.cos, math.sin, math.atan2
     new = tuple.__new__
     cls = RigidBodyState

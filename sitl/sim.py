@@ -305,8 +305,7 @@ class Simulation:
             self._lockstep_handshake()
         while clock.tick < end_tick and not should_stop():
             self._poll()
-            for _ in range(self.frame_ticks):
-                self.vehicle.tick()
+            self.vehicle.advance(self.frame_ticks)
             self._sense()
             self._send_due()
             if self.options.lockstep:

@@ -6,21 +6,30 @@ on the integer tick clock; every random draw comes from the generators handed in
 """
 
 import math
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from avalanche import TerrainPlane
 from sitl.airframe import SEA_LEVEL_DENSITY_KG_M3, Airframe, air_density_kg_m3
-from sitl.autopilot.control import euler_from_quat, quat_from_euler, thrust_axis
+from sitl.autopilot.control import RateState, euler_from_quat, quat_from_euler, thrust_axis
 from sitl.autopilot.core import Autopilot, Estimate
 from sitl.autopilot.modes import Severity
 from sitl.autopilot.params import ParamStore
 from sitl.battery import BatteryState, battery_step
 from sitl.clock import SimClock
 from sitl.estimator import Estimator, NavErrors
-from sitl.physics import RigidBodyState, make_step
+from sitl.physics import RigidBodyState, make_step, step_constants
 from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
+
+try:
+    from sitl import _kernel
+except ImportError:  # built without a C compiler: the Python below runs alone
+    _kernel = None  # type: ignore[assignment]
+
+COMPILED = _kernel is not None
+"""Whether this install has the compiled 400 Hz loop (``sitl/_kernel.c``)."""
 
 PHYSICS_RATE_HZ = 400
 OUTER_RATE_HZ = 50
@@ -59,6 +68,7 @@ class Vehicle:
         noise: NoiseModel | None = None,
         params: ParamStore | None = None,
         airframe: Airframe | None = None,
+        compiled: bool = True,
     ) -> None:
         self.airframe = airframe or Airframe()
         self.params = params or ParamStore()
@@ -67,6 +77,11 @@ class Vehicle:
         dt = self.clock.dt_s
         self.home_alt_m = home_alt_m
         self._step = make_step(self.airframe, dt, home_alt_m)
+        self._kernel = _kernel if compiled else None
+        """The compiled loop, or None: the Python's ``inner`` and ``step``, tick by tick."""
+        self._step_constants = _packed(step_constants(self.airframe, dt, home_alt_m))
+        self._kernel_inner: object = None
+        self._inner_constants = b""
         self.outer_every = self.clock.divisor(OUTER_RATE_HZ, "autopilot rate")
         self.sensor_every = self.clock.divisor(SENSOR_RATE_HZ, "sensor rate")
         # Terrain under the vehicle in NED down: d = c0 - gn·n - ge·e (the plane is linear).
@@ -151,43 +166,102 @@ class Vehicle:
 
     def tick(self) -> None:
         """Advance one physics tick (1/400 s)."""
+        self.advance(1)
+
+    def advance(self, ticks: int) -> None:
+        """Advance ``ticks`` physics ticks: the outer loop where one is due, the inner loop
+        and the physics every tick."""
         clock = self.clock
-        k = clock.tick
-        if k % self.outer_every == 0:
-            if k % self.sensor_every == 0:
-                dt = clock.dt_s * self.sensor_every
-                self.estimator.step(dt, clock.time_s, self.state.pos_ned_m)
-                self._update_wind(dt)
-                alt = self.home_alt_m - self.state.pos_d_m
-                af = self.airframe
-                self.battery = battery_step(
-                    self.battery,
-                    self.state.thrusts_n(af, af.thrust_scale(alt, self.battery.voltage_v)),
-                    self.params["BATT_CAPACITY"],
-                    dt,
-                    air_density_kg_m3(alt),
-                )
-                # The barometer's density ratio (ArduCopter's get_air_density_ratio), from the
-                # altitude the EKF believes.
-                baro_alt = self.home_alt_m - self.estimate.pos_ned_m[2]
-                self.autopilot.air_density_ratio = (
-                    air_density_kg_m3(baro_alt) / SEA_LEVEL_DENSITY_KG_M3
-                )
-            self.estimate = self._estimate()
-            self.autopilot.update(clock.time_s, self.estimate, self.battery)
-            self._inner_target = self.estimator.to_true(self.autopilot.att_target)
+        end = clock.tick + ticks
+        every = self.outer_every
+        while clock.tick < end:
+            k = clock.tick
+            if k % every == 0:
+                self._outer()
+            self._inner(min(end, k - k % every + every) - k)
+
+    def _outer(self) -> None:
+        """The 50 Hz part of a tick: the estimate, the weather and the battery at the sensor
+        rate, then the autopilot's outer loops and the attitude target they give."""
+        clock = self.clock
+        if clock.tick % self.sensor_every == 0:
+            dt = clock.dt_s * self.sensor_every
+            self.estimator.step(dt, clock.time_s, self.state.pos_ned_m)
+            self._update_wind(dt)
+            alt = self.home_alt_m - self.state.pos_d_m
+            af = self.airframe
+            self.battery = battery_step(
+                self.battery,
+                self.state.thrusts_n(af, af.thrust_scale(alt, self.battery.voltage_v)),
+                self.params["BATT_CAPACITY"],
+                dt,
+                air_density_kg_m3(alt),
+            )
+            # The barometer's density ratio (ArduCopter's get_air_density_ratio), from the
+            # altitude the EKF believes.
+            baro_alt = self.home_alt_m - self.estimate.pos_ned_m[2]
+            self.autopilot.air_density_ratio = air_density_kg_m3(baro_alt) / SEA_LEVEL_DENSITY_KG_M3
+        self.estimate = self._estimate()
+        self.autopilot.update(clock.time_s, self.estimate, self.battery)
+        self._inner_target = self.estimator.to_true(self.autopilot.att_target)
+
+    def _inner(self, ticks: int) -> None:
+        """``ticks`` ticks of the inner loop and the physics, with no outer update between
+        them: compiled where this install has the kernel, else (and for a wreck) in Python."""
+        kernel = self._kernel
+        ap = self.autopilot
+        clock = self.clock
+        while ticks > 0:
+            if kernel is None or self.wrecked:
+                self._inner_tick()
+                ticks -= 1
+                continue
+            if ap.inner is not self._kernel_inner:  # the gains were rebuilt
+                self._kernel_inner = ap.inner
+                self._inner_constants = _packed(ap.inner_constants)
+            done, state, ap.rate_state, before = kernel.run(
+                ticks,
+                self.state,
+                self._inner_target,
+                ap.rate_state,
+                ap.armed,
+                self.wind_ned_m_s,
+                (self._ground_c0, self._ground_gn, self._ground_ge),
+                self.battery.voltage_v,
+                ap.motor_comp.gain,
+                self._step_constants,
+                self._inner_constants,
+                RigidBodyState,
+                RateState,
+            )
+            ticks -= done
+            if before is not None:  # the last tick met the ground: as _inner_tick does
+                clock.tick += done - 1
+                state = self._contact(before, state)
+                clock.tick += 1
+            else:
+                clock.tick += done
+            self.state = state
+            if before is None and ticks > 0:  # above the tropopause: the Python's density
+                self._inner_tick()
+                ticks -= 1
+
+    def _inner_tick(self) -> None:
+        """One tick of the inner loop and the physics, in Python: the reference that the
+        compiled kernel transcribes."""
+        clock = self.clock
         s = self.state
         ap = self.autopilot
         cmd, ap.rate_state = ap.inner(s, self._inner_target, ap.rate_state, ap.armed)
         if self.wrecked:
-            clock.tick = k + 1
+            clock.tick += 1
             return
         ground = self._ground_c0 - self._ground_gn * s[0] - self._ground_ge * s[1]
         new = self._step(s, cmd, self.wind_ned_m_s, ground, self.battery.voltage_v)
         if new[2] >= ground > s[2]:
             new = self._contact(s, new)
         self.state = new
-        clock.tick = k + 1
+        clock.tick += 1
 
     def _contact(self, before: RigidBodyState, after: RigidBodyState) -> RigidBodyState:
         """The vehicle meets the snow: announced as ArduPilot's SITL does; too fast, a wreck."""
@@ -220,5 +294,9 @@ class Vehicle:
         )
 
     def run_for(self, seconds: float) -> None:
-        for _ in range(self.clock.ticks(seconds)):
-            self.tick()
+        self.advance(self.clock.ticks(seconds))
+
+
+def _packed(constants: tuple[float, ...]) -> bytes:
+    """Constants as the kernel reads them: native doubles, in their NamedTuple's order."""
+    return struct.pack(f"{len(constants)}d", *constants)

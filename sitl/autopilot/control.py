@@ -505,12 +505,83 @@ class MotorCompensation:
         self.gain = 1.0
 
 
+class InnerConstants(NamedTuple):
+    """What the inner loop computes with, derived once from the gains (``inner_constants``).
+
+    The same numbers, in this order, are what ``sitl._kernel`` (the compiled loop) is given.
+    """
+
+    kar: float
+    """Attitude P: roll, pitch, yaw."""
+    kap: float
+    kay: float
+    prr: float
+    """Rate P, I, D and I limit, each roll, pitch, yaw."""
+    prp: float
+    pry: float
+    irr: float
+    irp: float
+    iry: float
+    drr: float
+    drp: float
+    dry: float
+    imr: float
+    imp: float
+    imy: float
+    mr: float
+    """Rate limits, roll, pitch, yaw (rad/s)."""
+    mp: float
+    my: float
+    thrust_scale: float
+    rate_hz: float
+    spin_min: float
+    headroom: float
+    shape_k: float
+    """1 / ATC_INPUT_TC, 0 where the target is not shaped."""
+    amr: float
+    amp: float
+    lin_r: float
+    lin_p: float
+    step_r: float
+    step_p: float
+    dt_s: float
+
+
+def inner_constants(
+    gains: AttitudeGains, af: Airframe, spin_min: float, dt_s: float
+) -> InnerConstants:
+    """The gains as the inner loop uses them."""
+    tc = gains.input_tc_s
+    shape_k = 1.0 / tc if tc > 0.0 else 0.0
+    amr, amp = gains.accel_max_rad_s2
+    amr = amr if amr > 0.0 else math.inf
+    amp = amp if amp > 0.0 else math.inf
+    return InnerConstants(
+        *gains.ang_p,
+        *gains.rate_p,
+        *gains.rate_i,
+        *gains.rate_d,
+        *gains.rate_imax,
+        *gains.rate_max_rad_s,
+        thrust_scale=1.0 / (4.0 * af.thrust_max_n),
+        rate_hz=1.0 / dt_s,
+        spin_min=spin_min,
+        headroom=1.0 - spin_min,
+        shape_k=shape_k,
+        amr=amr,
+        amp=amp,
+        # Where the shaping's square-root controller is linear (and, with shape_k·dt < 1, never
+        # past the error in one step).
+        lin_r=amr / (shape_k * shape_k) if shape_k > 0.0 else 0.0,
+        lin_p=amp / (shape_k * shape_k) if shape_k > 0.0 else 0.0,
+        step_r=amr * dt_s,
+        step_p=amp * dt_s,
+        dt_s=dt_s,
+    )
+
+
 def make_inner_loop(
-    gains: AttitudeGains,
-    af: Airframe,
-    spin_min: float,
-    dt_s: float,
-    compensation: MotorCompensation | None = None,
+    constants: InnerConstants, compensation: MotorCompensation | None = None
 ) -> InnerLoop:
     """The 400 Hz attitude → rate → mixer loop, with its gains bound once.
 
@@ -534,26 +605,12 @@ def make_inner_loop(
     fed forward), as without shaping.
     """
     comp = compensation or MotorCompensation()
-    kar, kap, kay = gains.ang_p
-    prr, prp, pry = gains.rate_p
-    irr, irp, iry = gains.rate_i
-    drr, drp, dry = gains.rate_d
-    imr, imp, imy = gains.rate_imax
-    mr, mp, my = gains.rate_max_rad_s
-    thrust_scale = 1.0 / (4.0 * af.thrust_max_n)
-    rate_hz = 1.0 / dt_s
-    headroom = 1.0 - spin_min
+    (
+        kar, kap, kay, prr, prp, pry, irr, irp, iry, drr, drp, dry, imr, imp, imy, mr, mp, my,
+        thrust_scale, rate_hz, spin_min, headroom, shape_k, amr, amp, lin_r, lin_p, step_r,
+        step_p, dt_s,
+    ) = constants  # fmt: skip
     new = tuple.__new__
-    tc = gains.input_tc_s
-    shape_k = 1.0 / tc if tc > 0.0 else 0.0
-    amr, amp = gains.accel_max_rad_s2
-    amr = amr if amr > 0.0 else math.inf
-    amp = amp if amp > 0.0 else math.inf
-    # Where the shaping's square-root controller is linear (and, with shape_k·dt < 1, never
-    # past the error in one step).
-    lin_r = amr / (shape_k * shape_k) if shape_k > 0.0 else 0.0
-    lin_p = amp / (shape_k * shape_k) if shape_k > 0.0 else 0.0
-    step_r, step_p = amr * dt_s, amp * dt_s
 
     def inner(
         s: RigidBodyState, t: AttitudeTarget, rs: RateState, armed: bool

@@ -230,9 +230,10 @@ class Autopilot:
                 math.radians(p["ATC_ACCEL_P_MAX"] / 100.0),
             ),
         )
-        self.inner = ctl.make_inner_loop(
-            gains, self.af, p["MOT_SPIN_ARM"], self.physics_dt_s, self.motor_comp
+        self.inner_constants = ctl.inner_constants(
+            gains, self.af, p["MOT_SPIN_ARM"], self.physics_dt_s
         )
+        self.inner = ctl.make_inner_loop(self.inner_constants, self.motor_comp)
         self._gains_dirty = False
 
     def limits(self) -> ctl.MotionLimits:

@@ -27,7 +27,9 @@ def _summary(r: dict[str, Any]) -> list[str]:
     return [
         f"machine: {_cpu()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         f"vehicle alone: {v['hover']['sim_per_wall']:.0f}x real time hovering, "
-        f"{v['pattern']['sim_per_wall']:.0f}x flying setpoints (goal 500x)",
+        f"{v['pattern']['sim_per_wall']:.0f}x flying setpoints (goal 500x); "
+        f"the compiled 400 Hz loop {v['compiled_speedup']:.2f}x the Python one"
+        + ("" if v["compiled"] else " (not built here)"),
         f"mission (companion sim --fast): {min(ratios):.1f}-{max(ratios):.1f}x real time "
         f"(goal 200x)",
         f"planning: default area {p['default_area']['total_per_control_period']:.2f} control "

@@ -1,9 +1,12 @@
 """How fast the SITL simulates: simulated seconds per wall second, on one core.
 
-Run ``python -m benchmarks.bench_vehicle``. Three figures:
+Run ``python -m benchmarks.bench_vehicle``. The figures:
 
 - ``hover``: the Vehicle alone (physics at 400 Hz, autopilot at 50 Hz, sensors at 10 Hz; no
   MAVLink) hovering at 10 m in GUIDED;
+- ``hover_python``: the same with the 400 Hz loop in Python (``Vehicle(compiled=False)``, as
+  an install without a C compiler runs it), and ``compiled_speedup``, the ratio of the two
+  measured in this run;
 - ``pattern``: the same vehicle flying a pattern of setpoints as a companion would send them,
   a position target at each corner of a 40 m square, then a 3 m/s velocity stream at 50 Hz;
 - ``simulation``: the whole ``python -m sitl`` loop (``Simulation``: the hovering vehicle, the
@@ -12,7 +15,7 @@ Run ``python -m benchmarks.bench_vehicle``. Three figures:
 - ``simulation_fast_streams``: the same with LOCAL_POSITION_NED, ATTITUDE and
   POSITION_TARGET_LOCAL_NED at 50 Hz, as a companion asks for them.
 
-The design's goal is at least 300× real time for the vehicle alone.
+Issue 10's goal is at least 500× real time for the vehicle alone.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from sitl.autopilot import guided
 from sitl.autopilot.modes import Mode
 from sitl.mavlink_io import EndpointSpec
 from sitl.sim import SimOptions, Simulation
-from sitl.vehicle import PHYSICS_RATE_HZ, Vehicle
+from sitl.vehicle import COMPILED, PHYSICS_RATE_HZ, Vehicle
 from sitl.world import build_world, load_world_config
 
 SIM_SECONDS = 60.0
@@ -41,11 +44,12 @@ REPEATS = 3
 HOME_ALT_M = 2600.0
 
 
-def _flying(seed: int = 1) -> Vehicle:
+def _flying(seed: int = 1, compiled: bool = True) -> Vehicle:
     v = Vehicle(
         terrain=TerrainPlane.flat(HOME_ALT_M),
         home_alt_m=HOME_ALT_M,
         rng=np.random.default_rng(seed),
+        compiled=compiled,
     )
     v.run_for(2.5)  # GPS fix
     ap = v.autopilot
@@ -102,10 +106,10 @@ def _pattern(v: Vehicle, seconds: float) -> None:
         k += 1
 
 
-def _vehicle_rate(fly: Callable[[Vehicle, float], None]) -> dict[str, float]:
+def _vehicle_rate(fly: Callable[[Vehicle, float], None], compiled: bool = True) -> dict[str, float]:
     runs = []
     for _ in range(REPEATS):
-        v = _flying()
+        v = _flying(compiled=compiled)
         t0, c0 = time.perf_counter(), time.process_time()
         fly(v, SIM_SECONDS)
         runs.append((time.perf_counter() - t0, time.process_time() - c0))
@@ -178,9 +182,14 @@ def _simulation_rate(fast_streams: bool) -> dict[str, float]:
 
 def run() -> dict[str, Any]:
     """All figures, as a JSON-ready dict (medians of three runs of 60 simulated seconds)."""
+    hover = _vehicle_rate(_hover)
+    hover_python = _vehicle_rate(_hover, compiled=False)
     return {
         "physics_rate_hz": PHYSICS_RATE_HZ,
-        "hover": _vehicle_rate(_hover),
+        "compiled": COMPILED,
+        "hover": hover,
+        "hover_python": hover_python,
+        "compiled_speedup": hover["sim_per_wall"] / hover_python["sim_per_wall"],
         "pattern": _vehicle_rate(_pattern),
         "simulation": _simulation_rate(fast_streams=False),
         "simulation_fast_streams": _simulation_rate(fast_streams=True),
@@ -190,6 +199,7 @@ def run() -> dict[str, Any]:
 def _print(results: dict[str, Any]) -> None:
     for name, what in (
         ("hover", "Vehicle, hovering"),
+        ("hover_python", "the same, 400 Hz loop in Python"),
         ("pattern", "Vehicle, flying setpoints"),
         ("simulation", "Simulation, default streams"),
         ("simulation_fast_streams", "Simulation, 3 more at 50 Hz"),
@@ -205,6 +215,9 @@ def _print(results: dict[str, Any]) -> None:
             f"({r['sim_s']:.0f} sim s in {r['wall_s']:.2f} s wall; "
             f"{r['sim_per_cpu']:.0f}× per CPU s){extra}"
         )
+    if not results["compiled"]:
+        print("(sitl._kernel is not built here: every figure is the Python loop's)")
+    print(f"{'compiled loop':>32}: {results['compiled_speedup']:.2f}× the Python loop's speed")
     print(json.dumps(results, indent=2))
 
 

@@ -88,6 +88,7 @@ class Vehicle:
         self._ground_c0 = home_alt_m - terrain.alt0_m
         self._ground_gn = terrain.grad_n
         self._ground_ge = terrain.grad_e
+        self._ground = (self._ground_c0, self._ground_gn, self._ground_ge)
         self.state = RigidBodyState.at_rest((0.0, 0.0, self.ground_down_m(0.0, 0.0)))
         self.autopilot = Autopilot(
             self.params,
@@ -226,7 +227,7 @@ class Vehicle:
                 ap.rate_state,
                 ap.armed,
                 self.wind_ned_m_s,
-                (self._ground_c0, self._ground_gn, self._ground_ge),
+                self._ground,
                 self.battery.voltage_v,
                 ap.motor_comp.gain,
                 self._step_constants,

@@ -541,8 +541,9 @@ class Autopilot:
             self.landed_state = LandedState.ON_GROUND if est.on_ground else LandedState.IN_AIR
             self.att_target = AttitudeTarget(1.0, 0.0, 0.0, 0.0, 0.0)
             return
-        self._land_detector(now_s, est)
-        self._crash_check(now_s, est)
+        error_deg = self.attitude_error_deg(est)  # the thrust axis's, this step
+        self._land_detector(now_s, est, error_deg)
+        self._crash_check(now_s, est, error_deg)
         if not self.armed:
             return
         self._failsafes(now_s, est)
@@ -658,12 +659,11 @@ class Autopilot:
             az = limits.accel_z_m_s2
             self.ref = self.ref._replace(ad=min(max(hold, -az), az))
 
-    def _crash_check(self, now_s: float, est: Estimate) -> None:
+    def _crash_check(self, now_s: float, est: Estimate, error: float) -> None:
         v = est.vel_ned_m_s
         accel = math.dist(v, self._crash_last_vel) / self.outer_dt_s
         self._crash_last_vel = v
         self._crash_accel = 0.95 * self._crash_accel + 0.05 * accel
-        error = self.attitude_error_deg(est)
         if (
             not self.params["FS_CRASH_CHECK"]
             or not self.armed
@@ -692,10 +692,10 @@ class Autopilot:
         bx, by, bz = ctl.thrust_axis(est.quat)
         return math.degrees(math.acos(max(-1.0, min(1.0, ax * bx + ay * by + az * bz))))
 
-    def _land_detector(self, now_s: float, est: Estimate) -> None:
+    def _land_detector(self, now_s: float, est: Estimate, error_deg: float) -> None:
         # A vehicle on its side is not landed: its attitude controller is saturated, so the
         # throttle never reaches the minimum ArduCopter's land detector waits for.
-        upright = self.attitude_error_deg(est) <= CRASH_CHECK_ANGLE_DEVIATION_DEG
+        upright = error_deg <= CRASH_CHECK_ANGLE_DEVIATION_DEG
         if est.on_ground and upright and not self.taking_off:
             if self.ground_since_s is None:
                 self.ground_since_s = now_s

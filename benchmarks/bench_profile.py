@@ -6,7 +6,8 @@ Flies one lockstep mission on the default avalanche with both processes under cP
 companion in this process, the SITL as its own process, as ``companion sim`` runs it) and
 sorts every function's own time (cProfile's tottime) into stages by the module it lives in:
 
-- SITL: physics, autopilot (modes, control), ARVA receiver, telemetry (building messages),
+- SITL: the compiled 400 Hz loop (``sitl/_kernel.c``: inner loop and physics), physics and
+  autopilot where they run in Python (modes, control), ARVA receiver, telemetry (building messages),
   MAVLink encoding and decoding (pymavlink), transport and waits (sockets, select: the
   lockstep wait for the companion is here), the rest of its loop;
 - companion: transport and waits (the wait for the SITL is here), MAVLink decoding and
@@ -91,6 +92,8 @@ def _stage(path: str, name: str, stages: tuple[tuple[str, tuple[str, ...]], ...]
         return "transport and waits"
     if path == "~" and any(w in name for w in WAIT):
         return "transport and waits"
+    if path == "~" and "sitl._kernel" in name:
+        return "400 Hz loop (compiled)"
     where = path if path == "~" else name
     for stage, patterns in stages:
         if any(p in where for p in patterns):

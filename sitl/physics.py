@@ -11,6 +11,9 @@ benchmarks/).
 
 Frames: position and velocity in local NED (metres from home, m/s); attitude as the unit
 quaternion rotating body FRD vectors into NED; angular rates in body FRD (rad/s).
+
+``sitl/_kernel.c`` transcribes ``make_step``'s step operation for operation (the vehicle runs
+it where it is built): a change here is a change there, or tests/sitl/test_kernel.py fails.
 """
 
 import math

@@ -603,6 +603,9 @@ def make_inner_loop(
     vehicle then follows a command with about ATC_INPUT_TC of lag instead of the angle loop's
     1 / ATC_ANG_*_P. Roll and pitch only: the heading is taken as commanded (with its rate
     fed forward), as without shaping.
+
+    ``sitl/_kernel.c`` transcribes ``inner`` operation for operation (the vehicle runs it
+    where it is built): a change here is a change there, or tests/sitl/test_kernel.py fails.
     """
     comp = compensation or MotorCompensation()
     (

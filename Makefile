@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test lint typecheck unit calibration conformance bench arducopter-mission clean
 
-$(STAMP): pyproject.toml sitl/_kernel.c
+$(STAMP): pyproject.toml setup.py sitl/_kernel.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'

@@ -5,6 +5,9 @@ worker process (so every run reuses it) and reports the worker's resident memory
 each run (resident, after a garbage collection), the growth from the second run to the last
 (the first warms caches: imports, matplotlib's fonts), and runs per wall minute.
 
+``--runs N --workers W``: N runs on W workers; each worker's memory after each of its runs,
+and its growth from its second run to its last (issue 10's "flat over 1,000 runs").
+
 ``python -m benchmarks.bench_campaign --scaling``: the same 20 runs on one worker and then
 on two, and the ratio of their throughputs (issue 10's goal: at least 1.85 on two cores).
 Each run is two processes (the companion and its SITL) that take turns in lockstep, so one
@@ -45,17 +48,25 @@ def _campaign(runs: int, workers: int) -> tuple[dict[str, Any], dict[str, Any]]:
         return summary, json.loads((out / "runtime.json").read_text())
 
 
-def run(runs: int = RUNS) -> dict[str, Any]:
-    summary, runtime = _campaign(runs, workers=1)
-    (rss,) = runtime["worker_rss_mb"].values()
-    return {
+def run(runs: int = RUNS, workers: int = 1) -> dict[str, Any]:
+    summary, runtime = _campaign(runs, workers=workers)
+    per_worker = list(runtime["worker_rss_mb"].values())
+    out: dict[str, Any] = {
         "runs": runs,
+        "workers": workers,
         "recall": summary["recall"],
         "wall_s": runtime["wall_s"],
         "runs_per_minute": round(60.0 * runs / runtime["wall_s"], 1),
-        "worker_rss_mb_after_each_run": rss,
-        "growth_after_second_run_mb": round(rss[-1] - rss[1], 1),
+        "growth_after_second_run_mb": [
+            round(rss[-1] - rss[1], 1) if len(rss) > 1 else None for rss in per_worker
+        ],
+        "worker_rss_mb_max": [max(rss) for rss in per_worker],
     }
+    if workers == 1:
+        (out["worker_rss_mb_after_each_run"],) = per_worker
+    else:
+        out["worker_rss_mb_after_each_run"] = per_worker
+    return out
 
 
 def scaling(runs: int = SCALING_RUNS) -> dict[str, Any]:
@@ -76,8 +87,12 @@ def scaling(runs: int = SCALING_RUNS) -> dict[str, Any]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scaling", action="store_true", help="one worker against two")
+    parser.add_argument("--runs", type=int, default=RUNS, help=f"missions (default {RUNS})")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     args = parser.parse_args()
-    print(json.dumps(scaling() if args.scaling else run(), indent=2))
+    if args.runs < 1 or args.workers < 1:
+        parser.error("--runs and --workers must be at least 1")
+    print(json.dumps(scaling() if args.scaling else run(args.runs, args.workers), indent=2))
 
 
 if __name__ == "__main__":

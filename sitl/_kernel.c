@@ -5,8 +5,8 @@
  * reference: ``sitl.autopilot.control.make_inner_loop``'s ``inner`` and
  * ``sitl.physics.make_step``'s ``step``, with ``sitl.vehicle.Vehicle``'s ground test between
  * them. Every expression keeps the Python's order of evaluation, and the module is built
- * without fused multiply-adds and without the compiler's own sin/cos (setup in
- * pyproject.toml), so that it gives the same IEEE doubles, bit for bit, as the Python:
+ * without fused multiply-adds and without the compiler's own sin/cos (setup.py), so
+ * that it gives the same IEEE doubles, bit for bit, as the Python:
  * tests/sitl/test_kernel.py flies both and compares every state. What the kernel does not
  * do it hands back to the Python: a contact with the ground (ArduPilot's "SIM Hit ground"
  * and the crash test), a wreck, and air above the tropopause.

@@ -5,9 +5,13 @@ This is the simulator without any MAVLink: tests and benchmarks drive it directl
 on the integer tick clock; every random draw comes from the generators handed in.
 """
 
+import importlib
+import logging
 import math
+import pathlib
 import struct
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 
@@ -23,13 +27,37 @@ from sitl.estimator import Estimator, NavErrors
 from sitl.physics import RigidBodyState, make_step, step_constants
 from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
 
-try:
-    from sitl import _kernel
-except ImportError:  # built without a C compiler: the Python below runs alone
-    _kernel = None  # type: ignore[assignment]
+log = logging.getLogger(__name__)
 
+
+def _load_kernel() -> ModuleType | None:
+    """The compiled 400 Hz loop, or None: not built (no C compiler at install), or built from
+    an older ``_kernel.c`` than the one beside it (a checkout since the install), which might
+    no longer be the Python's twin."""
+    try:
+        kernel = importlib.import_module("sitl._kernel")
+    except ImportError:
+        return None
+    built = pathlib.Path(kernel.__file__ or "")
+    if stale(pathlib.Path(__file__).with_name("_kernel.c"), built):
+        log.warning(
+            "sitl/_kernel.c is newer than its build %s: running the 400 Hz loop in Python "
+            "(3x slower) until it is rebuilt (make, or pip install -e .)",
+            built.name,
+        )
+        return None
+    return kernel
+
+
+def stale(source: pathlib.Path, built: pathlib.Path) -> bool:
+    """Whether ``built`` was compiled before ``source`` last changed (both must exist: an
+    installed wheel has no source beside it)."""
+    return source.is_file() and built.is_file() and source.stat().st_mtime > built.stat().st_mtime
+
+
+_kernel = _load_kernel()
 COMPILED = _kernel is not None
-"""Whether this install has the compiled 400 Hz loop (``sitl/_kernel.c``)."""
+"""Whether this install runs the compiled 400 Hz loop (``sitl/_kernel.c``)."""
 
 PHYSICS_RATE_HZ = 400
 OUTER_RATE_HZ = 50

@@ -9,6 +9,7 @@ result whichever loop an install has.
 """
 
 import math
+import os
 from collections.abc import Callable
 
 import numpy as np
@@ -18,12 +19,14 @@ from avalanche import TerrainPlane
 from sitl.autopilot.modes import Mode
 from sitl.autopilot.params import ParamStore
 from sitl.estimator import NavErrors
-from sitl.vehicle import COMPILED, NoiseModel, Vehicle
+from sitl.vehicle import COMPILED, NoiseModel, Vehicle, stale
 from sitl.world import REALISM
 from tests.sitl.test_autopilot import send
 
-pytestmark = pytest.mark.skipif(
-    not COMPILED, reason="sitl._kernel was not built (no C compiler at install)"
+needs_kernel = pytest.mark.skipif(
+    not COMPILED,
+    reason="sitl._kernel is not in use: not built (no C compiler at install), or older than "
+    "sitl/_kernel.c (rebuild: make, or pip install -e .)",
 )
 
 HOME_ALT_M = 2600.0
@@ -91,6 +94,7 @@ def _take_off(pair: tuple[Vehicle, Vehicle]) -> None:
     assert pair[0].state.pos_d_m < pair[0].ground_down_m(0.0, 0.0) - 9.0
 
 
+@needs_kernel
 def test_a_whole_flight_to_a_touchdown_is_the_same_in_both_loops() -> None:
     pair = _pair()
     _take_off(pair)
@@ -106,6 +110,7 @@ def test_a_whole_flight_to_a_touchdown_is_the_same_in_both_loops() -> None:
     assert any("Hit ground" in t for _, t in python.autopilot.messages)
 
 
+@needs_kernel
 def test_a_fall_to_a_wreck_is_the_same_in_both_loops() -> None:
     pair = _pair()
     _take_off(pair)
@@ -115,6 +120,7 @@ def test_a_fall_to_a_wreck_is_the_same_in_both_loops() -> None:
     _fly(pair, 1.0)
 
 
+@needs_kernel
 def test_without_attitude_shaping_and_in_odd_batches_it_is_the_same() -> None:
     pair = _pair(ATC_RATE_FF_ENAB=0)
     _take_off(pair)
@@ -122,3 +128,18 @@ def test_without_attitude_shaping_and_in_odd_batches_it_is_the_same() -> None:
     _both(pair, lambda v: send(v, 3576, pos=(-20.0, 15.0, -8.0)))
     _fly(pair, 10.0, ticks=3)
     assert math.dist(pair[0].state.pos_ned_m, start) > 15.0, "it flew toward the target"
+
+
+def test_a_build_older_than_its_source_is_not_used(tmp_path) -> None:
+    """After a checkout that changed _kernel.c, the old build may no longer be the Python's
+    twin: the vehicle runs the Python (with a warning) until it is rebuilt."""
+    source, built = tmp_path / "_kernel.c", tmp_path / "_kernel.so"
+    source.write_text("/* new */")
+    built.write_bytes(b"\x7fELF")
+    os.utime(built, (1_000_000, 1_000_000))
+    os.utime(source, (2_000_000, 2_000_000))
+    assert stale(source, built)
+    os.utime(built, (3_000_000, 3_000_000))
+    assert not stale(source, built)
+    source.unlink()  # an installed wheel: no source beside the build
+    assert not stale(source, built)

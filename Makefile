@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml setup.py sitl/_kernel.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m sitl.kernel_status
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -86,7 +86,8 @@ def sitl_command(req: SimRequest, port: int, sitl_dir: pathlib.Path) -> list[str
 
 class SitlProcess:
     """The SITL as a child process: its output to ``sitl.log``, dying with its parent, asked
-    why it is gone, and stopped (terminated, killed if it does not go within 10 s)."""
+    why it is gone, and stopped (terminated, killed if it does not go within 10 s; its
+    warnings then passed on)."""
 
     def __init__(self, cmd: list[str], sitl_dir: pathlib.Path) -> None:
         self.log_path = sitl_dir / "sitl.log"
@@ -120,8 +121,12 @@ class SitlProcess:
         return f"the SITL exited with code {code}"
 
     def stop(self) -> None:
+        """Stop it, and pass on what it warned of (its log is read by few)."""
         child.stop(self.proc)
         self._log.close()
+        for line in self.log_path.read_text(errors="replace").splitlines():
+            if line.startswith("sitl: warning:"):
+                log.warning("%s", line)
 
 
 def simulate(

@@ -23,7 +23,7 @@ import numpy as np
 
 from avalanche import AvalancheError, cliargs, signing
 from avalanche.version import version_text
-from sitl import navlog
+from sitl import kernel_status, navlog
 from sitl.linkfaults import LinkFaults, parse_outage
 from sitl.mavlink_io import parse_endpoint
 from sitl.sim import LOCKSTEP_PATIENCE_S, SimOptions, Simulation
@@ -223,6 +223,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if why is not None:
         print(f"sitl: error: {why}", file=sys.stderr)
         return EXIT_USAGE
+    stale = kernel_status.stale_build()
+    if stale is not None:
+        print(f"sitl: warning: {stale}", file=sys.stderr)
     try:
         built = _simulation(args)
     except (AvalancheError, OSError) as exc:

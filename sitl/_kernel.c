@@ -340,6 +340,16 @@ static PyObject *run(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         if (contact)
             break;
     }
+    /* The Python's math raises where a blown-up state (inf, a square root of a negative)
+     * reaches it; the C would carry NaN on. Loud in both. */
+    for (int i = 0; i < STATE_N; i++) {
+        if (!isfinite(s[i])) {
+            PyErr_Format(PyExc_ValueError,
+                         "math domain error: the vehicle's state is not finite after %zd ticks",
+                         done);
+            return NULL;
+        }
+    }
     PyObject *state = new_tuple(args[11], s, STATE_N);
     PyObject *rate = new_tuple(args[12], rs, RATE_N);
     PyObject *prior = contact ? new_tuple(args[11], before, STATE_N) : Py_NewRef(Py_None);

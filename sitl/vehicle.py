@@ -6,9 +6,7 @@ on the integer tick clock; every random draw comes from the generators handed in
 """
 
 import importlib
-import logging
 import math
-import pathlib
 import struct
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -16,6 +14,7 @@ from types import ModuleType
 import numpy as np
 
 from avalanche import TerrainPlane
+from sitl import kernel_status
 from sitl.airframe import SEA_LEVEL_DENSITY_KG_M3, Airframe, air_density_kg_m3
 from sitl.autopilot.control import RateState, euler_from_quat, quat_from_euler, thrust_axis
 from sitl.autopilot.core import Autopilot, Estimate
@@ -27,35 +26,21 @@ from sitl.estimator import Estimator, NavErrors
 from sitl.physics import RigidBodyState, make_step, step_constants
 from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
 
-log = logging.getLogger(__name__)
 
-
-def _load_kernel() -> ModuleType | None:
-    """The compiled 400 Hz loop, or None: not built (no C compiler at install), or built from
-    an older ``_kernel.c`` than the one beside it (a checkout since the install), which might
+def _load_kernel() -> tuple[ModuleType | None, str | None]:
+    """The compiled 400 Hz loop, or None and why not: not built (no C compiler at install),
+    or built from an older ``_kernel.c`` than the one beside it (a checkout since), which might
     no longer be the Python's twin."""
+    why = kernel_status.problem()
+    if why is not None:
+        return None, why
     try:
-        kernel = importlib.import_module("sitl._kernel")
-    except ImportError:
-        return None
-    built = pathlib.Path(kernel.__file__ or "")
-    if stale(pathlib.Path(__file__).with_name("_kernel.c"), built):
-        log.warning(
-            "sitl/_kernel.c is newer than its build %s: running the 400 Hz loop in Python "
-            "(3x slower) until it is rebuilt (make, or pip install -e .)",
-            built.name,
-        )
-        return None
-    return kernel
+        return importlib.import_module("sitl._kernel"), None
+    except ImportError as e:
+        return None, f"sitl._kernel does not load: {e}"
 
 
-def stale(source: pathlib.Path, built: pathlib.Path) -> bool:
-    """Whether ``built`` was compiled before ``source`` last changed (both must exist: an
-    installed wheel has no source beside it)."""
-    return source.is_file() and built.is_file() and source.stat().st_mtime > built.stat().st_mtime
-
-
-_kernel = _load_kernel()
+_kernel, KERNEL_PROBLEM = _load_kernel()
 COMPILED = _kernel is not None
 """Whether this install runs the compiled 400 Hz loop (``sitl/_kernel.c``)."""
 

@@ -20,7 +20,7 @@ from sitl.autopilot import scurve
 from sitl.autopilot.auto import AutoMission, MissionItem, Stage
 from sitl.autopilot.control import AttitudeTarget, PositionState, RateState, Reference
 from sitl.autopilot.fence import FenceLimits, breach
-from sitl.autopilot.guided import GuidedTarget, TargetKind
+from sitl.autopilot.guided import STREAMED, GuidedTarget, TargetKind
 from sitl.autopilot.modes import (
     ACCEPTED,
     ARMABLE,
@@ -56,6 +56,8 @@ ARMING_DELAY_S = 2.0
 """ArduCopter's ARMING_DELAY_SEC: the motors stay stopped this long after arming."""
 TAKEOFF_CLIMB_FRACTION = 0.1
 """The take-off's ground run ends at this fraction of WPNAV_SPEED_UP of climb (auto_takeoff_run)."""
+_HOLDING = frozenset({Mode.LOITER, Mode.POSHOLD, Mode.BRAKE, Mode.ALT_HOLD})
+"""Modes whose reference stops where it is and holds (made once: see guided.STREAMED)."""
 
 
 class Estimate(NamedTuple):
@@ -747,7 +749,7 @@ class Autopilot:
             self.ref = ctl.shape_reference(
                 self.ref, self.pos_target, self.vel_target, limits, self.pos_gains.pos_xy_p, dt
             )
-        elif mode in {Mode.LOITER, Mode.POSHOLD, Mode.BRAKE, Mode.ALT_HOLD}:
+        elif mode in _HOLDING:
             if mode is Mode.BRAKE:
                 limits = _brake_limits(limits, self.brake_speed_m_s)
             self.ref = ctl.shape_reference(
@@ -764,12 +766,7 @@ class Autopilot:
         g = self.guided
         if g is None or self.guided_timed_out:
             return
-        streamed = g.kind in {
-            TargetKind.VELOCITY,
-            TargetKind.ACCELERATION,
-            TargetKind.POS_VEL_ACCEL,
-        }
-        if streamed and now_s - self.guided_time_s > self.params["GUID_TIMEOUT"]:
+        if g.kind in STREAMED and now_s - self.guided_time_s > self.params["GUID_TIMEOUT"]:
             # ArduCopter zeroes velocity and acceleration targets; a position stays.
             self.guided_timed_out = True
             self.vel_target = (0.0, 0.0, 0.0)

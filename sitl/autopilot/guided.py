@@ -72,12 +72,27 @@ GLOBAL_FRAMES = {
 }
 
 
+BODY_FRAMES = frozenset({Frame.BODY_NED, Frame.BODY_OFFSET_NED})
+"""Frames whose x and y are along the vehicle's heading."""
+OFFSET_FRAMES = frozenset({Frame.LOCAL_OFFSET_NED, Frame.BODY_NED, Frame.BODY_OFFSET_NED})
+"""Frames whose position is relative to the vehicle's."""
+TERRAIN_FRAMES = frozenset({Frame.GLOBAL_TERRAIN_ALT, Frame.GLOBAL_TERRAIN_ALT_INT})
+
+
 class TargetKind(Enum):
     POSITION = "pos"
     VELOCITY = "vel"
     ACCELERATION = "acc"
     POS_VEL_ACCEL = "posvelacc"
     STOP = "stop"
+
+
+# (Sets made once: an enum member's look-up and hash are Python calls, and a decode runs for
+# every setpoint a companion streams.)
+WITH_POSITION = frozenset({TargetKind.POSITION, TargetKind.POS_VEL_ACCEL})
+WITH_VELOCITY = frozenset({TargetKind.VELOCITY, TargetKind.POS_VEL_ACCEL})
+STREAMED = frozenset({TargetKind.VELOCITY, TargetKind.ACCELERATION, TargetKind.POS_VEL_ACCEL})
+"""Targets a companion streams: they may carry an acceleration, and GUID_TIMEOUT stops them."""
 
 
 @dataclass(frozen=True)
@@ -188,10 +203,7 @@ def decode_global(
         raise SetpointError(f"Guided: frame {frame} not supported")
     fr = Frame(frame)
     kind = classify(type_mask)
-    if kind is TargetKind.POS_VEL_ACCEL and fr in {
-        Frame.GLOBAL_TERRAIN_ALT,
-        Frame.GLOBAL_TERRAIN_ALT_INT,
-    }:
+    if kind is TargetKind.POS_VEL_ACCEL and fr in TERRAIN_FRAMES:
         raise SetpointError("Guided: terrain altitude with velocity not supported")
     return _decode(
         type_mask=type_mask,
@@ -225,27 +237,23 @@ def _decode(
     if type_mask & FORCE_SET and not type_mask & ACC_IGNORE:
         raise SetpointError("Guided: force setpoints not supported")
     kind = classify(type_mask)
-    body = frame in {Frame.BODY_NED, Frame.BODY_OFFSET_NED}
-    offset = frame in {Frame.LOCAL_OFFSET_NED, Frame.BODY_NED, Frame.BODY_OFFSET_NED}
+    body = frame in BODY_FRAMES
+    offset = frame in OFFSET_FRAMES
     pos_ned: tuple[float, float, float] | None = None
     vel_ned = (0.0, 0.0, 0.0)
     acc_ned = (0.0, 0.0, 0.0)
-    if kind in {TargetKind.POSITION, TargetKind.POS_VEL_ACCEL}:
+    if kind in WITH_POSITION:
         _finite(pos, MAX_POSITION_M, "position")
         x, y = _rotate(pos[0], pos[1], current_yaw_rad) if body else (pos[0], pos[1])
         z = pos[2]
         if offset:
             x, y, z = x + current_pos_ned_m[0], y + current_pos_ned_m[1], z + current_pos_ned_m[2]
         pos_ned = (x, y, z)
-    if kind in {TargetKind.VELOCITY, TargetKind.POS_VEL_ACCEL}:
+    if kind in WITH_VELOCITY:
         _finite(vel, MAX_SPEED_M_S, "velocity")
         vx, vy = _rotate(vel[0], vel[1], current_yaw_rad) if body else (vel[0], vel[1])
         vel_ned = (vx, vy, vel[2])
-    use_acc = not type_mask & ACC_IGNORE and kind in {
-        TargetKind.VELOCITY,
-        TargetKind.ACCELERATION,
-        TargetKind.POS_VEL_ACCEL,
-    }
+    use_acc = not type_mask & ACC_IGNORE and kind in STREAMED
     if use_acc and (pva_uses_accel or kind is not TargetKind.POS_VEL_ACCEL):
         _finite(acc, MAX_ACCEL_M_S2, "acceleration")
         ax, ay = _rotate(acc[0], acc[1], current_yaw_rad) if body else (acc[0], acc[1])

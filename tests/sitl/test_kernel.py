@@ -19,7 +19,8 @@ from avalanche import TerrainPlane
 from sitl.autopilot.modes import Mode
 from sitl.autopilot.params import ParamStore
 from sitl.estimator import NavErrors
-from sitl.vehicle import COMPILED, NoiseModel, Vehicle, stale
+from sitl.kernel_status import compiler, problem, stale
+from sitl.vehicle import COMPILED, NoiseModel, Vehicle
 from sitl.world import REALISM
 from tests.sitl.test_autopilot import send
 
@@ -143,3 +144,11 @@ def test_a_build_older_than_its_source_is_not_used(tmp_path) -> None:
     assert not stale(source, built)
     source.unlink()  # an installed wheel: no source beside the build
     assert not stale(source, built)
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler: the Python loop is the install's")
+def test_where_there_is_a_c_compiler_the_kernel_is_built_and_in_use() -> None:
+    """A _kernel.c that does not compile must not pass unnoticed: the extension is optional
+    (an install without a compiler goes on), so without this the tests above would skip."""
+    assert problem() is None, f"{problem()} (see: python setup.py build_ext --inplace)"
+    assert COMPILED

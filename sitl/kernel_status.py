@@ -1,0 +1,72 @@
+"""Whether the compiled 400 Hz loop (``sitl/_kernel.c``) can be used, without importing it.
+
+``python -m sitl.kernel_status`` is the install's check (the Makefile runs it): where a C
+compiler is at hand, the extension must have been built from the source beside it; where
+there is none, the vehicle runs the Python loop (3x slower, the same results) and this says so.
+"""
+
+import importlib.util
+import pathlib
+import shlex
+import shutil
+import sys
+import sysconfig
+
+SOURCE = pathlib.Path(__file__).with_name("_kernel.c")
+CHECKOUT = (pathlib.Path(__file__).parents[1] / "setup.py").is_file()
+"""Running from the source tree (an editable install), where the build sits beside its source.
+An installed wheel's files are written in whatever order its installer chose: their times say
+nothing about which was built from which."""
+
+
+def built() -> pathlib.Path | None:
+    """The extension that ``import sitl._kernel`` would load, if there is one."""
+    spec = importlib.util.find_spec("sitl._kernel")
+    return pathlib.Path(spec.origin) if spec is not None and spec.origin else None
+
+
+def stale(source: pathlib.Path, build: pathlib.Path) -> bool:
+    """Whether ``build`` was compiled before ``source`` last changed (both must exist)."""
+    return source.is_file() and build.is_file() and source.stat().st_mtime > build.stat().st_mtime
+
+
+def stale_build() -> str | None:
+    """What to tell a user whose build is older than the source beside it (None: it is not)."""
+    build = built()
+    if build is not None and CHECKOUT and stale(SOURCE, build):
+        return (
+            f"sitl/_kernel.c is newer than its build {build.name}: the 400 Hz loop runs in "
+            "Python (3x slower) until make rebuilds it"
+        )
+    return None
+
+
+def problem() -> str | None:
+    """Why the extension is not to be used (None: it is): missing, or older than its source."""
+    return "sitl._kernel is not built" if built() is None else stale_build()
+
+
+def compiler() -> str | None:
+    """The C compiler this Python builds extensions with, if it is installed."""
+    cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
+    return shutil.which(cc[0]) if cc else None
+
+
+def main() -> int:
+    why = problem()
+    if why is None:
+        return 0
+    cc = compiler()
+    if cc is None:
+        print(f"note: {why} (no C compiler): the vehicle's 400 Hz loop runs in Python, 3x slower")
+        return 0
+    print(
+        f"error: {why}, though {cc} is here: the build failed. See why with "
+        f"{sys.executable} setup.py build_ext --inplace",
+        file=sys.stderr,
+    )
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -60,8 +60,9 @@ def main() -> int:
     if cc is None:
         print(f"note: {why} (no C compiler): the vehicle's 400 Hz loop runs in Python, 3x slower")
         return 0
+    what = "is not built" if built() is None else "did not build: its build is older than it"
     print(
-        f"error: {why}, though {cc} is here: the build failed. See why with "
+        f"error: sitl/_kernel.c {what}, though {cc} is here; see why with "
         f"{sys.executable} setup.py build_ext --inplace",
         file=sys.stderr,
     )

@@ -666,12 +666,12 @@ class Autopilot:
         accel = math.dist(v, self._crash_last_vel) / self.outer_dt_s
         self._crash_last_vel = v
         self._crash_accel = 0.95 * self._crash_accel + 0.05 * accel
-        if (
-            not self.params["FS_CRASH_CHECK"]
+        if (  # the usual case, flying as asked, first: it is tested 50 times a second
+            error <= CRASH_CHECK_ANGLE_DEVIATION_DEG
+            or not self.params["FS_CRASH_CHECK"]
             or not self.armed
             or self.landed
             or _lean_deg(est.quat) <= CRASH_CHECK_ANGLE_MIN_DEG
-            or error <= CRASH_CHECK_ANGLE_DEVIATION_DEG
             or math.hypot(*v) >= CRASH_CHECK_SPEED_MAX_M_S
         ):
             self._crash_since_s = None

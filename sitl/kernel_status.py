@@ -47,9 +47,12 @@ def problem() -> str | None:
 
 
 def compiler() -> str | None:
-    """The C compiler this Python builds extensions with, if it is installed."""
+    """The C compiler this Python builds extensions with, if it is installed and this Python's
+    headers are there to build against (a system Python without its -dev package has none)."""
     cc = shlex.split(sysconfig.get_config_var("CC") or "cc")
-    return shutil.which(cc[0]) if cc else None
+    found = shutil.which(cc[0]) if cc else None
+    headers = pathlib.Path(sysconfig.get_paths()["include"], "Python.h")
+    return found if found is not None and headers.is_file() else None
 
 
 def main() -> int:
@@ -58,7 +61,10 @@ def main() -> int:
         return 0
     cc = compiler()
     if cc is None:
-        print(f"note: {why} (no C compiler): the vehicle's 400 Hz loop runs in Python, 3x slower")
+        print(
+            f"note: {why} (no C compiler, or no Python headers): the vehicle's 400 Hz loop "
+            "runs in Python, 3x slower"
+        )
         return 0
     what = "is not built" if built() is None else "did not build: its build is older than it"
     print(

@@ -146,7 +146,9 @@ def test_a_build_older_than_its_source_is_not_used(tmp_path) -> None:
     assert not stale(source, built)
 
 
-@pytest.mark.skipif(compiler() is None, reason="no C compiler: the Python loop is the install's")
+@pytest.mark.skipif(
+    compiler() is None, reason="no C compiler or Python headers: the Python loop is the install's"
+)
 def test_where_there_is_a_c_compiler_the_kernel_is_built_and_in_use() -> None:
     """A _kernel.c that does not compile must not pass unnoticed: the extension is optional
     (an install without a compiler goes on), so without this the tests above would skip."""

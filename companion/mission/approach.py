@@ -90,6 +90,7 @@ class ApproachPhases(MissionBase):
                 and other.last.time_s > a.last_reading_s
             ):
                 # The receiver locked on another, stronger transmitter: follow that one.
+                self._tried(a)
                 self._start_approach(other, now_s)
                 self._approach_reading(other.last)
                 a = self._need_approach()
@@ -158,8 +159,15 @@ class ApproachPhases(MissionBase):
         vd = min(cfg.max_speed_m_s, self._max_descent(n, e, d, vn, ve))
         return vn, ve, vd
 
+    def _tried(self, a: Approach) -> None:
+        """An approach that ends without its transmitter found: how close it came."""
+        c = self.contacts.get(a.channel)
+        if c is not None:
+            c.tried_m = min(c.tried_m, a.best_m)
+
     def _abandon(self, now_s: float, why: str) -> None:
         a = self._need_approach()
+        self._tried(a)
         c = self.contacts.get(a.channel)
         if c is not None:
             # Tried again later (when heard again, from elsewhere), not at once.

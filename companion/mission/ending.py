@@ -14,7 +14,6 @@ from companion.mission.model import (
     ABORT_WAIT_S,
     HOLE_PASS_EXTENSION_M,
     HOLES_MIN_BATTERY_PCT,
-    MAX_APPROACHES,
     Phase,
 )
 from companion.outcome import Fault, Outcome
@@ -75,7 +74,7 @@ class EndingPhases(MissionBase):
         u = (math.cos(plan.pattern.line_yaw_rad), math.sin(plan.pattern.line_yaw_rad))
         points: list[tuple[float, float]] = []
         for c in sorted(self.contacts.values(), key=lambda c: c.channel):
-            if c.channel in self.found_channels or c.approaches >= MAX_APPROACHES:
+            if c.channel in self.found_channels or not c.approachable():
                 continue
             n, e, _ = c.last.pos_ned_m
             half = HOLE_PASS_EXTENSION_M

@@ -57,6 +57,12 @@ COARSE_FIT_READINGS = 4
 COARSE_FIT_WINDOW = 30
 """The most recent readings a fit during the approach uses (the nearest, and bounded cost)."""
 MAX_APPROACHES = 3
+"""Approaches to one transmitter before it is given up, unless it is heard closer than any of
+them came (``Contact.approachable``)."""
+CLOSER_THAN_TRIED_M = 5.0
+CLOSER_THAN_TRIED_SHARE = 0.2
+"""Heard this much closer (and this share) than any approach came: new evidence, approached
+again whatever the count."""
 RETRY_AFTER_S = 20.0
 """An abandoned approach is tried again, at the earliest this long after."""
 ABORT_WAIT_S = 600.0
@@ -125,6 +131,16 @@ class Contact:
     approaches: int = 0
     retry_after_s: float = -math.inf
     """Not approached again before this vehicle time (after an abandoned approach)."""
+    tried_m: float = math.inf
+    """The closest any approach to it came (full-field distance), abandoned or turned to
+    another transmitter."""
+
+    def approachable(self) -> bool:
+        """Not given up on: fewer than ``MAX_APPROACHES`` tried, or heard now well closer than
+        any of them came. Two approaches begun at the edge of range, where the coarse signal
+        comes and goes, must not leave a transmitter passed at 13 m unapproached."""
+        closer = self.tried_m - max(CLOSER_THAN_TRIED_M, CLOSER_THAN_TRIED_SHARE * self.tried_m)
+        return self.approaches < MAX_APPROACHES or self.last_m < closer
 
 
 @dataclass

@@ -6,7 +6,6 @@ import logging
 
 from companion.mission.base import MissionBase
 from companion.mission.model import (
-    MAX_APPROACHES,
     PASSING_MARGIN_M,
     PASSING_SHARE,
     Approach,
@@ -38,9 +37,7 @@ class SearchPhases(MissionBase):
         live = [
             c
             for c in self.contacts.values()
-            if now_s - c.last.time_s <= hold
-            and c.approaches < MAX_APPROACHES
-            and now_s >= c.retry_after_s
+            if now_s - c.last.time_s <= hold and c.approachable() and now_s >= c.retry_after_s
         ]
         return min(live, key=lambda c: c.last_m) if live else None
 

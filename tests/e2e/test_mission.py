@@ -487,3 +487,19 @@ def test_relative_paths_are_the_users_from_wherever_sim_is_run(tmp_path: pathlib
     truth = json.loads((tmp_path / "out" / "sitl" / "truth.json").read_text())
     assert len(truth["transmitters"]) == 1
     assert all(v["truth_ned_m"] is not None for v in report["victims"])
+
+
+def test_a_transmitter_passed_close_after_approaches_that_failed_far_is_approached(
+    tmp_path: pathlib.Path,
+) -> None:
+    """Seed 127 of the small world, as a 300-run campaign found it: channel 1 was approached
+    twice from 47 m (the coarse signal came and went, the approaches were abandoned) and once
+    more before the receiver turned the approach to channel 2. With three approaches used the
+    vehicle then passed it at 13 m, heard it all the way in, and flew on: AREA_COVERED, one of
+    two found. Heard much closer than any approach came, it is approached again."""
+    res = _sim(tmp_path / "seed127", 127)
+    assert res.returncode == 0, res.stdout + res.stderr
+    report = json.loads((tmp_path / "seed127" / "report.json").read_text())
+    assert report["outcome"] == "ALL_FOUND"
+    assert sorted(v["truth_ned_m"] is not None for v in report["victims"]) == [True, True]
+    assert all(v["error_m"]["horizontal"] < 3.0 for v in report["victims"])

@@ -29,7 +29,6 @@ from sitl.autopilot.core import FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC
 from sitl.autopilot.modes import ACCEPTED, CommandResult, Mode, Outcome, Severity
 from sitl.clock import Pacer
 from sitl.errors import SitlError
-from sitl.estimator import NavErrors
 from sitl.linkfaults import NO_FAULTS, FaultStats, FaultyChannel, LinkFaults
 from sitl.mavlink_io import EndpointSpec, Link, LinkFaultChannels, open_endpoint
 from sitl.mission_protocol import MissionProtocol
@@ -120,13 +119,7 @@ class Simulation:
         self.options = options
         rng = np.random.default_rng(options.seed)
         vehicle_rng, arva_rng = rng.spawn(2)
-        noise = NoiseModel(
-            nav=NavErrors.of(world.gps, world.estimator),
-            wind_speed_m_s=world.wind.speed_m_s,
-            wind_from_deg=world.wind.from_deg,
-            gust_m_s=world.wind.gust_m_s,
-            gust_tau_s=world.wind.gust_tau_s,
-        )
+        noise = NoiseModel.of(world.wind, world.gps, world.estimator)
         self.vehicle = Vehicle(
             terrain=world.terrain, home_alt_m=world.home.alt_m, rng=vehicle_rng, noise=noise
         )

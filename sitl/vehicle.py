@@ -25,6 +25,7 @@ from sitl.clock import SimClock
 from sitl.estimator import Estimator, NavErrors
 from sitl.physics import RigidBodyState, make_step, step_constants
 from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
+from sitl.world import EstimatorNoise, GpsNoise, Wind
 
 
 def _load_kernel() -> tuple[ModuleType | None, str | None]:
@@ -67,6 +68,17 @@ class NoiseModel:
     wind_from_deg: float = 0.0
     gust_m_s: float = 0.0
     gust_tau_s: float = 2.0
+
+    @classmethod
+    def of(cls, wind: Wind, gps: GpsNoise, estimator: EstimatorNoise) -> "NoiseModel":
+        """The errors and weather a world's (or a realism profile's) sections describe."""
+        return cls(
+            nav=NavErrors.of(gps, estimator),
+            wind_speed_m_s=wind.speed_m_s,
+            wind_from_deg=wind.from_deg,
+            gust_m_s=wind.gust_m_s,
+            gust_tau_s=wind.gust_tau_s,
+        )
 
 
 class Vehicle:

@@ -18,7 +18,6 @@ import pytest
 from avalanche import TerrainPlane
 from sitl.autopilot.modes import Mode
 from sitl.autopilot.params import ParamStore
-from sitl.estimator import NavErrors
 from sitl.kernel_status import compiler, problem, stale
 from sitl.vehicle import COMPILED, NoiseModel, Vehicle
 from sitl.world import REALISM
@@ -36,13 +35,7 @@ FRAME_TICKS = 8
 
 def _pair(**params: float) -> tuple[Vehicle, Vehicle]:
     harsh = REALISM["harsh"]
-    noise = NoiseModel(
-        nav=NavErrors.of(harsh.gps, harsh.estimator),
-        wind_speed_m_s=harsh.wind.speed_m_s,
-        wind_from_deg=harsh.wind.from_deg,
-        gust_m_s=harsh.wind.gust_m_s,
-        gust_tau_s=harsh.wind.gust_tau_s,
-    )
+    noise = NoiseModel.of(harsh.wind, harsh.gps, harsh.estimator)
 
     def one(compiled: bool) -> Vehicle:
         store = ParamStore()

@@ -1,16 +1,18 @@
-"""Whether the compiled 400 Hz loop (``sitl/_kernel.c``) can be used, without importing it.
+"""Whether the compiled 400 Hz loop (``sitl/_kernel.c``) can be used, and the loop if it can.
 
 ``python -m sitl.kernel_status`` is the install's check (the Makefile runs it): where a C
 compiler is at hand, the extension must have been built from the source beside it; where
 there is none, the vehicle runs the Python loop (3x slower, the same results) and this says so.
 """
 
+import importlib
 import importlib.util
 import pathlib
 import shlex
 import shutil
 import sys
 import sysconfig
+from types import ModuleType
 
 SOURCE = pathlib.Path(__file__).with_name("_kernel.c")
 CHECKOUT = (pathlib.Path(__file__).parents[1] / "setup.py").is_file()
@@ -41,9 +43,24 @@ def stale_build() -> str | None:
     return None
 
 
+def load() -> tuple[ModuleType | None, str | None]:
+    """The extension, or None and why it is not to be used: not built, built from an older
+    ``_kernel.c`` than the one beside it (a checkout since, which might no longer be the
+    Python's twin), or not loadable."""
+    if built() is None:
+        return None, "sitl._kernel is not built"
+    why = stale_build()
+    if why is not None:
+        return None, why
+    try:
+        return importlib.import_module("sitl._kernel"), None
+    except ImportError as e:
+        return None, f"sitl._kernel does not load: {e}"
+
+
 def problem() -> str | None:
-    """Why the extension is not to be used (None: it is): missing, or older than its source."""
-    return "sitl._kernel is not built" if built() is None else stale_build()
+    """Why the extension is not to be used (None: it is)."""
+    return load()[1]
 
 
 def compiler() -> str | None:
@@ -66,9 +83,8 @@ def main() -> int:
             "runs in Python, 3x slower"
         )
         return 0
-    what = "is not built" if built() is None else "did not build: its build is older than it"
     print(
-        f"error: sitl/_kernel.c {what}, though {cc} is here; see why with "
+        f"error: {why}, though {cc} is here: the build failed; see why with "
         f"{sys.executable} setup.py build_ext --inplace",
         file=sys.stderr,
     )

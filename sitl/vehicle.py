@@ -5,11 +5,9 @@ This is the simulator without any MAVLink: tests and benchmarks drive it directl
 on the integer tick clock; every random draw comes from the generators handed in.
 """
 
-import importlib
 import math
 import struct
 from dataclasses import dataclass, field
-from types import ModuleType
 
 import numpy as np
 
@@ -27,21 +25,7 @@ from sitl.physics import RigidBodyState, make_step, step_constants
 from sitl.sensors import GaussMarkov3, gauss_markov_step, mean_wind_ned
 from sitl.world import EstimatorNoise, GpsNoise, Wind
 
-
-def _load_kernel() -> tuple[ModuleType | None, str | None]:
-    """The compiled 400 Hz loop, or None and why not: not built (no C compiler at install),
-    or built from an older ``_kernel.c`` than the one beside it (a checkout since), which might
-    no longer be the Python's twin."""
-    why = kernel_status.problem()
-    if why is not None:
-        return None, why
-    try:
-        return importlib.import_module("sitl._kernel"), None
-    except ImportError as e:
-        return None, f"sitl._kernel does not load: {e}"
-
-
-_kernel, KERNEL_PROBLEM = _load_kernel()
+_kernel = kernel_status.load()[0]
 COMPILED = _kernel is not None
 """Whether this install runs the compiled 400 Hz loop (``sitl/_kernel.c``)."""
 

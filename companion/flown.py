@@ -85,7 +85,7 @@ def _hull(points: FloatArray, pad_m: float) -> tuple[Ne, ...]:
     return tuple((float(n), float(e)) for n, e in hull)
 
 
-def flown_coverage(
+def covered_points(
     area: Parallelogram,
     terrain: TerrainPlane,
     origin_alt_m: float,
@@ -93,9 +93,10 @@ def flown_coverage(
     listening: npt.NDArray[np.bool_],
     model: DetectionModel,
     grid_m: float = GRID_M,
-) -> Coverage:
-    """Coverage of ``area`` by the reported track (see the module doc).
+) -> tuple[npt.NDArray[np.bool_], FloatArray, tuple[int, int], float]:
+    """Which of the area's grid points the reported track covered (see the module doc).
 
+    Returns the mask, the grid (N, 2), its shape (rows, columns) and the area of one cell.
     ``track_tned``: (N, 4) vehicle time, north, east, down (local NED metres);
     ``listening``: (N,) whether the receiver was live at each sample.
     """
@@ -114,9 +115,43 @@ def flown_coverage(
             radius = model.radius_m(lo, lo + _HEIGHT_BIN_M)
             if radius <= 0.0:
                 continue
+            # Only the points not yet covered are asked about: a point covered stays so.
+            open_idx = np.flatnonzero(~covered)
+            if open_idx.size == 0:
+                break
             tree = cKDTree(pts[bins == b][:, 1:3])
-            dist, _ = tree.query(grid, distance_upper_bound=radius)
-            covered |= dist <= radius
+            dist, _ = tree.query(grid[open_idx], distance_upper_bound=radius)
+            covered[open_idx[dist <= radius]] = True
+    return covered, grid, shape, cell
+
+
+def flown_fraction(
+    area: Parallelogram,
+    terrain: TerrainPlane,
+    origin_alt_m: float,
+    track_tned: FloatArray,
+    listening: npt.NDArray[np.bool_],
+    model: DetectionModel,
+) -> float:
+    """:func:`flown_coverage`'s fraction alone (the progress display's), without the holes."""
+    covered, *_ = covered_points(area, terrain, origin_alt_m, track_tned, listening, model)
+    return float(np.mean(covered))
+
+
+def flown_coverage(
+    area: Parallelogram,
+    terrain: TerrainPlane,
+    origin_alt_m: float,
+    track_tned: FloatArray,
+    listening: npt.NDArray[np.bool_],
+    model: DetectionModel,
+    grid_m: float = GRID_M,
+) -> Coverage:
+    """Coverage of ``area`` by the reported track, and its holes (see the module doc and
+    :func:`covered_points` for the arguments)."""
+    covered, grid, shape, cell = covered_points(
+        area, terrain, origin_alt_m, track_tned, listening, model, grid_m
+    )
     fraction = float(np.mean(covered))
     labels, count = ndimage.label(~covered.reshape(shape), structure=np.ones((3, 3), dtype=int))
     flat = labels.reshape(-1)

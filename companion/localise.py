@@ -129,13 +129,18 @@ def dipole_field(r: np.ndarray, m: np.ndarray) -> np.ndarray:
     return (3.0 * (rhat @ m)[:, None] * rhat - m) / (FOUR_PI * dist**3)
 
 
+def _eq11_point(r: ArvaReading) -> np.ndarray:
+    """Eq. (11) for one reading: receiver position + flux axis × distance, NED metres."""
+    q = np.array(r.flux_ned)
+    if q[2] < 0:  # the transmitter is buried: point the axis down, into the snow
+        q = -q
+    return np.array(r.pos_ned_m) + q * r.distance_m
+
+
 def baseline_estimate(readings: Sequence[ArvaReading]) -> VictimEstimate:
     """Eq. (11) at the closest reading: receiver position + flux axis × distance."""
     best = min(readings, key=lambda r: r.distance_m)
-    q = np.array(best.flux_ned)
-    if q[2] < 0:  # the transmitter is buried: point the axis down, into the snow
-        q = -q
-    p = np.array(best.pos_ned_m) + q * best.distance_m
+    p = _eq11_point(best)
     d = best.distance_m  # as far off as the reading's distance, in any direction
     return VictimEstimate(
         (float(p[0]), float(p[1]), float(p[2])),
@@ -280,7 +285,7 @@ def _fit(
     # closest; three moment axes): the sign-free direction residual has local minima, and one
     # reading's eq. 11 can point metres off. A previous solution replaces them.
     firsts = sorted(near, key=lambda r: r.distance_m)[:N_START_READINGS]
-    points = [np.array(baseline_estimate([r]).pos_ned_m) for r in firsts]
+    points = [_eq11_point(r) for r in firsts]
     points.append(np.array(closest.pos_ned_m) + np.array([0.0, 0.0, closest.distance_m]))
     starts = [
         np.array([*p0, theta + 0.1, phi + 0.1, 0.0, 0.0, *extra])

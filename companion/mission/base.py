@@ -15,7 +15,7 @@ from companion.background import Background
 from companion.config import SearchConfig
 from companion.coverage import Pattern
 from companion.errors import CompanionError
-from companion.flown import Coverage, flown_coverage
+from companion.flown import Coverage, flown_coverage, flown_fraction
 from companion.localise import full_field_distance
 from companion.mission.model import (
     DEFAULT_GUID_TIMEOUT_S,
@@ -387,14 +387,17 @@ class MissionBase:
             site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection
         )
 
-    def _submit_coverage(self, job: str, now_s: float) -> None:
+    def _submit_coverage(self, job: str, now_s: float, fraction_only: bool = False) -> None:
+        """Measure the coverage of the track so far in the background: a :class:`Coverage`,
+        or with ``fraction_only`` its fraction alone (no holes: a tenth of the work)."""
         site, model = self._need_site(), self.config.detection
         track, listening = self.record.track_arrays()
+        measure = flown_fraction if fraction_only else flown_coverage
         self.background.submit(
             job,
             now_s,
             functools.partial(
-                flown_coverage, site.area, site.terrain, site.origin.alt_m, track, listening, model
+                measure, site.area, site.terrain, site.origin.alt_m, track, listening, model
             ),
         )
 

@@ -71,12 +71,12 @@ class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingP
 
     def _progress(self, now_s: float) -> None:
         """Keep the displayed coverage the report's: measured in the background now and then."""
-        ready, cov = self.background.take("progress", now_s, wait=False)  # display only
+        ready, fraction = self.background.take("progress", now_s, wait=False)  # display only
         if ready:
-            self._coverage_so_far = cov.fraction
+            self._coverage_so_far = fraction
         if self.phase in FLYING_PHASES and now_s - self._progress_s >= PROGRESS_PERIOD_S:
             self._progress_s = now_s
-            self._submit_coverage("progress", now_s)
+            self._submit_coverage("progress", now_s, fraction_only=True)
 
     def _supervise(self, now_s: float) -> Departure | None:
         tm = self.link.telemetry

@@ -14,7 +14,8 @@ from scipy.spatial import cKDTree
 from avalanche import ConfigError, Parallelogram, TerrainPlane
 from companion.config import SearchConfig, parse_search_config
 from companion.coverage import ArcSegment, LineSegment, Pattern, plan_pattern, start_corner
-from companion.flown import flown_coverage
+from companion.coverage import area_grid as grid_of
+from companion.flown import covered_points, flown_coverage, flown_fraction, passing_mask
 
 HOME_ALT_M = 2600.0
 FLAT = TerrainPlane.flat(HOME_ALT_M)
@@ -276,6 +277,32 @@ def flown(pattern: Pattern, cfg: SearchConfig, speed_m_s: float = 5.0) -> float:
     track = np.column_stack([s / speed_m_s, ned])
     live = np.ones(len(s), dtype=bool)
     return flown_coverage(pattern.area, FLAT, HOME_ALT_M, track, live, cfg.detection).fraction
+
+
+def test_coverage_of_a_track_climbing_and_sinking_is_every_point_near_a_live_pass() -> None:
+    # A wavering height spreads the track over many height bins, each with its own radius:
+    # the coverage is what the definition gives, point by point, however it is computed.
+    cfg = MODEL
+    area = AREAS["small"]
+    pattern = plan(area, cfg=cfg)
+    s = np.arange(0.0, pattern.length_m * 0.6, 0.5)
+    ned = pattern.path.eval_array(s)
+    ned[:, 2] -= 6.0 * np.sin(s / 37.0)  # 4 m to 16 m above the snow
+    track = np.column_stack([s / 5.0, ned])
+    live = np.arange(len(s)) % 97 > 10  # the receiver drops out now and then
+    covered, grid, _, _ = covered_points(area, FLAT, HOME_ALT_M, track, live, cfg.detection)
+    use = passing_mask(track) & live
+    height = -track[use, 3]
+    lo = np.floor(height / 0.5) * 0.5
+    radius = np.array([cfg.detection.radius_m(a, a + 0.5) for a in lo])
+    d = np.linalg.norm(grid[:, None, :] - track[use][None, :, 1:3], axis=2)
+    expected = np.any(d <= radius[None, :], axis=1)
+    assert np.array_equal(covered, expected)
+    assert 0.2 < covered.mean() < 1.0
+    assert np.array_equal(grid, grid_of(area, 2.0)[0])
+    cov = flown_coverage(area, FLAT, HOME_ALT_M, track, live, cfg.detection)
+    assert flown_fraction(area, FLAT, HOME_ALT_M, track, live, cfg.detection) == cov.fraction
+    assert cov.holes
 
 
 @pytest.mark.parametrize("name", ["default", "rotated 30°", "sheared 60 m", "tall", "small"])

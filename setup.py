@@ -2,7 +2,7 @@
 ext-modules table): the vehicle's 400 Hz loop, compiled (sitl/_kernel.c).
 
 It must give the same doubles as the Python it transcribes, so: no fused multiply-adds, no
-fast math, and the C library's own sin, cos, pow and atan2 (as Python's math calls them)
+fast math, and the C library's own sin, cos, tan, pow and atan2 (as Python's math calls them)
 rather than the compiler's. Optional: where there is no C compiler the install goes on and
 the vehicle runs the Python (sitl.vehicle).
 """
@@ -23,6 +23,7 @@ setup(
                 "-fno-builtin-sincos",
                 "-fno-builtin-pow",
                 "-fno-builtin-atan2",
+                "-fno-builtin-tan",
             ],
             optional=True,
         )

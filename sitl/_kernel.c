@@ -362,8 +362,525 @@ static PyObject *run(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
     return Py_BuildValue("(nNNN)", done, state, rate, prior);
 }
 
+/* --- the outer loop's controllers (sitl.autopilot.control), at 50 Hz ------------------- */
+
+/* Their Python raises where its float arithmetic would (a division by zero, a square root of
+ * a negative, the tangent of an infinity): so do these, with the Python's messages. */
+static int outer_error;
+
+static double pdiv(double a, double b)
+{
+    if (b == 0.0) {
+        if (!outer_error) {
+            PyErr_SetString(PyExc_ZeroDivisionError, "float division by zero");
+            outer_error = 1;
+        }
+        return 0.0;
+    }
+    return a / b;
+}
+
+static double domain(double (*f)(double), double x, int bad)
+{
+    if (bad) {
+        if (!outer_error) {
+            PyErr_SetString(PyExc_ValueError, "math domain error");
+            outer_error = 1;
+        }
+        return 0.0;
+    }
+    return f(x);
+}
+
+#define PSQRT(x) domain(sqrt, (x), (x) < 0.0)
+#define PTAN(x) domain(tan, (x), isinf(x))
+#define PCOS(x) domain(cos, (x), isinf(x))
+#define PSIN(x) domain(sin, (x), isinf(x))
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second is beyond it. */
+static double pmax(double a, double b) { return b > a ? b : a; }
+static double pmin(double a, double b) { return b < a ? b : a; }
+
+/* math.hypot(a, b) as CPython 3.11 computes it, not as libm's hypot does: the coordinates
+ * scaled by the power of two below the larger, each square split (Veltkamp) into two exact
+ * parts and summed with compensation, the root corrected once by its own residual. The
+ * outer loop's norms are the Python's to the bit only this way (test_kernel.py checks it
+ * against math.hypot over magnitudes from subnormal to huge). */
+static double phypot(double a, double b)
+{
+    const double split = 134217729.0; /* 2**27 + 1 */
+    double v[2] = {fabs(a), fabs(b)};
+    int nan = isnan(v[0]) || isnan(v[1]);
+    double big = 0.0;
+    for (int i = 0; i < 2; i++)
+        if (v[i] > big)
+            big = v[i];
+    if (isinf(big))
+        return big;
+    if (nan)
+        return NAN;
+    if (big == 0.0)
+        return big;
+    int e;
+    frexp(big, &e);
+    double sum = 1.0, c1 = 0.0, c2 = 0.0, c3 = 0.0, old, x, t, hi, lo;
+    if (e < -1023) { /* subnormal: scale by the larger itself */
+        for (int i = 0; i < 2; i++) {
+            x = v[i] / big;
+            x = x * x;
+            old = sum;
+            sum += x;
+            c1 += (old - sum) + x;
+        }
+        return big * sqrt(sum - 1.0 + c1);
+    }
+    double scale = ldexp(1.0, -e);
+    for (int i = 0; i < 2; i++) {
+        x = v[i] * scale;
+        t = x * split;
+        hi = t - (t - x);
+        lo = x - hi;
+        x = hi * hi;
+        old = sum;
+        sum += x;
+        c1 += (old - sum) + x;
+        x = 2.0 * hi * lo;
+        old = sum;
+        sum += x;
+        c2 += (old - sum) + x;
+        c3 += lo * lo;
+    }
+    double h = sqrt(sum - 1.0 + (c1 + c2 + c3));
+    t = h * split;
+    hi = t - (t - h);
+    lo = h - hi;
+    x = -hi * hi;
+    old = sum;
+    sum += x;
+    c1 += (old - sum) + x;
+    x = -2.0 * hi * lo;
+    old = sum;
+    sum += x;
+    c2 += (old - sum) + x;
+    x = -lo * lo;
+    old = sum;
+    sum += x;
+    c3 += (old - sum) + x;
+    x = sum - 1.0 + (c1 + c2 + c3);
+    return (h + x / (2.0 * h)) / scale;
+}
+
+#define GRAVITY_M_S2 9.80665 /* sitl.airframe.GRAVITY_M_S2 (test_kernel.py holds them equal) */
+
+typedef struct {
+    double speed_xy, speed_up, speed_down, accel_xy, accel_z, jerk_xy, jerk_z;
+} Limits;
+
+typedef struct {
+    double pos_xy_p, vel_xy_p, vel_xy_i, vel_xy_d, vel_xy_imax, pos_z_p, vel_z_p, vel_z_i,
+        angle_max_rad, vel_xy_filt_e_hz, vel_xy_filt_d_hz;
+} Gains;
+
+static const char *const LIMIT_FIELDS[] = {"speed_xy_m_s", "speed_up_m_s", "speed_down_m_s",
+                                           "accel_xy_m_s2", "accel_z_m_s2", "jerk_xy_m_s3",
+                                           "jerk_z_m_s3"};
+static const char *const GAIN_FIELDS[] = {"pos_xy_p",      "vel_xy_p",         "vel_xy_i",
+                                          "vel_xy_d",      "vel_xy_imax",      "pos_z_p",
+                                          "vel_z_p",       "vel_z_i",          "angle_max_rad",
+                                          "vel_xy_filt_e_hz", "vel_xy_filt_d_hz"};
+
+/* A dataclass's float fields, by name, in the struct's order. */
+static int read_fields(PyObject *obj, const char *const *names, int n, double *out)
+{
+    for (int i = 0; i < n; i++) {
+        PyObject *v = PyObject_GetAttrString(obj, names[i]);
+        if (v == NULL)
+            return -1;
+        out[i] = PyFloat_AsDouble(v);
+        Py_DECREF(v);
+        if (out[i] == -1.0 && PyErr_Occurred())
+            return -1;
+    }
+    return 0;
+}
+
+static int read_limits(PyObject *obj, Limits *l)
+{
+    return read_fields(obj, LIMIT_FIELDS, 7, (double *)l);
+}
+
+static int read_double(PyObject *obj, double *out)
+{
+    *out = PyFloat_AsDouble(obj);
+    return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* control.sqrt_controller, raising as the Python does */
+static double sqrt_ctl(double error, double p, double accel_max)
+{
+    if (accel_max <= 0.0 || p <= 0.0)
+        return error * p;
+    double linear = pdiv(accel_max, p * p);
+    if (fabs(error) <= linear)
+        return error * p;
+    return copysign(PSQRT(2.0 * accel_max * (fabs(error) - 0.5 * linear)), error);
+}
+
+/* control._approach */
+static double approach(double value, double target, double max_step)
+{
+    if (target > value + max_step)
+        return value + max_step;
+    if (target < value - max_step)
+        return value - max_step;
+    return target;
+}
+
+/* control.advance_reference: r (9) to out (9); they may be the same. */
+static void advance(const double *r, double dt, double *out)
+{
+    double h = 0.5 * dt * dt;
+    double o[9] = {
+        r[0] + r[3] * dt + r[6] * h, r[1] + r[4] * dt + r[7] * h, r[2] + r[5] * dt + r[8] * h,
+        r[3] + r[6] * dt,            r[4] + r[7] * dt,            r[5] + r[8] * dt,
+        r[6],                        r[7],                        r[8],
+    };
+    memcpy(out, o, sizeof o);
+}
+
+/* control._sqrt_vec */
+static void sqrt_vec(double x, double y, double p, double lim, double *ox, double *oy)
+{
+    double n = phypot(x, y);
+    if (n <= 1e-12) {
+        *ox = *oy = 0.0;
+        return;
+    }
+    double k = pdiv(sqrt_ctl(n, p, lim), n);
+    *ox = x * k;
+    *oy = y * k;
+}
+
+/* control._limit_length */
+static void limit_length(double x, double y, double limit, double *ox, double *oy)
+{
+    double n = phypot(x, y);
+    if (n > limit && limit > 0.0) {
+        *ox = pdiv(x * limit, n);
+        *oy = pdiv(y * limit, n);
+        return;
+    }
+    *ox = x;
+    *oy = y;
+}
+
+static PyObject *outer_result(PyObject *obj)
+{
+    if (outer_error) {
+        outer_error = 0;
+        Py_XDECREF(obj);
+        return NULL;
+    }
+    return obj;
+}
+
+static PyObject *reference_like(PyObject *ref, const double *r)
+{
+    return outer_result(new_tuple((PyObject *)Py_TYPE(ref), r, 9));
+}
+
+PyDoc_STRVAR(shape_reference_doc,
+"shape_reference(ref, pos_target_ned, vel_target_ned, limits, pos_p, dt_s) -> Reference\n\n"
+"sitl.autopilot.control.shape_reference, compiled.");
+
+static PyObject *shape_reference(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "shape_reference() takes 6 arguments");
+        return NULL;
+    }
+    double r[9], pt[3], vt[3], pos_p, dt;
+    Limits l;
+    int has_pos = args[1] != Py_None;
+    if (read_doubles(args[0], r, 9, "ref") < 0 ||
+        (has_pos && read_doubles(args[1], pt, 3, "pos_target_ned") < 0) ||
+        read_doubles(args[2], vt, 3, "vel_target_ned") < 0 || read_limits(args[3], &l) < 0 ||
+        read_double(args[4], &pos_p) < 0 || read_double(args[5], &dt) < 0)
+        return NULL;
+    double pn = r[0], pe = r[1], pd = r[2], vn = r[3], ve = r[4], vd = r[5], an = r[6],
+           ae = r[7], ad = r[8];
+    double vtn = vt[0], vte = vt[1], vtd = vt[2];
+    double amax_xy = l.accel_xy, amax_z = l.accel_z;
+    if (has_pos) {
+        double en = pt[0] - pn, ee = pt[1] - pe;
+        double dist = phypot(en, ee);
+        if (dist > 1e-9) {
+            double speed = pdiv(sqrt_ctl(dist, pos_p, 0.7 * amax_xy), dist);
+            vtn += en * speed;
+            vte += ee * speed;
+        }
+        vtd += sqrt_ctl(pt[2] - pd, pos_p, 0.7 * amax_z);
+    }
+    double speed_xy = phypot(vtn, vte);
+    if (speed_xy > l.speed_xy) {
+        double k = pdiv(l.speed_xy, speed_xy);
+        vtn = vtn * k;
+        vte = vte * k;
+    }
+    vtd = pmin(pmax(vtd, -l.speed_up), l.speed_down);
+    double kv_xy = pdiv(l.jerk_xy, amax_xy);
+    double kv_z = pdiv(l.jerk_z, amax_z);
+    double wan = (vtn - vn) * kv_xy, wae = (vte - ve) * kv_xy;
+    double acc_xy = phypot(wan, wae);
+    if (acc_xy > amax_xy) {
+        double k = pdiv(amax_xy, acc_xy);
+        wan = wan * k;
+        wae = wae * k;
+    }
+    double wad = pmin(pmax((vtd - vd) * kv_z, -amax_z), amax_z);
+    double step_xy = l.jerk_xy * dt;
+    an = approach(an, wan, step_xy);
+    ae = approach(ae, wae, step_xy);
+    ad = approach(ad, wad, l.jerk_z * dt);
+    vn += an * dt;
+    ve += ae * dt;
+    vd += ad * dt;
+    double out[9] = {pn + vn * dt, pe + ve * dt, pd + vd * dt, vn, ve, vd, an, ae, ad};
+    return reference_like(args[0], out);
+}
+
+PyDoc_STRVAR(shape_to_input_doc,
+"shape_to_input(ref, target, limits, dt_s) -> Reference\n\n"
+"sitl.autopilot.control.shape_to_input, compiled.");
+
+static PyObject *shape_to_input(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "shape_to_input() takes 4 arguments");
+        return NULL;
+    }
+    double r[9], tg[9], fr[9], dt;
+    Limits l;
+    if (read_doubles(args[0], r, 9, "ref") < 0 || read_doubles(args[1], tg, 9, "target") < 0 ||
+        read_limits(args[2], &l) < 0 || read_double(args[3], &dt) < 0)
+        return NULL;
+    double an = r[6], ae = r[7], ad = r[8];
+    advance(r, dt, fr);
+    double a_max = l.accel_xy, j_max = l.jerk_xy, cn, ce, wn, we, dan, dae;
+    sqrt_vec(tg[0] - fr[0], tg[1] - fr[1], pdiv(0.5 * j_max, a_max), 0.5 * a_max, &cn, &ce);
+    limit_length(cn, ce, l.speed_xy, &cn, &ce);
+    sqrt_vec(tg[3] + cn - fr[3], tg[4] + ce - fr[4], pdiv(j_max, a_max), j_max, &wn, &we);
+    limit_length(wn, we, a_max, &wn, &we);
+    limit_length(wn + tg[6] - an, we + tg[7] - ae, j_max * dt, &dan, &dae);
+    an = an + dan;
+    ae = ae + dae;
+    double az_max = l.accel_z, jz_max = l.jerk_z;
+    double cd = sqrt_ctl(tg[2] - fr[2], pdiv(0.5 * jz_max, az_max), 0.5 * az_max);
+    cd = pmin(pmax(cd, -l.speed_up), l.speed_down);
+    double wd = sqrt_ctl(tg[5] + cd - fr[5], pdiv(jz_max, az_max), jz_max);
+    wd = pmin(pmax(wd, -az_max), az_max);
+    ad = approach(ad, wd + tg[8], jz_max * dt);
+    double out[9] = {r[0], r[1], r[2], r[3], r[4], r[5], an, ae, ad};
+    advance(out, dt, out);
+    return reference_like(args[0], out);
+}
+
+/* control._lowpass_alpha */
+static double lowpass_alpha(double cutoff_hz, double dt)
+{
+    if (cutoff_hz <= 0.0)
+        return 1.0;
+    double rc = pdiv(1.0, 2.0 * Py_MATH_PI * cutoff_hz);
+    return pdiv(dt, dt + rc);
+}
+
+enum { POS_STATE_N = 11 };
+
+PyDoc_STRVAR(position_control_doc,
+"position_control(ref, pos_ned, vel_ned, state, gains, dt_s, limits=None)\n"
+"    -> ((an, ae, ad), PositionState)\n\n"
+"sitl.autopilot.control.position_control, compiled.");
+
+static PyObject *position_control(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 6 && nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "position_control() takes 6 or 7 arguments");
+        return NULL;
+    }
+    PyObject *state_obj = args[3];
+    if (!PyTuple_Check(state_obj) || PyTuple_GET_SIZE(state_obj) != POS_STATE_N + 1) {
+        PyErr_SetString(PyExc_TypeError, "state: a PositionState");
+        return NULL;
+    }
+    double r[9], pos[3], vel[3], st[POS_STATE_N], dt;
+    Gains g;
+    Limits l;
+    int has_limits = nargs == 7 && args[6] != Py_None;
+    if (read_doubles(args[0], r, 9, "ref") < 0 || read_doubles(args[1], pos, 3, "pos_ned") < 0 ||
+        read_doubles(args[2], vel, 3, "vel_ned") < 0 ||
+        read_fields(args[4], GAIN_FIELDS, 11, (double *)&g) < 0 ||
+        read_double(args[5], &dt) < 0 || (has_limits && read_limits(args[6], &l) < 0))
+        return NULL;
+    for (int i = 0; i < POS_STATE_N; i++)
+        if (read_double(PyTuple_GET_ITEM(state_obj, i), &st[i]) < 0)
+            return NULL;
+    int primed = PyObject_IsTrue(PyTuple_GET_ITEM(state_obj, POS_STATE_N));
+    if (primed < 0)
+        return NULL;
+    double s_in = st[0], s_ie = st[1], s_id = st[2], s_pen = st[3], s_pee = st[4], s_dn = st[9],
+           s_de = st[10];
+    double en_pos = r[0] - pos[0], ee_pos = r[1] - pos[1];
+    double cn = g.pos_xy_p * en_pos, ce = g.pos_xy_p * ee_pos;
+    double cd = g.pos_z_p * (r[2] - pos[2]);
+    if (has_limits) {
+        double dist = phypot(en_pos, ee_pos);
+        if (dist > 1e-9) {
+            double speed = sqrt_ctl(dist, g.pos_xy_p, l.accel_xy);
+            speed = pmin(speed, l.speed_xy);
+            cn = pdiv(en_pos, dist) * speed;
+            ce = pdiv(ee_pos, dist) * speed;
+        }
+        cd = pmin(pmax(cd, -l.speed_up), l.speed_down);
+    }
+    double vcn = r[3] + cn, vce = r[4] + ce, vcd = r[5] + cd;
+    double en = vcn - vel[0], ee = vce - vel[1], ed = vcd - vel[2];
+    double dn = 0.0, de = 0.0;
+    if (primed) {
+        double ke = lowpass_alpha(g.vel_xy_filt_e_hz, dt);
+        double kd = lowpass_alpha(g.vel_xy_filt_d_hz, dt);
+        en = s_pen + (en - s_pen) * ke;
+        ee = s_pee + (ee - s_pee) * ke;
+        dn = s_dn + (pdiv(en - s_pen, dt) - s_dn) * kd;
+        de = s_de + (pdiv(ee - s_pee, dt) - s_de) * kd;
+    }
+    double imax = g.vel_xy_imax;
+    double i_n = pmin(pmax(s_in + g.vel_xy_i * en * dt, -imax), imax);
+    double i_e = pmin(pmax(s_ie + g.vel_xy_i * ee * dt, -imax), imax);
+    double i_d = pmin(pmax(s_id + g.vel_z_i * ed * dt, -0.5 * GRAVITY_M_S2), 0.5 * GRAVITY_M_S2);
+    double acn = r[6] + g.vel_xy_p * en + i_n + g.vel_xy_d * dn;
+    double ace = r[7] + g.vel_xy_p * ee + i_e + g.vel_xy_d * de;
+    double acd = r[8] + g.vel_z_p * ed + i_d;
+    acd = pmin(pmax(acd, -0.75 * GRAVITY_M_S2), 0.75 * GRAVITY_M_S2);
+    double a_xy = phypot(acn, ace);
+    double a_xy_max = (GRAVITY_M_S2 - acd) * PTAN(g.angle_max_rad);
+    double limit_n = 0.0, limit_e = 0.0;
+    if (a_xy > a_xy_max) {
+        limit_n = acn;
+        limit_e = ace;
+        double k = pdiv(a_xy_max, a_xy);
+        acn = acn * k;
+        ace = ace * k;
+        if (phypot(i_n, i_e) > phypot(s_in, s_ie)) {
+            i_n = s_in;
+            i_e = s_ie;
+        }
+    }
+    if (outer_error)
+        return outer_result(NULL);
+    double out[POS_STATE_N] = {i_n, i_e, i_d, en, ee, limit_n, limit_e, en_pos, ee_pos, dn, de};
+    PyTypeObject *type = Py_TYPE(state_obj);
+    PyObject *state = type->tp_alloc(type, POS_STATE_N + 1);
+    if (state == NULL)
+        return NULL;
+    for (int i = 0; i < POS_STATE_N; i++) {
+        PyObject *f = PyFloat_FromDouble(out[i]);
+        if (f == NULL) {
+            Py_DECREF(state);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(state, i, f);
+    }
+    PyTuple_SET_ITEM(state, POS_STATE_N, Py_NewRef(Py_True));
+    return Py_BuildValue("((ddd)N)", acn, ace, acd, state);
+}
+
+/* control.quat_from_axes: columns x, y, z to (w, x, y, z) */
+static void quat_from_axes(const double *x, const double *y, const double *z, double *q)
+{
+    double m00 = x[0], m10 = x[1], m20 = x[2];
+    double m01 = y[0], m11 = y[1], m21 = y[2];
+    double m02 = z[0], m12 = z[1], m22 = z[2];
+    double tr = m00 + m11 + m22, s;
+    if (tr > 0.0) {
+        s = 2.0 * PSQRT(tr + 1.0);
+        q[0] = 0.25 * s, q[1] = pdiv(m21 - m12, s), q[2] = pdiv(m02 - m20, s);
+        q[3] = pdiv(m10 - m01, s);
+    } else if (m00 > m11 && m00 > m22) {
+        s = 2.0 * PSQRT(1.0 + m00 - m11 - m22);
+        q[0] = pdiv(m21 - m12, s), q[1] = 0.25 * s, q[2] = pdiv(m01 + m10, s);
+        q[3] = pdiv(m02 + m20, s);
+    } else if (m11 > m22) {
+        s = 2.0 * PSQRT(1.0 + m11 - m00 - m22);
+        q[0] = pdiv(m02 - m20, s), q[1] = pdiv(m01 + m10, s), q[2] = 0.25 * s;
+        q[3] = pdiv(m12 + m21, s);
+    } else {
+        s = 2.0 * PSQRT(1.0 + m22 - m00 - m11);
+        q[0] = pdiv(m10 - m01, s), q[1] = pdiv(m02 + m20, s), q[2] = pdiv(m12 + m21, s);
+        q[3] = 0.25 * s;
+    }
+}
+
+PyDoc_STRVAR(thrust_vector_to_attitude_doc,
+"thrust_vector_to_attitude(accel_cmd_ned, yaw_rad, mass_kg) -> ((w, x, y, z), thrust_n)\n\n"
+"sitl.autopilot.control.thrust_vector_to_attitude, compiled.");
+
+static PyObject *thrust_vector_to_attitude(PyObject *module, PyObject *const *args,
+                                           Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "thrust_vector_to_attitude() takes 3 arguments");
+        return NULL;
+    }
+    double a[3], yaw, mass;
+    if (read_doubles(args[0], a, 3, "accel_cmd_ned") < 0 || read_double(args[1], &yaw) < 0 ||
+        read_double(args[2], &mass) < 0)
+        return NULL;
+    double fx = a[0], fy = a[1], fz = a[2] - GRAVITY_M_S2;
+    double f = PSQRT(fx * fx + fy * fy + fz * fz);
+    double z[3] = {pdiv(-fx, f), pdiv(-fy, f), pdiv(-fz, f)};
+    double cx = PCOS(yaw), cy = PSIN(yaw);
+    double yx = -z[2] * cy, yy = z[2] * cx, yz = z[0] * cy - z[1] * cx;
+    double ny = PSQRT(yx * yx + yy * yy + yz * yz);
+    double y[3] = {pdiv(yx, ny), pdiv(yy, ny), pdiv(yz, ny)};
+    double x[3] = {y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2],
+                   y[0] * z[1] - y[1] * z[0]};
+    double q[4];
+    quat_from_axes(x, y, z, q);
+    if (outer_error)
+        return outer_result(NULL);
+    return Py_BuildValue("((dddd)d)", q[0], q[1], q[2], q[3], mass * f);
+}
+
+PyDoc_STRVAR(hypot_doc, "hypot(a, b) -> math.hypot(a, b), as the outer loop computes it.");
+
+static PyObject *hypot_(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    double a, b;
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "hypot() takes 2 arguments");
+        return NULL;
+    }
+    if (read_double(args[0], &a) < 0 || read_double(args[1], &b) < 0)
+        return NULL;
+    return PyFloat_FromDouble(phypot(a, b));
+}
+
 static PyMethodDef methods[] = {
     {"run", (PyCFunction)(void (*)(void))run, METH_FASTCALL, run_doc},
+    {"shape_reference", (PyCFunction)(void (*)(void))shape_reference, METH_FASTCALL,
+     shape_reference_doc},
+    {"shape_to_input", (PyCFunction)(void (*)(void))shape_to_input, METH_FASTCALL,
+     shape_to_input_doc},
+    {"position_control", (PyCFunction)(void (*)(void))position_control, METH_FASTCALL,
+     position_control_doc},
+    {"thrust_vector_to_attitude", (PyCFunction)(void (*)(void))thrust_vector_to_attitude,
+     METH_FASTCALL, thrust_vector_to_attitude_doc},
+    {"hypot", (PyCFunction)(void (*)(void))hypot_, METH_FASTCALL, hypot_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -381,5 +898,10 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__kernel(void)
 {
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddObject(m, "GRAVITY_M_S2", PyFloat_FromDouble(GRAVITY_M_S2)) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

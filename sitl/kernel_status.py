@@ -38,9 +38,19 @@ def stale_build() -> str | None:
     if build is not None and CHECKOUT and stale(SOURCE, build):
         return (
             f"sitl/_kernel.c is newer than its build {build.name}: the 400 Hz loop runs in "
-            "Python (3x slower) until make rebuilds it"
+            "Python (3-4x slower) until make rebuilds it"
         )
     return None
+
+
+FUNCTIONS = (
+    "run",
+    "shape_reference",
+    "shape_to_input",
+    "position_control",
+    "thrust_vector_to_attitude",
+)
+"""What the vehicle takes from the extension: the 400 Hz loop, and the outer loop's laws."""
 
 
 def load() -> tuple[ModuleType | None, str | None]:
@@ -53,9 +63,13 @@ def load() -> tuple[ModuleType | None, str | None]:
     if why is not None:
         return None, why
     try:
-        return importlib.import_module("sitl._kernel"), None
+        module = importlib.import_module("sitl._kernel")
     except ImportError as e:
         return None, f"sitl._kernel does not load: {e}"
+    missing = [name for name in FUNCTIONS if not hasattr(module, name)]
+    if missing:
+        return None, f"sitl._kernel lacks {', '.join(missing)}: make rebuilds it"
+    return module, None
 
 
 def problem() -> str | None:

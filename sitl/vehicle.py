@@ -14,6 +14,7 @@ import numpy as np
 from avalanche import TerrainPlane
 from sitl import kernel_status
 from sitl.airframe import SEA_LEVEL_DENSITY_KG_M3, Airframe, air_density_kg_m3
+from sitl.autopilot import control as ctl
 from sitl.autopilot.control import RateState, euler_from_quat, quat_from_euler, thrust_axis
 from sitl.autopilot.core import Autopilot, Estimate
 from sitl.autopilot.modes import Severity
@@ -28,6 +29,17 @@ from sitl.world import EstimatorNoise, GpsNoise, Wind
 _kernel = kernel_status.load()[0]
 COMPILED = _kernel is not None
 """Whether this install runs the compiled 400 Hz loop (``sitl/_kernel.c``)."""
+COMPILED_LAWS = (
+    ctl.OuterLaws(
+        _kernel.shape_reference,
+        _kernel.shape_to_input,
+        _kernel.position_control,
+        _kernel.thrust_vector_to_attitude,
+    )
+    if _kernel is not None
+    else None
+)
+"""The outer loop's controllers, compiled (None where the extension is not built)."""
 
 PHYSICS_RATE_HZ = 400
 OUTER_RATE_HZ = 50
@@ -105,6 +117,7 @@ class Vehicle:
             physics_dt_s=dt,
             outer_dt_s=dt * self.outer_every,
             rangefinder_m=self.rangefinder_m,
+            laws=COMPILED_LAWS if compiled and COMPILED_LAWS is not None else ctl.PYTHON_LAWS,
         )
         self.battery = BatteryState()
         rng_gps, self._rng_wind, rng_nav = rng.spawn(3)

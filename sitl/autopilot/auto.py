@@ -260,7 +260,7 @@ class AutoMission:
                 self._next(ap, now_s)
         elif self.stage is Stage.HOLD and now_s >= self.hold_until_s:
             self._next(ap, now_s)
-        ap.ref = ctl.shape_reference(
+        ap.ref = ap.laws.shape_reference(
             ap.ref, self.target, (0.0, 0.0, 0.0), limits, ap.pos_gains.pos_xy_p, ap.outer_dt_s
         )
 

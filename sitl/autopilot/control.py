@@ -717,3 +717,24 @@ def _sqrt_step(error: float, p: float, accel_max: float, dt_s: float) -> float:
     rate = sqrt_controller(error, p, accel_max)
     limit = abs(error) / dt_s
     return rate if -limit < rate < limit else (limit if rate > 0.0 else -limit)
+
+
+@dataclass(frozen=True)
+class OuterLaws:
+    """The outer loop's controllers, as the autopilot calls them: the Python functions above,
+    or ``sitl._kernel``'s transcription of them (the same doubles, bit for bit;
+    tests/sitl/test_kernel.py)."""
+
+    shape_reference: Callable[..., Reference]
+    shape_to_input: Callable[[Reference, Reference, MotionLimits, float], Reference]
+    position_control: Callable[..., tuple[tuple[float, float, float], PositionState]]
+    thrust_vector_to_attitude: Callable[
+        [tuple[float, float, float], float, float],
+        tuple[tuple[float, float, float, float], float],
+    ]
+
+
+PYTHON_LAWS = OuterLaws(
+    shape_reference, shape_to_input, position_control, thrust_vector_to_attitude
+)
+"""The reference, and the fallback where the extension is not built."""

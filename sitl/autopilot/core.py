@@ -114,8 +114,11 @@ class Autopilot:
         physics_dt_s: float,
         outer_dt_s: float,
         rangefinder_m: Callable[[], float | None] = lambda: None,
+        laws: ctl.OuterLaws = ctl.PYTHON_LAWS,
     ) -> None:
         self.params = params
+        self.laws = laws
+        """The outer loop's controllers: the Python's, or the extension's twin of them."""
         self.af = airframe
         self.physics_dt_s = physics_dt_s
         self.outer_dt_s = outer_dt_s
@@ -574,7 +577,7 @@ class Autopilot:
         if self.mode is Mode.BRAKE:
             # ModeBrake::init's set_correction_speed_accel_xy: the same speed and deceleration.
             limits = _brake_limits(limits, self.brake_speed_m_s)
-        acc, self.pos_state = ctl.position_control(
+        acc, self.pos_state = self.laws.position_control(
             self.ref,
             est.pos_ned_m,
             est.vel_ned_m_s,
@@ -585,7 +588,7 @@ class Autopilot:
         )
         if self.mode is Mode.ALT_HOLD:
             acc = (0.0, 0.0, acc[2])
-        q, thrust = ctl.thrust_vector_to_attitude(acc, self.heading_rad, self.af.mass_kg)
+        q, thrust = self.laws.thrust_vector_to_attitude(acc, self.heading_rad, self.af.mass_kg)
         self.att_target = AttitudeTarget(*q, thrust, self.heading_rate_rad_s)
 
     def compensation_gain(self) -> float:
@@ -737,7 +740,7 @@ class Autopilot:
                 # As ArduCopter's pva_control_run: the input runs on with its velocity and
                 # acceleration (zeroed at the timeout), the reference chases it.
                 self.pva_input = ctl.advance_reference(self.pva_input, dt)
-                self.ref = ctl.shape_to_input(self.ref, self.pva_input, limits, dt)
+                self.ref = self.laws.shape_to_input(self.ref, self.pva_input, limits, dt)
                 return
             if (
                 self.guided is not None
@@ -746,13 +749,13 @@ class Autopilot:
             ):
                 self.ref = _integrate_accel(self.ref, self.acc_target, limits, dt)
                 return
-            self.ref = ctl.shape_reference(
+            self.ref = self.laws.shape_reference(
                 self.ref, self.pos_target, self.vel_target, limits, self.pos_gains.pos_xy_p, dt
             )
         elif mode in _HOLDING:
             if mode is Mode.BRAKE:
                 limits = _brake_limits(limits, self.brake_speed_m_s)
-            self.ref = ctl.shape_reference(
+            self.ref = self.laws.shape_reference(
                 self.ref, None, (0.0, 0.0, 0.0), limits, self.pos_gains.pos_xy_p, dt
             )
         elif mode is Mode.RTL:
@@ -813,7 +816,7 @@ class Autopilot:
         if self.rtl_phase is RtlPhase.LAND:
             self.land_step(est, limits)
             return
-        self.ref = ctl.shape_reference(
+        self.ref = self.laws.shape_reference(
             self.ref,
             self.pos_target,
             (0.0, 0.0, 0.0),
@@ -856,7 +859,7 @@ class Autopilot:
             limits.jerk_xy_m_s3,
             limits.jerk_z_m_s3,
         )
-        self.ref = ctl.shape_reference(
+        self.ref = self.laws.shape_reference(
             self.ref, None, (0.0, 0.0, speed), lim, self.pos_gains.pos_xy_p, self.outer_dt_s
         )
 

@@ -122,9 +122,21 @@ def _rotation_matrix(q: Quat) -> np.ndarray:
     )
 
 
+def _row_norms(a: np.ndarray, keepdims: bool = False) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)``, computed as numpy computes it (the same ufuncs, so the
+    same doubles) without its argument handling: the fits call it thousands of times."""
+    squares = a * a
+    sums = (
+        np.add.reduce(squares, axis=1, keepdims=True)
+        if keepdims
+        else np.add.reduce(squares, axis=1)
+    )
+    return np.sqrt(sums)
+
+
 def dipole_field(r: np.ndarray, m: np.ndarray) -> np.ndarray:
     """H = (3 (m·r̂) r̂ − m) / (4π r³) for rows of r (N×3) from the transmitter; m unit."""
-    dist = np.linalg.norm(r, axis=1, keepdims=True)
+    dist = _row_norms(r, keepdims=True)
     rhat = r / dist
     return (3.0 * (rhat @ m)[:, None] * rhat - m) / (FOUR_PI * dist**3)
 
@@ -210,17 +222,20 @@ class _Problem:
         pos = self.pos
         if self.drift_sigma > 0.0:
             # The reported positions drift by x[7:9] m/s (north, east) about their mean.
-            pos = pos - np.column_stack([x[7] * self.dt, x[8] * self.dt, 0.0 * self.dt])
+            drift = np.empty_like(pos)
+            drift[:, 0], drift[:, 1], drift[:, 2] = x[7] * self.dt, x[8] * self.dt, 0.0 * self.dt
+            pos = pos - drift
         h_ned = dipole_field(pos - p_t, m)
         # The vehicle's heading is off by x[6] (a compass bias, the same for every reading of
         # one approach): the field it measured is the true one turned by that much.
         c, s = math.cos(x[6]), math.sin(x[6])
-        h_ned = np.column_stack(
-            [c * h_ned[:, 0] - s * h_ned[:, 1], s * h_ned[:, 0] + c * h_ned[:, 1], h_ned[:, 2]]
-        )
-        h_body = np.einsum("nij,nj->ni", self.rot_t, h_ned)
-        full = np.linalg.norm(h_body, axis=1)
-        horiz = np.linalg.norm(h_body[:, :2], axis=1)
+        turned = np.empty_like(h_ned)
+        turned[:, 0] = c * h_ned[:, 0] - s * h_ned[:, 1]
+        turned[:, 1] = s * h_ned[:, 0] + c * h_ned[:, 1]
+        turned[:, 2] = h_ned[:, 2]
+        h_body = np.einsum("nij,nj->ni", self.rot_t, turned)
+        full = _row_norms(h_body)
+        horiz = _row_norms(h_body[:, :2])
         strength = np.where(self.fine, full, np.maximum(horiz, 1e-12))
         d_pred = np.cbrt(self.kappa * math.exp(x[5]) / (FOUR_PI * strength))
         u_pred = h_body / np.maximum(full, 1e-15)[:, None]
@@ -229,7 +244,7 @@ class _Problem:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         d_pred, u_pred = self.predict(x)
         r_d = np.log(self.dist / d_pred) / SIGMA_LOG_DISTANCE
-        sign = np.where(np.sum(self.flux * u_pred, axis=1) >= 0.0, 1.0, -1.0)
+        sign = np.where(np.add.reduce(self.flux * u_pred, axis=1) >= 0.0, 1.0, -1.0)
         r_u = (self.flux * sign[:, None] - u_pred) / self.sigma_dir[:, None]
         prior = [x[5] / SIGMA_LOG_MOMENT, x[6] / SIGMA_HEADING_RAD]
         if self.drift_sigma > 0.0:

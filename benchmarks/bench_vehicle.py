@@ -41,6 +41,11 @@ from sitl.world import build_world, load_world_config
 
 SIM_SECONDS = 60.0
 REPEATS = 3
+VEHICLE_REPEATS = 9
+"""The vehicle alone runs a tenth of a second a repeat: on a shared VM one slice lost to a
+neighbour moves a repeat by half, so the vehicle's figures are the median of nine and the best
+of nine (timeit's reading: the fastest run is the code's speed, the others that plus
+interference)."""
 HOME_ALT_M = 2600.0
 
 
@@ -108,7 +113,7 @@ def _pattern(v: Vehicle, seconds: float) -> None:
 
 def _vehicle_rate(fly: Callable[[Vehicle, float], None], compiled: bool = True) -> dict[str, float]:
     runs = []
-    for _ in range(REPEATS):
+    for _ in range(VEHICLE_REPEATS):
         v = _flying(compiled=compiled)
         t0, c0 = time.perf_counter(), time.process_time()
         fly(v, SIM_SECONDS)
@@ -119,6 +124,7 @@ def _vehicle_rate(fly: Callable[[Vehicle, float], None], compiled: bool = True) 
         "sim_s": SIM_SECONDS,
         "wall_s": wall,
         "sim_per_wall": SIM_SECONDS / wall,
+        "best_sim_per_wall": SIM_SECONDS / min(w for w, _ in runs),
         "sim_per_cpu": SIM_SECONDS / cpu,
         "us_per_tick": wall / (SIM_SECONDS * PHYSICS_RATE_HZ) * 1e6,
     }
@@ -181,7 +187,8 @@ def _simulation_rate(fast_streams: bool) -> dict[str, float]:
 
 
 def run() -> dict[str, Any]:
-    """All figures, as a JSON-ready dict (medians of three runs of 60 simulated seconds)."""
+    """All figures, as a JSON-ready dict: runs of 60 simulated seconds, medians (and the
+    vehicle's best) of :data:`VEHICLE_REPEATS` or :data:`REPEATS`."""
     hover = _vehicle_rate(_hover)
     hover_python = _vehicle_rate(_hover, compiled=False)
     return {
@@ -206,7 +213,8 @@ def _print(results: dict[str, Any]) -> None:
     ):
         r = results[name]
         extra = (
-            f", {r['us_per_tick']:.2f} µs per 400 Hz tick"
+            f", {r['us_per_tick']:.2f} µs per 400 Hz tick; best of {VEHICLE_REPEATS}: "
+            f"{r['best_sim_per_wall']:.0f}×"
             if "us_per_tick" in r
             else f", {r['messages_per_sim_s']:.0f} messages per sim s"
         )

@@ -14,8 +14,9 @@ The model mirrors the receiver's physics (eq. 3–7) independently of the simula
 companion knows the transceiver standard, not the simulator.
 """
 
+import inspect
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -241,6 +242,61 @@ class _Problem:
         u_pred = h_body / np.maximum(full, 1e-15)[:, None]
         return d_pred, u_pred
 
+    def predict_many(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` for each row of ``xs`` (B × unknowns) at once, to the bit.
+
+        Every operation is either elementwise (the same IEEE operation on the same operands,
+        broadcast over the rows) or, where numpy might take another route for a stacked
+        operand (the matrix products), made row by row exactly as :meth:`predict` makes it.
+        """
+        rows = range(xs.shape[0])
+        m = np.array([_moment(x[3], x[4]) for x in xs])
+        pos = self.pos[None]
+        if self.drift_sigma > 0.0:
+            drift = np.empty((xs.shape[0], *self.pos.shape))
+            drift[..., 0] = xs[:, 7:8] * self.dt
+            drift[..., 1] = xs[:, 8:9] * self.dt
+            drift[..., 2] = 0.0 * self.dt
+            pos = pos - drift
+        r = pos - xs[:, None, :3]
+        dist = np.sqrt(np.add.reduce(r * r, axis=2, keepdims=True))
+        rhat = r / dist
+        along = np.array([rhat[b] @ m[b] for b in rows])
+        h_ned = (3.0 * along[:, :, None] * rhat - m[:, None, :]) / (FOUR_PI * dist**3)
+        c = np.array([math.cos(v) for v in xs[:, 6].tolist()])[:, None]
+        s = np.array([math.sin(v) for v in xs[:, 6].tolist()])[:, None]
+        turned = np.empty_like(h_ned)
+        turned[..., 0] = c * h_ned[..., 0] - s * h_ned[..., 1]
+        turned[..., 1] = s * h_ned[..., 0] + c * h_ned[..., 1]
+        turned[..., 2] = h_ned[..., 2]
+        h_body = np.array([np.einsum("nij,nj->ni", self.rot_t, turned[b]) for b in rows])
+        full: np.ndarray = np.sqrt(np.add.reduce(h_body * h_body, axis=2))
+        flat = h_body[..., :2]
+        horiz: np.ndarray = np.sqrt(np.add.reduce(flat * flat, axis=2))
+        strength = np.where(self.fine, full, np.maximum(horiz, 1e-12))
+        scale = np.array([self.kappa * math.exp(v) for v in xs[:, 5].tolist()])[:, None]
+        d_pred = np.cbrt(scale / (FOUR_PI * strength))
+        u_pred = h_body / np.maximum(full, 1e-15)[..., None]
+        return d_pred, u_pred
+
+    def residuals_many(self, xs: np.ndarray) -> np.ndarray:
+        """:meth:`residuals` for each row of ``xs``, as the rows of the result."""
+        d_pred, u_pred = self.predict_many(xs)
+        r_d = np.log(self.dist / d_pred) / SIGMA_LOG_DISTANCE
+        sign = np.where(np.add.reduce(self.flux * u_pred, axis=2) >= 0.0, 1.0, -1.0)
+        r_u = (self.flux * sign[..., None] - u_pred) / self.sigma_dir[:, None]
+        prior = [xs[:, 5] / SIGMA_LOG_MOMENT, xs[:, 6] / SIGMA_HEADING_RAD]
+        if self.drift_sigma > 0.0:
+            prior += [xs[:, 7] / self.drift_sigma, xs[:, 8] / self.drift_sigma]
+        return np.concatenate([r_d, r_u.reshape(xs.shape[0], -1), np.stack(prior, axis=1)], axis=1)
+
+    def map_residuals(
+        self, fun: Callable[[np.ndarray], np.ndarray], points: Iterable[np.ndarray]
+    ) -> list[np.ndarray]:
+        """least_squares' ``workers``: the finite-difference Jacobian's points (one per
+        unknown) evaluated together, ``fun`` (the same residuals) left uncalled."""
+        return list(self.residuals_many(np.array(list(points), dtype=float)))
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
         d_pred, u_pred = self.predict(x)
         r_d = np.log(self.dist / d_pred) / SIGMA_LOG_DISTANCE
@@ -250,6 +306,15 @@ class _Problem:
         if self.drift_sigma > 0.0:
             prior += [x[7] / self.drift_sigma, x[8] / self.drift_sigma]
         return np.concatenate([r_d, r_u.ravel(), prior])
+
+
+_LSQ_TAKES_WORKERS = "workers" in inspect.signature(least_squares).parameters
+
+
+def _batched(problem: _Problem) -> dict[str, object]:
+    """Where SciPy's least_squares evaluates its finite differences through ``workers``
+    (1.16 on), let it evaluate them in one batch; older SciPys do them one by one."""
+    return {"workers": problem.map_residuals} if _LSQ_TAKES_WORKERS else {}
 
 
 def fit_dipole(
@@ -315,7 +380,9 @@ def _fit(
     x_scale = [1, 1, 1, 0.5, 0.5, 0.1, 0.05] + [drift] * len(extra)
     best = None
     for x0 in starts:
-        sol = least_squares(problem.residuals, x0, method="lm", x_scale=x_scale)
+        sol = least_squares(
+            problem.residuals, x0, method="lm", x_scale=x_scale, **_batched(problem)
+        )
         if best is None or sol.cost < best.cost:
             best = sol
         dof = max(best.fun.size - best.x.size, 1)

@@ -19,6 +19,7 @@ from companion.localise import (
     FINE_RANGE_M,
     KAPPA_EQ,
     VictimEstimate,
+    _Problem,
     baseline_estimate,
     fit_dipole,
     full_field_distance,
@@ -163,6 +164,25 @@ def test_the_dipole_fit_finds_the_transmitter_and_beats_eq11(
     # the fit is far better, and it is better in (nearly) every single case.
     assert np.mean(fit) < 0.25 * np.mean(base), (fit, base)
     assert sum(f < b for f, b in zip(fit, base, strict=True)) >= len(fit) - 1
+
+
+@pytest.mark.parametrize("drift", [0.0, 0.02])
+def test_the_residuals_of_many_points_at_once_are_each_points_to_the_bit(drift: float) -> None:
+    """The fit's Jacobian is taken in one batch (least_squares' workers): every row must be
+    the residuals of its own point, bit for bit, or a fit would depend on how it was taken."""
+    s = scene(4, REALISTIC)
+    near = [r for r in s.readings if r.has_signal][:60]
+    problem = _Problem(near, KAPPA_EQ, FINE_RANGE_M, drift)
+    rng = np.random.default_rng(3)
+    unknowns = 9 if drift else 7
+    base = np.concatenate([s.truth_ned_m, [1.0, 0.5, 0.1, 0.02, 0.01, -0.01][: unknowns - 3]])
+    points = [base + rng.normal(0.0, 2.0, unknowns) * rng.random() for _ in range(40)]
+    points.append(base + np.array([0.0] * (unknowns - 1) + [1e-8]))  # a finite-difference step
+    together = problem.map_residuals(problem.residuals, iter(points))
+    for x, row in zip(points, together, strict=True):
+        one = problem.residuals(x)
+        assert row.shape == one.shape
+        assert row.tobytes() == one.tobytes()
 
 
 @pytest.mark.parametrize("seed", [3, 7])

@@ -157,4 +157,14 @@ class Background:
             job.future.cancel()
 
     def close(self) -> None:
+        """Drop what is queued and stop the worker now: a job still running (at nice 10, on a
+        busy machine, perhaps still importing SciPy) is not waited for. Python joins a
+        process pool's worker at exit, so a worker left running would hold a Ctrl-C'd
+        companion for as long as it takes (24 s measured with the cores busy)."""
+        # The executor has no public way to stop its workers before Python 3.14's
+        # terminate_workers; its process table (which shutdown forgets) is the one it reads.
+        workers = list((getattr(self._pool, "_processes", None) or {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            if worker.is_alive():
+                worker.terminate()

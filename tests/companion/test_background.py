@@ -86,6 +86,22 @@ def test_a_lost_worker_process_is_replaced_and_the_job_still_runs() -> None:
         bg.close()
 
 
+def test_closing_stops_a_worker_busy_with_a_job_at_once() -> None:
+    """A Ctrl-C'd companion exits when its loop is done, not when the worker's job is: Python
+    joins a process pool's workers at exit (a busy machine held one for 24 s that way)."""
+    bg = Background(deterministic=False)
+    bg.submit("pid", 0.0, os.getpid)
+    worker = _take(bg, "pid", 1.0)
+    assert isinstance(worker, int)
+    bg.submit("long", 1.0, functools.partial(time.sleep, 120.0))
+    time.sleep(0.2)  # the job has reached the worker
+    started = time.monotonic()
+    bg.close()
+    while _alive(worker) and time.monotonic() - started < 10.0:
+        time.sleep(0.02)
+    assert not _alive(worker), "the worker still runs its job after close()"
+
+
 CHILD = """
 import os, sys, time
 from companion.background import Background

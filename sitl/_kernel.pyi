@@ -24,6 +24,7 @@ def run(
     inner_constants: bytes,
     state_type: type[RigidBodyState],
     rate_type: type[RateState],
+    /,
 ) -> tuple[int, RigidBodyState, RateState, RigidBodyState | None]: ...
 
 GRAVITY_M_S2: float
@@ -35,9 +36,10 @@ def shape_reference(
     limits: MotionLimits,
     pos_p: float,
     dt_s: float,
+    /,
 ) -> Reference: ...
 def shape_to_input(
-    ref: Reference, target: Reference, limits: MotionLimits, dt_s: float
+    ref: Reference, target: Reference, limits: MotionLimits, dt_s: float, /
 ) -> Reference: ...
 def position_control(
     ref: Reference,
@@ -47,8 +49,9 @@ def position_control(
     gains: PositionGains,
     dt_s: float,
     limits: MotionLimits | None = None,
+    /,
 ) -> tuple[tuple[float, float, float], PositionState]: ...
 def thrust_vector_to_attitude(
-    accel_cmd_ned: tuple[float, float, float], yaw_rad: float, mass_kg: float
+    accel_cmd_ned: tuple[float, float, float], yaw_rad: float, mass_kg: float, /
 ) -> tuple[tuple[float, float, float, float], float]: ...
-def hypot(a: float, b: float) -> float: ...
+def hypot(a: float, b: float, /) -> float: ...

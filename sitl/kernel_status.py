@@ -1,12 +1,13 @@
-"""Whether the compiled 400 Hz loop (``sitl/_kernel.c``) can be used, and the loop if it can.
+"""Whether the compiled loops (``sitl/_kernel.c``) can be used, and the extension if they can.
 
 ``python -m sitl.kernel_status`` is the install's check (the Makefile runs it): where a C
 compiler is at hand, the extension must have been built from the source beside it; where
-there is none, the vehicle runs the Python loop (3x slower, the same results) and this says so.
+there is none, the vehicle runs the Python (3-4x slower, the same results) and this says so.
 """
 
 import importlib
 import importlib.util
+import math
 import pathlib
 import shlex
 import shutil
@@ -37,13 +38,14 @@ def stale_build() -> str | None:
     build = built()
     if build is not None and CHECKOUT and stale(SOURCE, build):
         return (
-            f"sitl/_kernel.c is newer than its build {build.name}: the 400 Hz loop runs in "
-            "Python (3-4x slower) until make rebuilds it"
+            f"sitl/_kernel.c is newer than its build {build.name}: the vehicle runs its "
+            "Python loops (3-4x slower) until make rebuilds it"
         )
     return None
 
 
 FUNCTIONS = (
+    "hypot",
     "run",
     "shape_reference",
     "shape_to_input",
@@ -69,7 +71,38 @@ def load() -> tuple[ModuleType | None, str | None]:
     missing = [name for name in FUNCTIONS if not hasattr(module, name)]
     if missing:
         return None, f"sitl._kernel lacks {', '.join(missing)}: make rebuilds it"
+    if not _same_hypot(module):
+        version = ".".join(map(str, sys.version_info[:2]))
+        return None, (
+            f"{OTHER_HYPOT} and this Python {version} rounds math.hypot otherwise: the vehicle "
+            "runs its Python loops"
+        )
     return module, None
+
+
+OTHER_HYPOT = "sitl._kernel's hypot is CPython 3.11's,"
+"""How :func:`load` begins its reason when this Python's math.hypot is another: no rebuild
+helps, and the Python loops give this Python's results (3-4x slower)."""
+
+
+HYPOT_PROBES = (
+    (3.0, 4.0),
+    (1e-3, 7.5),
+    (0.1, 0.2),
+    (123456.789, 0.000123),
+    (1e300, 3e299),
+    (2.2250738585072014e-308, 1.5e-308),
+    (1.1e-310, 7.7e-311),
+    (5e-324, 5e-324),
+    (float.fromhex("0x0.374c1fc15457ep-1022"), float.fromhex("0x0.2e1a7c26fac76p-1022")),
+)
+"""Pairs whose math.hypot the extension must round as this Python does (normal, huge and
+subnormal magnitudes; the last, two subnormals, is one that CPython 3.12's algorithm rounds
+otherwise): its outer loop's norms are the Python's only if its hypot is."""
+
+
+def _same_hypot(module: ModuleType) -> bool:
+    return all(module.hypot(a, b) == math.hypot(a, b) for a, b in HYPOT_PROBES)
 
 
 def problem() -> str | None:
@@ -91,14 +124,19 @@ def main() -> int:
     if why is None:
         return 0
     cc = compiler()
+    if why.startswith(OTHER_HYPOT):
+        print(f"note: {why}, 3-4x slower")
+        return 0
     if cc is None:
         print(
-            f"note: {why} (no C compiler, or no Python headers): the vehicle's 400 Hz loop "
-            "runs in Python, 3x slower"
+            f"note: {why} (no C compiler, or no Python headers): the vehicle runs its loops "
+            "in Python, 3-4x slower"
         )
         return 0
+    if built() is None:
+        why = f"{why}, though {cc} is here: the build failed"
     print(
-        f"error: {why}, though {cc} is here: the build failed; see why with "
+        f"error: {why}; rebuild, and see why it fails if it does, with "
         f"{sys.executable} setup.py build_ext --inplace",
         file=sys.stderr,
     )

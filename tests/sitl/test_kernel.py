@@ -261,7 +261,10 @@ def test_a_build_older_than_its_source_is_not_used(tmp_path) -> None:
 def test_where_there_is_a_c_compiler_the_kernel_is_built_and_in_use() -> None:
     """A _kernel.c that does not compile must not pass unnoticed: the extension is optional
     (an install without a compiler goes on), so without this the tests above would skip."""
-    assert problem() is None, f"{problem()} (see: python setup.py build_ext --inplace)"
+    why = problem()
+    if why is not None and why.startswith(kernel_status.OTHER_HYPOT):
+        pytest.skip(why)  # a Python other than 3.11: the Python loops are this one's results
+    assert why is None, f"{why} (see: python setup.py build_ext --inplace)"
     assert COMPILED
 
 
@@ -273,4 +276,24 @@ def test_a_build_without_the_outer_laws_is_not_used(monkeypatch) -> None:
     monkeypatch.setattr(kernel_status.importlib, "import_module", lambda name: old)
     module, why = kernel_status.load()
     assert module is None
-    assert why is not None and "lacks shape_reference" in why and "make rebuilds" in why
+    assert why is not None and why.startswith("sitl._kernel lacks") and "make rebuilds" in why
+    assert "shape_reference" in why
+
+
+@needs_kernel
+def test_a_kernel_whose_hypot_is_not_this_pythons_is_not_used(monkeypatch) -> None:
+    """On a Python that rounds math.hypot otherwise (3.12 changed its algorithm) the
+    extension's laws would not be the Python's twin: the vehicle runs the Python."""
+    real = kernel_status.load()[0]
+    other = types.SimpleNamespace(
+        **{name: getattr(real, name) for name in kernel_status.FUNCTIONS},
+    )
+    other.hypot = lambda a, b: (
+        math.nextafter(math.hypot(a, b), math.inf) if a < 1e-300 else math.hypot(a, b)
+    )
+    monkeypatch.setattr(kernel_status.importlib, "import_module", lambda name: other)
+    module, why = kernel_status.load()
+    assert module is None
+    assert why is not None and why.startswith(kernel_status.OTHER_HYPOT)
+    monkeypatch.setattr(kernel_status, "problem", lambda: why)
+    assert kernel_status.main() == 0, "no rebuild helps: a note, not an error"

@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 GCS_ENDPOINT = "udpout:127.0.0.1:14550"
+WARNINGS_EVERY_S = 1.0
+"""How often (wall s) the SITL's log is read for warnings while it runs."""
 LOCKSTEP_WALL_PATIENCE_S = 600.0
 """How long `companion sim --fast` and its SITL wait for each other (wall s): only a peer alive
 but wedged is waited out; a dead one is seen at once."""
@@ -105,11 +107,18 @@ class SitlProcess:
         except BaseException:
             self._log.close()
             raise
+        self._read_to = 0
+        self._checked = time.monotonic()
 
     def died(self) -> str | None:
-        """Why the SITL is gone, or None while it runs."""
+        """Why the SITL is gone, or None while it runs (and, once a wall second, what it
+        warned of since: a stale build, said at its start, reaches the user before the
+        flight rather than after it)."""
         code = self.proc.poll()
         if code is None:
+            if time.monotonic() - self._checked >= WARNINGS_EVERY_S:
+                self._checked = time.monotonic()
+                self._pass_on_warnings()
             return None
         if code < 0:
             return f"the SITL was killed ({signal.Signals(-code).name})"
@@ -121,10 +130,20 @@ class SitlProcess:
         return f"the SITL exited with code {code}"
 
     def stop(self) -> None:
-        """Stop it, and pass on what it warned of (its log is read by few)."""
+        """Stop it, and pass on what it warned of that was not passed on yet."""
         child.stop(self.proc)
         self._log.close()
-        for line in self.log_path.read_text(errors="replace").splitlines():
+        self._pass_on_warnings(everything=True)
+
+    def _pass_on_warnings(self, everything: bool = False) -> None:
+        """The log's "sitl: warning:" lines since the last look (its log is read by few);
+        whole lines only while the SITL may be writing, ``everything`` once it is gone."""
+        with self.log_path.open("rb") as f:
+            f.seek(self._read_to)
+            new = f.read()
+        end = len(new) if everything else new.rfind(b"\n") + 1
+        self._read_to += end
+        for line in new[:end].decode(errors="replace").splitlines():
             if line.startswith("sitl: warning:"):
                 log.warning("%s", line)
 

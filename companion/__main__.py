@@ -121,6 +121,8 @@ class TerminalProgress:
 
     def __init__(self) -> None:
         self.tty = sys.stderr.isatty()
+        self.shows_coverage = self.tty
+        """Only the bar shows it: the phase lines do not."""
         self.last_phase: object = None
         self.last_draw = 0.0
 

@@ -179,12 +179,18 @@ class RunResult:
 class ProgressSink(Protocol):
     """Something that shows the mission's progress (the CLI's bar); the runner only calls it."""
 
+    shows_coverage: bool
+    """It displays the coverage flown so far: the mission measures it for it (now and then, in
+    the background), and for no one else."""
+
     def update(self, mission: Mission, now_s: float) -> None: ...
 
     def close(self) -> None: ...
 
 
 class _Silent:
+    shows_coverage = False
+
     def update(self, mission: Mission, now_s: float) -> None:
         return
 
@@ -395,11 +401,12 @@ def run_mission(
         resume=resume.state if resume is not None else None,
         on_change=saver,
     )
+    bar = progress or _Silent()
+    mission.measure_progress = bar.shows_coverage
     if resume is not None:
         mission.record.track = list(resume.track)
         mission.record.listening = list(resume.listening)
         mission.record.origin_before = resume.origin
-    bar = progress or _Silent()
     loop = _Loop(
         mission,
         link,

@@ -105,6 +105,9 @@ class MissionBase:
         self._sent_s = -math.inf
         self.coverage: Coverage | None = None
         self._coverage_so_far = 0.0
+        self.measure_progress = True
+        """Measure the coverage so far for ``coverage_progress`` (the runner clears it when no
+        display shows it)."""
         self._progress_s = -math.inf
         self.hole_passes: list[tuple[float, float]] | None = None
         """The points still to fly through the holes (None: the holes are not being flown)."""

@@ -29,7 +29,9 @@ class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingP
     @property
     def coverage_progress(self) -> float:
         """The report's coverage of the track flown so far (for the progress display),
-        measured every :data:`PROGRESS_PERIOD_S` in the background."""
+        measured every :data:`PROGRESS_PERIOD_S` in the background while
+        ``measure_progress`` (a display shows it: on a mission of the default avalanche the
+        measurements cost as much CPU as all its dipole fits)."""
         if self.coverage is not None:
             return self.coverage.fraction
         return self._coverage_so_far
@@ -74,6 +76,8 @@ class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingP
         ready, fraction = self.background.take("progress", now_s, wait=False)  # display only
         if ready:
             self._coverage_so_far = fraction
+        if not self.measure_progress:
+            return
         if self.phase in FLYING_PHASES and now_s - self._progress_s >= PROGRESS_PERIOD_S:
             self._progress_s = now_s
             self._submit_coverage("progress", now_s, fraction_only=True)

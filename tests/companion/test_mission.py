@@ -610,6 +610,30 @@ def test_the_vehicle_leaving_guided_aborts_the_mission(
     assert_continuous(vehicle.setpoints(), cfg)
 
 
+@pytest.mark.parametrize("shown", [True, False], ids=["a-bar", "no-display"])
+def test_the_coverage_so_far_is_measured_for_a_display_only(
+    link: VehicleLink, vehicle: ScriptedVehicle, shown: bool
+) -> None:
+    """The progress bar's coverage is measured every 30 s of search in the background; with no
+    display to show it (a log, a campaign, a benchmark) not at all: on the default avalanche
+    those measurements cost as much as the mission's fits."""
+    mission = Mission(search_config(WIDE_AREA), link)
+    mission.measure_progress = shown
+    fly(mission, vehicle, lambda m: m.phase is Phase.SEARCH, max_s=120.0)
+    fly(mission, vehicle, None, max_s=45.0)
+    assert mission.phase is Phase.SEARCH
+    if shown:
+        # The newest measurement: already shown, or still in the worker (waited for here;
+        # one asked for meanwhile is run once that one is taken).
+        fraction, work, now = mission.coverage_progress, mission.background, mission.now_s
+        while work.busy("progress"):
+            now += 3600.0
+            fraction = work.take("progress", now)[1]
+        assert 0.0 < fraction < 1.0
+    else:
+        assert mission.coverage_progress == 0.0 and not mission.background.busy("progress")
+
+
 # --- the runner's safety net ---------------------------------------------------------------
 
 
@@ -633,6 +657,7 @@ def test_a_fault_inside_the_mission_never_escapes_the_runner(tmp_path: pathlib.P
         link.close()
         vehicle.close()
     assert mission.outcome is Outcome.ERROR and mission.done
+    assert not mission.measure_progress  # no display asked for the coverage so far
     assert mission.error is not None and mission.error.startswith("mission fault:")
     assert "area.corners_latlon_deg[0]" in mission.error and "20 km" in mission.error
     assert vehicle.commands(SET_MODE) == [] and vehicle.commands(ARM) == []

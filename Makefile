@@ -10,6 +10,10 @@ $(STAMP): pyproject.toml setup.py sitl/_kernel.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	# The project's own bytecode, once: an editable install compiles none, and where
+	# PYTHONDONTWRITEBYTECODE is set (this project's CI machines) every process would compile
+	# every module it imports again (the SITL's first heartbeat 0.56-0.65 s instead of 0.47-0.49).
+	$(BIN)/python -m compileall -q avalanche companion sitl benchmarks
 	$(BIN)/python -m sitl.kernel_status
 	touch $(STAMP)
 

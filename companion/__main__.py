@@ -356,7 +356,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _open_standard_streams() -> None:
+    """A closed stdin, stdout or stderr (``2>&-``) becomes /dev/null.
+
+    Otherwise Python has no ``sys.stderr`` (the progress bar and every message fail on it), and
+    the next file or socket opened takes the closed descriptor: the SITL, started with the
+    companion's stderr, would write its log into the vehicle's socket or the tlog."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            os.open(os.devnull, os.O_RDWR)  # the lowest free descriptor: this one
+    if sys.stdout is None:
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - for the program's whole life
+    if sys.stderr is None:
+        sys.stderr = open(os.devnull, "w")  # noqa: SIM115
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _open_standard_streams()
     if signal.getsignal(signal.SIGINT) is _interrupted_early:
         signal.signal(signal.SIGINT, signal.default_int_handler)  # handled below from here on
     args = build_parser().parse_args(argv)

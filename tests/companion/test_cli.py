@@ -4,6 +4,7 @@ Every refusal must name the flag or the field and the reason on exactly one line
 without a traceback, and leave nothing behind (no run folder, no empty log).
 """
 
+import io
 import json
 import os
 import pathlib
@@ -19,6 +20,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.__main__ import TerminalProgress
 from companion.config import load_search_config
 from companion.resume import STATE_FILE, MissionState, config_digest
 from companion.tlog import TlogWriter
@@ -263,6 +265,41 @@ def test_a_resume_that_never_hears_the_vehicle_keeps_the_saved_search(
     assert json.loads((run_dir / "report-before-resume-1.json").read_text()) == {
         "outcome": "INTERRUPTED"
     }
+
+
+@pytest.mark.parametrize("tty", [True, False], ids=["terminal", "file"])
+def test_only_the_terminal_bar_asks_for_the_coverage_so_far(
+    monkeypatch: pytest.MonkeyPatch, tty: bool
+) -> None:
+    """On a terminal the bar shows the coverage so far; written to a file, the phase lines do
+    not, and then nothing is measured for them (the mission's ``measure_progress``)."""
+
+    class Stderr(io.StringIO):
+        def isatty(self) -> bool:
+            return tty
+
+    monkeypatch.setattr(sys, "stderr", Stderr())
+    assert TerminalProgress().shows_coverage is tty
+
+
+def test_a_closed_stderr_is_no_internal_error(tmp_path: pathlib.Path) -> None:
+    """``companion fly ... 2>&-``: the progress display and the messages go nowhere, the flight
+    (here: no vehicle to hear) ends as it would with them, its report written."""
+    tiny = REPO / "tests" / "e2e" / "data" / "tiny_search.yaml"
+    fly = ["fly", "--connect", "udpin:127.0.0.1:0", "--wait", "1", "--search", str(tiny)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion", *fly, "--out-dir", str(tmp_path / "run")],
+        cwd=tmp_path,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+        stdout=subprocess.PIPE,
+        preexec_fn=lambda: os.close(2),  # in the child: its stderr closed, as by 2>&-
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert "internal error" not in proc.stdout
+    assert proc.returncode == 1 and "Fault LINK_LOST" in proc.stdout, proc.stdout
+    assert json.loads((tmp_path / "run" / "report.json").read_text())["outcome"] == "ERROR"
 
 
 def test_a_state_file_of_binary_garbage_is_one_line(tmp_path: pathlib.Path) -> None:

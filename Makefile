@@ -4,20 +4,23 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck unit calibration conformance bench arducopter-mission clean
+.PHONY: bytecode demo test lint typecheck unit calibration conformance bench arducopter-mission clean
 
 $(STAMP): pyproject.toml setup.py sitl/_kernel.c
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
-	# The project's own bytecode, once: an editable install compiles none, and where
-	# PYTHONDONTWRITEBYTECODE is set (this project's CI machines) every process would compile
-	# every module it imports again (the SITL's first heartbeat 0.56-0.65 s instead of 0.47-0.49).
-	$(BIN)/python -m compileall -q avalanche companion sitl benchmarks
 	$(BIN)/python -m sitl.kernel_status
 	touch $(STAMP)
 
-demo: $(STAMP)
+# The project's own bytecode, brought up to date before it runs. An editable install compiles
+# none, and where PYTHONDONTWRITEBYTECODE is set (this project's CI machines) every process would
+# compile every module it imports again (the SITL's first heartbeat 0.56-0.65 s instead of
+# 0.43-0.49). Python checks each file against its source: a stale one is never used.
+bytecode: $(STAMP)
+	$(BIN)/python -m compileall -q avalanche companion sitl benchmarks
+
+demo: bytecode
 	$(BIN)/python -m companion sim
 
 lint: $(STAMP)
@@ -27,7 +30,7 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
-unit: $(STAMP)
+unit: bytecode
 	$(BIN)/python -m pytest -n 2 --dist loadgroup tests
 
 test: lint typecheck unit
@@ -41,7 +44,7 @@ calibration: $(STAMP)
 conformance: $(STAMP)
 	$(BIN)/python -m benchmarks.bench_conformance
 
-bench: $(STAMP)
+bench: bytecode
 	$(BIN)/python -m benchmarks
 
 # Whole searches by `companion fly` on ArduPilot's ArduCopter 4.6.3 SITL with the attached

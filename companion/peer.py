@@ -14,6 +14,13 @@ datagram is known by its sender:
 
 Datagrams from any other address are dropped unread and counted. With signing on, a spoofed
 first message fails its signature and locks nothing.
+
+A listening socket is the companion's alone. pymavlink binds ``udpin`` with SO_REUSEADDR, with
+which Linux binds a second such socket to a port already taken, and even hands a port in use
+out again for port 0 (155 times in 3,000 binds here): two programs on one machine would then
+split a vehicle's stream, and one of them would answer the other's vehicle (a test flight lost
+its vehicle that way to a simulation run beside it). :class:`UdpPeer` binds the address again
+without it: a port in use is refused (EADDRINUSE), port 0 is a port no one else holds.
 """
 
 import errno
@@ -32,12 +39,30 @@ Address = tuple[str, int]
 MAX_DATAGRAM = 65535
 
 
+def _bind_exclusively(conn: mavutil.mavudp, address: Address) -> None:
+    """Replace pymavlink's listening socket by one bound to ``address`` without SO_REUSEADDR
+    (module doc). Raises OSError (EADDRINUSE) where another socket holds the port."""
+    conn.port.close()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(address)
+    except OSError:
+        sock.close()
+        raise
+    sock.setblocking(False)
+    conn.port = sock
+    conn.fd = sock.fileno()
+
+
 class UdpPeer:
     """Reads and writes one pymavlink UDP connection's socket for a single peer (module doc)."""
 
-    def __init__(self, conn: mavutil.mavudp) -> None:
-        self.sock: socket.socket = conn.port
+    def __init__(self, conn: mavutil.mavudp, listen_on: Address | None = None) -> None:
+        """``listen_on``: the address a ``udpin`` connection was asked for (port 0: any free)."""
         self.listening = bool(conn.udp_server)
+        if self.listening:
+            _bind_exclusively(conn, listen_on or conn.port.getsockname())
+        self.sock: socket.socket = conn.port
         self.peer: Address | None = None
         if not self.listening:
             host, port = conn.destination_addr

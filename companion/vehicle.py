@@ -11,6 +11,7 @@ Every message in either direction is written to the flight's tlog.
 import logging
 import math
 import os
+import socket
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -479,6 +480,15 @@ class PendingCommand:
     result: int | None = None
 
 
+def _listen_address(endpoint: str) -> tuple[str, int] | None:
+    """``udpin:HOST:PORT``'s address as asked for (None for any other endpoint)."""
+    kind, _, rest = endpoint.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind != "udpin" or not port.isdigit():
+        return None
+    return socket.gethostbyname(host or "0.0.0.0"), int(port)
+
+
 class VehicleLink:
     """A MAVLink connection to one vehicle, its telemetry, and the flight's tlog."""
 
@@ -526,11 +536,14 @@ class VehicleLink:
         self.bad_datagrams = 0
         self.signature_refused = 0
         """Messages dropped for their signature (a wrong key, or unsigned where we sign)."""
-        self.udp = (
-            UdpPeer(self.conn)
-            if isinstance(self.conn, mavutil.mavudp) and not self.conn.broadcast
-            else None
-        )
+        try:
+            self.udp = (
+                UdpPeer(self.conn, _listen_address(endpoint))
+                if isinstance(self.conn, mavutil.mavudp) and not self.conn.broadcast
+                else None
+            )
+        except OSError as exc:
+            raise LinkError(f"cannot open {endpoint}: {exc.strerror or exc}") from None
         """UDP: the one address talked to (:mod:`companion.peer`); None for TCP or serial."""
         self._out: list[bytes] = []
         self._out_len = 0

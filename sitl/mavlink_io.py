@@ -96,7 +96,9 @@ class UdpEndpoint(Endpoint):
         """udpout: datagrams from an address other than the peer's, dropped."""
         try:
             if spec.kind == "udpin":
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                # Without SO_REUSEADDR: with it Linux lets a second program bind the same port
+                # (and hands a port in use out again for port 0), and the two would split the
+                # ground station's datagrams. A port in use is refused instead.
                 self.sock.bind((spec.host, spec.port))
             else:
                 peer = (socket.gethostbyname(spec.host), spec.port)

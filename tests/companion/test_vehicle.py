@@ -23,6 +23,7 @@ from companion.vehicle import (
     COMMAND_ATTEMPTS,
     COMPANION_COMPID,
     DATAGRAM_BYTES,
+    LinkError,
     Telemetry,
     VehicleLink,
     quat_from_euler,
@@ -537,5 +538,37 @@ def test_a_forged_far_future_frame_does_not_lock_the_vehicle_out() -> None:
                 link.poll(0.2)
         assert link.telemetry.heartbeat_seen and link.telemetry.custom_mode == GUIDED
         assert link.bad >= 1
+    finally:
+        link.close()
+
+
+def _reuse_bind(port: int) -> OSError | None:
+    """What binding a second SO_REUSEADDR socket (pymavlink's udpin, another companion) to
+    ``port`` on loopback gives: None if it shares the port."""
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        other.bind(("127.0.0.1", port))
+    except OSError as exc:
+        return exc
+    finally:
+        other.close()
+    return None
+
+
+def test_the_companions_port_is_its_alone() -> None:
+    """Linux shares a port between SO_REUSEADDR sockets (and hands one in use out again for
+    port 0): two programs would split a vehicle's stream and one answer the other's vehicle.
+    The companion's port is refused to anyone else, and a port in use is refused to it."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as plain:
+        plain.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        plain.bind(("127.0.0.1", 0))
+        assert _reuse_bind(plain.getsockname()[1]) is None  # what pymavlink's socket allows
+    link = VehicleLink("udpin:127.0.0.1:0")
+    try:
+        port = int(link.conn.port.getsockname()[1])
+        assert isinstance(_reuse_bind(port), OSError)
+        with pytest.raises(LinkError, match=f"cannot open udpin:127.0.0.1:{port}: .*in use"):
+            VehicleLink(f"udpin:127.0.0.1:{port}")
     finally:
         link.close()

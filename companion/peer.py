@@ -39,7 +39,7 @@ Address = tuple[str, int]
 MAX_DATAGRAM = 65535
 
 
-def _bind_exclusively(conn: mavutil.mavudp, address: Address) -> None:
+def bind_exclusively(conn: mavutil.mavudp, address: Address) -> None:
     """Replace pymavlink's listening socket by one bound to ``address`` without SO_REUSEADDR
     (module doc). Raises OSError (EADDRINUSE) where another socket holds the port."""
     conn.port.close()
@@ -61,7 +61,7 @@ class UdpPeer:
         """``listen_on``: the address a ``udpin`` connection was asked for (port 0: any free)."""
         self.listening = bool(conn.udp_server)
         if self.listening:
-            _bind_exclusively(conn, listen_on or conn.port.getsockname())
+            bind_exclusively(conn, listen_on or conn.port.getsockname())
         self.sock: socket.socket = conn.port
         self.peer: Address | None = None
         if not self.listening:

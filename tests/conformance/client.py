@@ -25,6 +25,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.peer import bind_exclusively
+
 GCS_SYSID = 255
 GCS_COMPID = 190
 MAV_FRAME_LOCAL_NED = 1
@@ -77,6 +79,7 @@ class Client:
             source_component=GCS_COMPID,
             dialect="ardupilotmega",
         )
+        bind_exclusively(conn, ("127.0.0.1", 0))  # a port no other test shares
         return cls(conn, speedup)
 
     @property

@@ -20,6 +20,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion import child
+from companion.peer import bind_exclusively
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
@@ -206,6 +207,7 @@ def ground_station() -> GroundStation:
     conn = mavutil.mavlink_connection(
         "udpin:127.0.0.1:0", source_system=255, source_component=190, dialect="ardupilotmega"
     )
+    bind_exclusively(conn, ("127.0.0.1", 0))  # a port no other test shares
     return GroundStation(conn)
 
 

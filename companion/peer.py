@@ -39,13 +39,15 @@ Address = tuple[str, int]
 MAX_DATAGRAM = 65535
 
 
-def bind_exclusively(conn: mavutil.mavudp, address: Address) -> None:
-    """Replace pymavlink's listening socket by one bound to ``address`` without SO_REUSEADDR
-    (module doc). Raises OSError (EADDRINUSE) where another socket holds the port."""
+def bind_exclusively(conn: mavutil.mavudp) -> None:
+    """Replace pymavlink's listening socket by one bound to the address it was asked for
+    (``HOST:PORT``; port 0: any free one), without SO_REUSEADDR (module doc). Raises OSError
+    (EADDRINUSE) where another socket holds the port."""
+    host, _, port = str(conn.address).rpartition(":")
     conn.port.close()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sock.bind(address)
+        sock.bind((host, int(port)))
     except OSError:
         sock.close()
         raise
@@ -57,11 +59,10 @@ def bind_exclusively(conn: mavutil.mavudp, address: Address) -> None:
 class UdpPeer:
     """Reads and writes one pymavlink UDP connection's socket for a single peer (module doc)."""
 
-    def __init__(self, conn: mavutil.mavudp, listen_on: Address | None = None) -> None:
-        """``listen_on``: the address a ``udpin`` connection was asked for (port 0: any free)."""
+    def __init__(self, conn: mavutil.mavudp) -> None:
         self.listening = bool(conn.udp_server)
         if self.listening:
-            bind_exclusively(conn, listen_on or conn.port.getsockname())
+            bind_exclusively(conn)
         self.sock: socket.socket = conn.port
         self.peer: Address | None = None
         if not self.listening:

@@ -11,7 +11,6 @@ Every message in either direction is written to the flight's tlog.
 import logging
 import math
 import os
-import socket
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -480,15 +479,6 @@ class PendingCommand:
     result: int | None = None
 
 
-def _listen_address(endpoint: str) -> tuple[str, int] | None:
-    """``udpin:HOST:PORT``'s address as asked for (None for any other endpoint)."""
-    kind, _, rest = endpoint.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind != "udpin" or not port.isdigit():
-        return None
-    return socket.gethostbyname(host or "0.0.0.0"), int(port)
-
-
 class VehicleLink:
     """A MAVLink connection to one vehicle, its telemetry, and the flight's tlog."""
 
@@ -538,7 +528,7 @@ class VehicleLink:
         """Messages dropped for their signature (a wrong key, or unsigned where we sign)."""
         try:
             self.udp = (
-                UdpPeer(self.conn, _listen_address(endpoint))
+                UdpPeer(self.conn)
                 if isinstance(self.conn, mavutil.mavudp) and not self.conn.broadcast
                 else None
             )

@@ -79,7 +79,7 @@ class Client:
             source_component=GCS_COMPID,
             dialect="ardupilotmega",
         )
-        bind_exclusively(conn, ("127.0.0.1", 0))  # a port no other test shares
+        bind_exclusively(conn)  # a port no other test shares
         return cls(conn, speedup)
 
     @property

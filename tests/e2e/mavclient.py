@@ -207,7 +207,7 @@ def ground_station() -> GroundStation:
     conn = mavutil.mavlink_connection(
         "udpin:127.0.0.1:0", source_system=255, source_component=190, dialect="ardupilotmega"
     )
-    bind_exclusively(conn, ("127.0.0.1", 0))  # a port no other test shares
+    bind_exclusively(conn)  # a port no other test shares
     return GroundStation(conn)
 
 

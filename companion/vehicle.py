@@ -20,7 +20,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import Geodetic, geodetic_from_ned, signing
-from avalanche.udplink import reset_parser
+from avalanche.mavframes import encode_frame, parse_datagram
 from companion.errors import CompanionError
 from companion.peer import UdpPeer
 from companion.tlog import TlogWriter
@@ -600,7 +600,7 @@ class VehicleLink:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Queue a message for ``flush`` (one datagram per tick, not one per message)."""
         mav = self.conn.mav
-        raw = msg.pack(mav)
+        raw = encode_frame(msg, mav)
         mav.seq = (mav.seq + 1) % 256
         self._log(bytes(raw))
         if self._out_len + len(raw) > DATAGRAM_BYTES:
@@ -640,8 +640,7 @@ class VehicleLink:
             return 0
         mav = self.conn.mav
         for addr, data in udp.receive():
-            reset_parser(mav)
-            for msg in mav.parse_buffer(bytearray(data)) or []:
+            for msg in parse_datagram(mav, data)[0]:
                 if (
                     udp.peer is None
                     and msg.get_srcSystem() == self.target_system

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import signing
+from avalanche.mavframes import encode_frame, parse_datagram
 from avalanche.udplink import local_address_to, reset_parser
 from sitl.errors import ConfigError
 from sitl.linkfaults import FaultyChannel, split_timesync
@@ -335,7 +336,7 @@ class Link:
         message; MAVLink parsers take any number of whole messages from one datagram.
         """
         enc = self.encoder(component)
-        raw = msg.pack(enc)
+        raw = encode_frame(msg, enc)
         enc.seq = (enc.seq + 1) % 256
         self.stats.sent += 1
         self._queue(raw)
@@ -394,14 +395,16 @@ class Link:
         for peer, data in self._arrivals():
             parser = self._parser(peer if self.endpoint.stream else 0)
             try:
-                msgs = parser.parse_buffer(data) or []
+                if self.endpoint.stream:
+                    msgs = parser.parse_buffer(data) or []
+                else:
+                    msgs, partial = parse_datagram(parser, data)
+                    if partial:
+                        self.stats.bad += 1  # a datagram ending in a partial message
             except Exception:
                 self.stats.bad += 1
                 reset_parser(parser)
                 continue
-            if not self.endpoint.stream and parser.buf_len() > 0:
-                self.stats.bad += 1  # a datagram ending in a partial message
-                reset_parser(parser)
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     self.stats.bad += 1

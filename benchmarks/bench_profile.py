@@ -7,9 +7,9 @@ companion in this process, the SITL as its own process, as ``companion sim`` run
 sorts every function's own time (cProfile's tottime) into stages by the module it lives in:
 
 - SITL: the compiled 400 Hz loop (``sitl/_kernel.c``: inner loop and physics), physics and
-  autopilot where they run in Python (modes, control), ARVA receiver, telemetry (building messages),
-  MAVLink encoding and decoding (pymavlink), transport and waits (sockets, select: the
-  lockstep wait for the companion is here), the rest of its loop;
+  autopilot where they run in Python (modes, control), ARVA receiver, telemetry (building
+  messages), MAVLink encoding and decoding (pymavlink and ``avalanche/mavframes.py``), transport
+  and waits (sockets, select: the lockstep wait for the companion is here), the rest of its loop;
 - companion: transport and waits (the wait for the SITL is here), MAVLink decoding and
   encoding, the telemetry decoder, the mission tick, Ruckig, planning (TOPPRA), coverage and
   fits, the tlog, the rest.
@@ -38,12 +38,12 @@ SITL_STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("ARVA receiver", ("sitl/arva.py", "sitl/peripheral.py")),
     ("sensors, vehicle", ("sitl/sensors.py", "sitl/vehicle.py", "sitl/world.py")),
     ("telemetry messages", ("sitl/telemetry.py",)),
-    ("MAVLink encode/decode", ("pymavlink/",)),
+    ("MAVLink encode/decode", ("pymavlink/", "avalanche/mavframes.py")),
     ("link faults, routing, framing", ("sitl/mavlink_io.py", "sitl/routing.py", "linkfaults")),
     ("simulation loop", ("sitl/sim.py", "sitl/clock.py")),
 )
 COMPANION_STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("MAVLink encode/decode", ("pymavlink/",)),
+    ("MAVLink encode/decode", ("pymavlink/", "avalanche/mavframes.py")),
     ("telemetry decoder, link", ("companion/vehicle.py", "companion/peer.py", "udplink")),
     ("mission tick", ("companion/mission/", "companion/supervise.py")),
     # Ruckig's C++ (pybind11) calls are not seen by cProfile: their time is the own time of

@@ -19,8 +19,8 @@ results, message by message, for every message type of the dialect.
 import operator
 import re
 import struct
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -33,7 +33,7 @@ V2_HEADER = 10
 V1_HEADER = 6
 CRC_LEN = 2
 
-_Fields = Callable[[tuple[Any, ...]], list[Any]]
+_Fields = Callable[[tuple[Any, ...]], Sequence[Any]]
 """A message type's unpacked payload to its constructor's arguments, in field order."""
 
 
@@ -97,24 +97,23 @@ def decode_frame(mav: mavlink.MAVLink, msgbuf: bytearray) -> mavlink.MAVLink_mes
     msg_id = id_low | (id_high << 16)
     if mlen != len(msgbuf) - (V2_HEADER + CRC_LEN):
         return mav.decode(msgbuf)  # pymavlink's own message for it
-    msgtype = mavlink.mavlink_map.get(msg_id)
-    if msgtype is None:
+    plan = _PLANS.get(msg_id) or _plan_of(msg_id)
+    if plan is None:
         return mavlink.MAVLink_unknown(msg_id, msgbuf)
+    msgtype, unpacker, size, extra, fields = plan
     crc = msgbuf[-2] | (msgbuf[-1] << 8)
-    expected = _crc(memoryview(msgbuf)[1:-CRC_LEN], msgtype.crc_extra)
+    expected = _crc(memoryview(msgbuf)[1:-CRC_LEN], extra)
     if crc != expected and not mavlink.MAVLINK_IGNORE_CRC:
         raise mavlink.MAVError(
             f"invalid MAVLink CRC in msgID {msg_id} 0x{crc:04x} should be 0x{expected:04x}"
         )
-    unpacker = msgtype.unpacker
     try:
-        if mlen >= unpacker.size:
+        if mlen >= size:
             t = unpacker.unpack_from(msgbuf, V2_HEADER)
         else:  # MAVLink 2 trims a payload's trailing zeros
-            t = unpacker.unpack(bytes(msgbuf[V2_HEADER:-CRC_LEN]) + bytes(unpacker.size - mlen))
+            t = unpacker.unpack(bytes(msgbuf[V2_HEADER:-CRC_LEN]) + bytes(size - mlen))
     except Exception:
         return mav.decode(msgbuf)  # pymavlink's own message for it
-    fields = _FIELDS.get(msgtype) or _fields_of(msgtype)
     try:
         m = msgtype(*fields(t))
     except Exception as exc:
@@ -143,7 +142,7 @@ def encode_frame(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
     header = _V2_HEADER.pack(
         V2, len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16
     )
-    crc = _crc(memoryview(header[1:] + payload), msgtype.crc_extra)
+    crc = _crc(memoryview(header[1:] + payload), _EXTRA[msgtype.crc_extra])
     frame = header + payload + _CRC.pack(crc)
     msg._payload = payload
     msg._header = mavlink.MAVLink_header(msg_id, 0, 0, len(payload), seq, sysid, compid)
@@ -187,16 +186,45 @@ _CRC = struct.Struct("<H")
 _EXTRA = [bytes([i]) for i in range(256)]
 
 
-def _crc(data: memoryview, extra: int) -> int:
-    """The frame's CRC-16/MCRF4XX with the type's CRC extra, as pymavlink's ``x25crc``."""
-    if mavlink.mcrf4xx is None:
-        crc = mavlink.x25crc(bytes(data))
-        crc.accumulate(_EXTRA[extra])
-        return int(crc.crc)
-    return int(mavlink.mcrf4xx(_EXTRA[extra], mavlink.mcrf4xx(data, 0xFFFF)))
+def _crc_python(data: memoryview, extra: bytes) -> int:
+    """The frame's CRC-16/MCRF4XX with the type's CRC extra (its byte), as pymavlink's
+    ``x25crc`` computes it."""
+    crc = mavlink.x25crc(bytes(data))
+    crc.accumulate(extra)
+    return int(crc.crc)
 
 
-_FIELDS: dict[type, _Fields] = {}
+def _crc_fast(data: memoryview, extra: bytes) -> int:
+    """The same with fastcrc's compiled CRC, as pymavlink uses it where it is installed."""
+    return int(_mcrf4xx(extra, _mcrf4xx(data, 0xFFFF)))
+
+
+_mcrf4xx = mavlink.mcrf4xx
+_crc = _crc_python if _mcrf4xx is None else _crc_fast
+
+
+class _Plan(NamedTuple):
+    """What decoding one message type takes, looked up once per type."""
+
+    msgtype: type
+    unpacker: struct.Struct
+    size: int
+    extra: bytes
+    """The type's CRC extra, as the byte added to its CRC."""
+    fields: _Fields
+
+
+_PLANS: dict[int, _Plan] = {}
+
+
+def _plan_of(msg_id: int) -> _Plan | None:
+    msgtype = mavlink.mavlink_map.get(msg_id)
+    if msgtype is None:
+        return None
+    unpacker = msgtype.unpacker
+    plan = _Plan(msgtype, unpacker, unpacker.size, _EXTRA[msgtype.crc_extra], _fields_of(msgtype))
+    _PLANS[msg_id] = plan
+    return plan
 
 
 def _fields_of(msgtype: type) -> _Fields:
@@ -220,13 +248,16 @@ def _fields_of(msgtype: type) -> _Fields:
         else:
             slots.append(_array_getter(tip, lengths[order]))
 
+    scalars = [sum(lengths[:order]) for order in orders]
+    if not stripped and all(lengths[order] == 1 for order in orders) and len(orders) > 1:
+        return operator.itemgetter(*scalars)  # the common case: a reordering alone
+
     def fields(t: tuple[Any, ...]) -> list[Any]:
         out = [slot(t) for slot in slots]
         for i in stripped:
             out[i] = out[i].rstrip(b"\x00")
         return out
 
-    _FIELDS[msgtype] = fields
     return fields
 
 

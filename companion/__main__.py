@@ -134,8 +134,8 @@ class TerminalProgress:
                 self.last_phase = mission.phase
                 print(f"[{now_s:7.1f} s] {mission.phase.value}", file=sys.stderr, flush=True)
             return
-        if not phase_changed and wall - self.last_draw < 0.1:
-            return
+        if not phase_changed and not mission.done and wall - self.last_draw < 0.1:
+            return  # at most ten lines a second; the last one always
         self.last_phase = mission.phase
         self.last_draw = wall
         frac = mission.coverage_progress

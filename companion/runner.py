@@ -419,6 +419,8 @@ def run_mission(
     )
     try:
         loop.run()
+        if bar.shows_coverage:
+            _last_draw(mission, bar)
     finally:
         realtime.normal()  # the report and the plots are no control loop
         bar.close()
@@ -431,6 +433,14 @@ def run_mission(
     # Let the last answers (a lockstep reply, the landing) reach the log.
     link.poll(DRAIN_S)
     return mission
+
+
+def _last_draw(mission: Mission, bar: ProgressSink) -> None:
+    """The display's last line shows the coverage the report gives, not its last measurement
+    (up to :data:`PROGRESS_PERIOD_S` of flight older: 36 % covered on the bar, 37 % in the
+    report)."""
+    mission.final_coverage = mission.flown_fraction(_report_site(mission))
+    bar.update(mission, mission.now_s)
 
 
 def build_report(

@@ -105,6 +105,9 @@ class MissionBase:
         self._sent_s = -math.inf
         self.coverage: Coverage | None = None
         self._coverage_so_far = 0.0
+        self.final_coverage: float | None = None
+        """The coverage of the whole track, once the flight is over: the display's last word,
+        and the report's figure."""
         self.measure_progress = True
         """Measure the coverage so far for ``coverage_progress`` (the runner clears it when no
         display shows it)."""
@@ -387,6 +390,16 @@ class MissionBase:
             return None
         track, listening = self.record.track_arrays()
         return flown_coverage(
+            site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection
+        )
+
+    def flown_fraction(self, site: Site | None = None) -> float | None:
+        """:meth:`flown_coverage`'s fraction alone (no holes: a tenth of the work)."""
+        site = site or self.site
+        if site is None:
+            return None
+        track, listening = self.record.track_arrays()
+        return flown_fraction(
             site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection
         )
 

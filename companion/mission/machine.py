@@ -32,6 +32,8 @@ class Mission(StartupPhases, SearchPhases, ApproachPhases, LocatePhases, EndingP
         measured every :data:`PROGRESS_PERIOD_S` in the background while
         ``measure_progress`` (a display shows it: on a mission of the default avalanche the
         measurements cost as much CPU as all its dipole fits)."""
+        if self.final_coverage is not None:
+            return self.final_coverage
         if self.coverage is not None:
             return self.coverage.fraction
         return self._coverage_so_far

@@ -8,8 +8,12 @@ command and reported in the README.
 import ast
 import json
 import math
+import os
 import pathlib
+import pty
+import re
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -503,3 +507,49 @@ def test_a_transmitter_passed_close_after_approaches_that_failed_far_is_approach
     assert report["outcome"] == "ALL_FOUND"
     assert sorted(v["truth_ned_m"] is not None for v in report["victims"]) == [True, True]
     assert all(v["error_m"]["horizontal"] < 3.0 for v in report["victims"])
+
+
+def test_the_bars_last_line_on_a_terminal_gives_the_reports_coverage(
+    tmp_path: pathlib.Path,
+) -> None:
+    """On a terminal the bar's coverage is measured every 30 s of flight in the background; its
+    last line is the report's figure. A search stopped with Ctrl-C had shown 36 % covered
+    where the report said 37 %: the flight since the last measurement, and the way home."""
+    out = tmp_path / "run"
+    master, slave = pty.openpty()
+    cmd = ["sim", "--fast", "--seed", "2", "--search", str(SEARCH), "--world", str(WORLD)]
+    printed = tmp_path / "stdout.txt"
+    with printed.open("wb") as stdout:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "companion", *cmd, "--out-dir", str(out)],
+            cwd=REPO,
+            stdin=subprocess.DEVNULL,
+            stdout=stdout,
+            stderr=slave,
+        )
+    os.close(slave)
+    shown = bytearray()
+    stopped = False
+    try:
+        while chunk := _read(master):
+            shown += chunk
+            if not stopped and re.search(rb"search +\S+ +[1-9]\d*% covered", shown):
+                proc.send_signal(signal.SIGINT)  # once the bar has shown some coverage
+                stopped = True
+        assert proc.wait(timeout=300) == 130
+    finally:
+        os.close(master)
+        proc.kill()
+        proc.wait()
+    bars = [line for line in shown.decode(errors="replace").split("\r") if "% covered" in line]
+    figure = re.search(r"coverage (\d+) %", printed.read_text())  # the printed report's
+    assert figure is not None, printed.read_text()
+    assert f"{int(figure[1]):3d}% covered" in bars[-1], bars[-3:]
+    assert "done" in bars[-1]
+
+
+def _read(fd: int) -> bytes:
+    try:
+        return os.read(fd, 65536)
+    except OSError:  # EIO: the child's end of the terminal closed
+        return b""

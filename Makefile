@@ -16,8 +16,14 @@ $(STAMP): pyproject.toml setup.py sitl/_kernel.c
 # The project's own bytecode, brought up to date before it runs. An editable install compiles
 # none, and where PYTHONDONTWRITEBYTECODE is set (this project's CI machines) every process would
 # compile every module it imports again (the SITL's first heartbeat 0.56-0.65 s instead of
-# 0.43-0.49). Python checks each file against its source: a stale one is never used.
+# 0.43-0.49). Python checks each file against its source: a stale one is never used. The
+# compiled loops are checked the same way: a build removed or older than sitl/_kernel.c is
+# rebuilt (the install's stamp does not see it go).
 bytecode: $(STAMP)
+	@$(BIN)/python -m sitl.kernel_status > /dev/null 2>&1 || { \
+		echo "sitl/_kernel.c: its build is missing or older than it: rebuilding"; \
+		$(BIN)/python setup.py -q build_ext --inplace > /dev/null 2>&1; \
+		$(BIN)/python -m sitl.kernel_status; }
 	$(BIN)/python -m compileall -q avalanche companion sitl benchmarks
 
 demo: bytecode

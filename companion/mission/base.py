@@ -8,6 +8,7 @@ import logging
 import math
 import uuid
 from collections.abc import Callable
+from typing import TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -40,6 +41,7 @@ from companion.vehicle import RTL, ArvaReading, VehicleLink
 from companion.victim import FoundVictim
 
 log = logging.getLogger("companion.mission")
+_M = TypeVar("_M")
 
 
 class MissionBase:
@@ -385,21 +387,18 @@ class MissionBase:
     def flown_coverage(self, site: Site | None = None) -> Coverage | None:
         """Coverage of ``site``'s area (default: the mission's) by the track the vehicle
         reported so far; with no track yet, the whole area is the one hole. None: no site."""
-        site = site or self.site
-        if site is None:
-            return None
-        track, listening = self.record.track_arrays()
-        return flown_coverage(
-            site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection
-        )
+        return self._measure_flown(flown_coverage, site)
 
     def flown_fraction(self, site: Site | None = None) -> float | None:
         """:meth:`flown_coverage`'s fraction alone (no holes: a tenth of the work)."""
+        return self._measure_flown(flown_fraction, site)
+
+    def _measure_flown(self, measure: Callable[..., _M], site: Site | None) -> _M | None:
         site = site or self.site
         if site is None:
             return None
         track, listening = self.record.track_arrays()
-        return flown_fraction(
+        return measure(
             site.area, site.terrain, site.origin.alt_m, track, listening, self.config.detection
         )
 

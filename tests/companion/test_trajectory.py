@@ -1,6 +1,9 @@
 """TOPPRA timing and the Ruckig setpoint stream: limits everywhere, continuity, tracking."""
 
 import math
+import pathlib
+import subprocess
+import sys
 from collections.abc import Iterable
 from typing import Any
 
@@ -24,6 +27,7 @@ from companion.trajectory import (
 HOME_ALT_M = 2600.0
 DEFAULT_CORNERS = [[20.0, -150.0], [20.0, 150.0], [170.0, 150.0], [170.0, -150.0]]
 REL_TOL = 1e-6
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
 def make_config(limits: dict[str, float] | None = None) -> SearchConfig:
@@ -455,3 +459,31 @@ def test_other_vehicles_limits_hold_too(limits: dict[str, float]) -> None:
         states.append(gen.follow())
         assert len(states) < 3 * traj.duration_s / PERIOD
     assert_within_limits(states, config.limits)
+
+
+def test_the_flights_imports_leave_matplotlib_to_the_report() -> None:
+    """TOPPRA imports pyplot for plots the companion never draws (a second of each start); the
+    flight's modules load without matplotlib at all, TOPPRA still times a path, and the report's
+    figure then gets the real pyplot."""
+    script = (
+        "import sys\n"
+        "import companion.runner\n"
+        "assert 'matplotlib' not in sys.modules, 'matplotlib'\n"
+        "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot'\n"
+        "from tests.companion.test_trajectory import LIMITS, make_pattern\n"
+        "from companion.trajectory import plan_trajectory\n"
+        "assert plan_trajectory(make_pattern(), LIMITS).duration_s > 0\n"
+        "import matplotlib.pyplot as plt\n"
+        "assert hasattr(plt, 'subplots') and plt.__file__.endswith('pyplot.py')\n"
+        "import toppra.algorithm.algorithm as a\n"
+        "assert a.plt.figure is plt.figure\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr

@@ -274,6 +274,7 @@ class TelemetryDecoder:
         self.repeated = 0
         """Readings delivered twice (the same bytes), dropped."""
         self._recent_readings: deque[int] = deque(maxlen=RECENT_READINGS)
+        self._refused: set[str] = set()
         self.other_systems: set[int] = set()
         """Autopilots of other systems heard (ignored), for a clearer "no heartbeat"."""
 
@@ -303,9 +304,25 @@ class TelemetryDecoder:
             tm.time_s = max(tm.time_s, tb / 1000.0)
             tm.clock_known = True
         handler = _HANDLERS.get(mtype)
-        if handler is not None:
+        if handler is None:
+            return True
+        finite = _FINITE.get(mtype)
+        if finite is not None and not finite(msg):
+            # An attitude of infinite yaw (a corrupt or forged frame) must not move the pose.
+            self._refuse(mtype, "a value not finite")
+            return True
+        try:
             handler(self, msg, comp)
+        except Exception as exc:  # a malformed message must never stop the flight
+            self._refuse(mtype, repr(exc))
         return True
+
+    def _refuse(self, mtype: str, why: str) -> None:
+        """A message from the vehicle that could not be taken: counted, said once a type."""
+        self.bad += 1
+        if mtype not in self._refused:
+            self._refused.add(mtype)
+            log.warning("%s from the vehicle dropped (%s); any more such are counted", mtype, why)
 
     # One handler per message type (:data:`_HANDLERS`); ``comp`` is the sender's component.
 
@@ -467,6 +484,15 @@ _HANDLERS: dict[str, _Handler] = {
     "DEBUG_FLOAT_ARRAY": TelemetryDecoder._on_arva_reading,
 }
 """What :meth:`TelemetryDecoder.feed` does with each message type it reads."""
+
+_FINITE: dict[str, Callable[[mavlink.MAVLink_message], bool]] = {
+    # A float field is a float32: a sum of six is never more than finite can hold.
+    "ATTITUDE": lambda m: math.isfinite(m.roll + m.pitch + m.yaw),
+    "LOCAL_POSITION_NED": lambda m: math.isfinite(m.x + m.y + m.z + m.vx + m.vy + m.vz),
+    "HOME_POSITION": lambda m: math.isfinite(m.x + m.y + m.z),
+}
+"""Whether the float fields the pose is made of are all finite (if not, the message is
+dropped)."""
 
 
 @dataclass

@@ -17,6 +17,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from avalanche import signing
+from companion import vehicle as vehicle_module
 from companion.tlog import TlogWriter, read_tlog
 from companion.vehicle import (
     ARVA_COMPID,
@@ -215,6 +216,53 @@ def test_a_corrupt_reading_is_dropped(
 
 
 # --- telemetry ----------------------------------------------------------------------------
+
+
+INF, NAN = math.inf, math.nan
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        mavlink.MAVLink_attitude_message(1100, 0.0, 0.0, INF, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_attitude_message(1100, NAN, 0.0, 0.0, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_local_position_ned_message(1100, NAN, 0.0, -10.0, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_local_position_ned_message(1100, 0.0, 0.0, -10.0, 0.0, -INF, 0.0),
+    ],
+    ids=["yaw-inf", "roll-nan", "north-nan", "vel-east-inf"],
+)
+def test_a_pose_that_is_not_finite_is_dropped(
+    link: VehicleLink, vehicle: ScriptedVehicle, bad: mavlink.MAVLink_message
+) -> None:
+    """One corrupt or forged frame (an attitude of infinite yaw) had stopped the companion
+    with an internal error in flight, the vehicle left flying; now it is counted and dropped."""
+    vehicle.heartbeat()
+    send_pose(vehicle, 1.0, 30.0, 4.0)
+    vehicle.send(bad)
+    vehicle.deliver()
+    tm = link.telemetry
+    assert tm.pos_ned_m == (4.0, 5.0, -10.0) and tm.vel_ned_m_s == (10.0, 0.0, 0.0)
+    assert tm.attitude == pytest.approx(quat_from_euler(0.0, 0.0, math.radians(30.0)))
+    assert link.bad == 1
+    send_pose(vehicle, 1.2, 40.0, 6.0)  # and the next good one is taken
+    vehicle.deliver()
+    assert link.telemetry.pos_ned_m == (6.0, 5.0, -10.0)
+
+
+def test_a_message_whose_handling_fails_is_counted_not_raised(
+    link: VehicleLink, vehicle: ScriptedVehicle, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Whatever a message does to its handler, the flight goes on."""
+
+    def broken(*args: object) -> None:
+        raise ValueError("math domain error")
+
+    monkeypatch.setitem(vehicle_module._HANDLERS, "EKF_STATUS_REPORT", broken)
+    vehicle.heartbeat()
+    vehicle.send(mavlink.MAVLink_ekf_status_report_message(0x3FF, 0.1, 0.1, 0.1, 0.1, 0.1))
+    send_pose(vehicle, 1.0, 0.0, 2.0)
+    vehicle.deliver()
+    assert link.bad == 1 and link.telemetry.pos_ned_m == (2.0, 5.0, -10.0)
 
 
 def test_messages_from_another_system_are_ignored(

@@ -287,8 +287,16 @@ class _Loop:
         link.flush()
 
     def run(self) -> None:
+        failed = False
         while not self.mission.done:
-            heard = self.link.poll(0.1)
+            try:
+                heard = self.link.poll(0.1)
+            except Exception as exc:  # reading the vehicle failed: it still goes home
+                if self._read_fault(exc, again=failed):
+                    break
+                failed, heard = True, 0
+            else:
+                failed = False
             now = time.monotonic()
             if heard:
                 self.last_rx = now
@@ -296,6 +304,19 @@ class _Loop:
                 break
             if not self.lockstep:
                 self._paced(now)
+
+    def _read_fault(self, exc: Exception, again: bool) -> bool:
+        """A fault reading the vehicle's messages (a bug: the decoder drops what it cannot
+        take): the vehicle is sent home (RTL) and watched; a second fault in a row ends the
+        mission (True), the vehicle on its way home."""
+        log.exception("reading the vehicle's messages failed")
+        mission, t = self.mission, self.link.telemetry.time_s
+        why = f"link fault: {exc!r}"
+        mission.fail(Outcome.ERROR, t, why, Fault.MISSION_FAULT, RTL)
+        if not again:
+            return False
+        mission.end_now(Outcome.ERROR, t, why, Fault.MISSION_FAULT)
+        return True
 
     def _ended(self, now: float) -> bool:
         """End the mission (True) on the vehicle gone, a second stop, or no link."""
@@ -431,7 +452,10 @@ def run_mission(
         # then report themselves leaked: the flight is over, let the collector have them back.
         gc.unfreeze()
     # Let the last answers (a lockstep reply, the landing) reach the log.
-    link.poll(DRAIN_S)
+    try:
+        link.poll(DRAIN_S)
+    except Exception:  # the fault the loop ended on (logged there), met once more
+        log.debug("the last answers could not be read", exc_info=True)
     return mission
 
 

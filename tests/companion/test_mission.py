@@ -759,3 +759,33 @@ def test_another_vehicle_in_the_air_is_brought_home_not_taken_over(
     assert mission.fault is Fault.WRONG_VEHICLE and mission.outcome is Outcome.ERROR
     assert vehicle.commands(SET_MODE)[-1].msg.param2 == RTL
     assert vehicle.setpoints() == []
+
+
+@pytest.mark.parametrize("faults", [1, 2], ids=["once", "twice-in-a-row"])
+def test_a_fault_reading_the_vehicle_sends_it_home(
+    link: VehicleLink, vehicle: ScriptedVehicle, monkeypatch: pytest.MonkeyPatch, faults: int
+) -> None:
+    """Reading the vehicle's messages fails in flight (a bug: the decoder itself drops what it
+    cannot take). It had ended the companion with an internal error, the vehicle left flying
+    in GUIDED: now the vehicle is sent home, the mission ends in ERROR, and once is watched home
+    as any other fault is (twice in a row, the mission ends at once)."""
+    cfg = search_config()
+    real_poll = link._poll_udp
+    left = [faults]
+
+    def poll(timeout_s: float) -> int:
+        pos = link.telemetry.pos_ned_m
+        if left[0] and link.telemetry.armed and pos is not None and pos[2] < -5.0:
+            left[0] -= 1
+            raise ValueError("math domain error")
+        return real_poll(timeout_s)
+
+    monkeypatch.setattr(link, "_poll_udp", poll)
+    with LockstepPeer(vehicle, cfg.setpoint_period_s):
+        mission = run_mission(cfg, link, lockstep=True)
+    assert left == [0]
+    assert mission.done and mission.outcome is Outcome.ERROR
+    assert mission.fault is Fault.MISSION_FAULT and "math domain error" in (mission.error or "")
+    assert vehicle.commands(SET_MODE)[-1].msg.param2 == RTL
+    if faults == 1:
+        assert not vehicle.armed  # watched until it landed and disarmed

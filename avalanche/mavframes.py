@@ -59,6 +59,7 @@ def parse_datagram(
                 j += 1
             out.append(mavlink.MAVLink_bad_data(bytearray(data[i:j]), "Bad prefix"))
             mav.total_receive_errors += 1
+            mav.total_packets_received += 1
             i = j
             continue
         if n - i < 3:
@@ -83,7 +84,7 @@ def parse_datagram(
             m = mavlink.MAVLink_bad_data(frame, reason.message)
             mav.total_receive_errors += 1
         out.append(m)
-    mav.total_packets_received += len(out)
+        mav.total_packets_received += 1  # as each comes: pymavlink may raise at the next
     return out, n - i
 
 
@@ -139,13 +140,14 @@ def encode_frame(msg: mavlink.MAVLink_message, mav: mavlink.MAVLink) -> bytes:
     payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trims trailing zeros, not all
     msg_id: int = msgtype.id
     seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+    # Set before the header is packed, as pymavlink does (a seq of 256 raises there).
+    msg._payload = payload
+    msg._header = mavlink.MAVLink_header(msg_id, 0, 0, len(payload), seq, sysid, compid)
     header = _V2_HEADER.pack(
         V2, len(payload), 0, 0, seq, sysid, compid, msg_id & 0xFFFF, msg_id >> 16
     )
     crc = _crc(memoryview(header[1:] + payload), _EXTRA[msgtype.crc_extra])
     frame = header + payload + _CRC.pack(crc)
-    msg._payload = payload
-    msg._header = mavlink.MAVLink_header(msg_id, 0, 0, len(payload), seq, sysid, compid)
     msg._msgbuf = bytearray(frame)
     msg._crc = crc
     return frame

@@ -686,6 +686,8 @@ class VehicleLink:
                 "%d datagrams from addresses other than the vehicle's were ignored",
                 self.udp.foreign,
             )
+        if self.bad:
+            log.warning("%d frames or messages from the vehicle could not be read", self.bad)
         self.conn.close()
 
     # --- incoming ------------------------------------------------------------------------------

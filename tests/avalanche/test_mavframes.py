@@ -8,6 +8,7 @@ datagrams with junk, damage and partial frames in them.
 
 import math
 import random
+import struct
 from collections.abc import Iterator
 from typing import Any
 
@@ -249,3 +250,35 @@ def test_every_message_type_packs_as_pymavlink_packs_it(signed: bool) -> None:
             assert ours.signing.timestamp == theirs.signing.timestamp
             for mav in (ours, theirs):
                 mav.seq = (mav.seq + 1) % 256
+
+
+def test_an_error_pymavlink_raises_leaves_the_same_counters() -> None:
+    """A signing callback that raises (neither program has one) after a datagram's first
+    messages: the same exception, and the packets before it counted as pymavlink counts them."""
+
+    def refuse(mav: mavlink.MAVLink, msg_id: int) -> bool:
+        raise RuntimeError("callback failed")
+
+    rng = random.Random(8)
+    ref, fast = parser(b"k" * 32), parser(b"k" * 32)
+    for mav in (ref, fast):
+        mav.signing.allow_unsigned_callback = refuse
+    beat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(parser())
+    for data in [b"junk" + beat, beat, *(junk(rng) + beat for _ in range(50))]:
+        assert outcome(fast, data, fast=True) == outcome(ref, data, fast=False)
+        assert counters(fast) == counters(ref)
+
+
+def test_a_header_that_cannot_be_packed_fails_as_pymavlinks_does() -> None:
+    """A sequence number out of range: the same error, the message left as pymavlink leaves it."""
+    ours, theirs = parser(), parser()
+    ours.seq = theirs.seq = 256
+    a, b = (mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3) for _ in range(2))
+    with pytest.raises(struct.error) as got:
+        encode_frame(a, ours)
+    with pytest.raises(struct.error) as want:
+        b.pack(theirs)
+    assert str(got.value) == str(want.value)
+    assert bytes(a.get_payload()) == bytes(b.get_payload())
+    assert vars(a.get_header()) == vars(b.get_header())
+    assert a.get_msgbuf() == b.get_msgbuf()

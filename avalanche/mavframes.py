@@ -50,6 +50,7 @@ def parse_datagram(
     assert mav.robust_parsing and mav.callback is None
     mav.total_bytes_received += len(data)
     out: list[mavlink.MAVLink_message] = []
+    view = memoryview(data)  # a frame's bytes copied once, into its own bytearray
     i, n = 0, len(data)
     while i < n:
         magic = data[i]
@@ -57,7 +58,7 @@ def parse_datagram(
             j = i + 1
             while j < n and data[j] not in MARKERS:
                 j += 1
-            out.append(mavlink.MAVLink_bad_data(bytearray(data[i:j]), "Bad prefix"))
+            out.append(mavlink.MAVLink_bad_data(bytearray(view[i:j]), "Bad prefix"))
             mav.total_receive_errors += 1
             mav.total_packets_received += 1
             i = j
@@ -72,7 +73,7 @@ def parse_datagram(
             size += V1_HEADER
         if n - i < size:
             break  # a partial frame: the datagram ends inside it
-        frame = bytearray(data[i : i + size])
+        frame = bytearray(view[i : i + size])
         i += size
         try:
             if magic == V2 and flags & ~SIGNED:
@@ -238,21 +239,15 @@ def _fields_of(msgtype: type) -> _Fields:
     orders: list[int] = msgtype.orders  # type: ignore[attr-defined]
     lengths: list[int] = msgtype.lengths  # type: ignore[attr-defined]
     strings = _string_items(msgtype.unpacker.format)  # type: ignore[attr-defined]
-    slots: list[Callable[[tuple[Any, ...]], Any]] = []
-    stripped: list[int] = []
-    for i, order in enumerate(orders):
-        tip = sum(lengths[:order])
-        if tip in strings:
-            stripped.append(i)
-            slots.append(operator.itemgetter(tip))
-        elif lengths[order] == 1:
-            slots.append(operator.itemgetter(tip))
-        else:
-            slots.append(_array_getter(tip, lengths[order]))
-
-    scalars = [sum(lengths[:order]) for order in orders]
-    if not stripped and all(lengths[order] == 1 for order in orders) and len(orders) > 1:
-        return operator.itemgetter(*scalars)  # the common case: a reordering alone
+    tips = [sum(lengths[:order]) for order in orders]  # each field's first unpacked item
+    sizes = [lengths[order] for order in orders]
+    stripped = [i for i, tip in enumerate(tips) if tip in strings]
+    if not stripped and all(size == 1 for size in sizes) and len(orders) > 1:
+        return operator.itemgetter(*tips)  # the common case: a reordering alone
+    slots: list[Callable[[tuple[Any, ...]], Any]] = [
+        operator.itemgetter(tip) if tip in strings or size == 1 else _array_getter(tip, size)
+        for tip, size in zip(tips, sizes, strict=True)
+    ]
 
     def fields(t: tuple[Any, ...]) -> list[Any]:
         out = [slot(t) for slot in slots]

@@ -255,6 +255,11 @@ def _bracket(
 
 RECENT_READINGS = 32
 """How many readings back a repeat is recognised (a duplicate comes within a few)."""
+CLOCK_JUMP_S = 5.0
+"""A vehicle time this far ahead of its clock is taken only once a second message confirms it.
+The autopilot streams several messages a second, so a longer gap is a link that was down (the
+next message agrees) or one corrupt or forged frame (a time_boot_ms of 2^32 - 1 had moved the
+clock forward for good: every wait and timeout measured from it at once)."""
 
 
 class TelemetryDecoder:
@@ -275,6 +280,8 @@ class TelemetryDecoder:
         """Readings delivered twice (the same bytes), dropped."""
         self._recent_readings: deque[int] = deque(maxlen=RECENT_READINGS)
         self._refused: set[str] = set()
+        self._clock_jump: float | None = None
+        """A time far ahead of the clock, seen once, waiting for a second message to agree."""
         self.other_systems: set[int] = set()
         """Autopilots of other systems heard (ignored), for a clearer "no heartbeat"."""
 
@@ -298,11 +305,10 @@ class TelemetryDecoder:
         if comp != AUTOPILOT_COMPID and not (comp == ARVA_COMPID and mtype in ARVA_MESSAGES):
             return False
         self.received += 1
-        tm = self.telemetry
         tb = getattr(msg, "time_boot_ms", None)
-        if tb is not None and comp == AUTOPILOT_COMPID:
-            tm.time_s = max(tm.time_s, tb / 1000.0)
-            tm.clock_known = True
+        if tb is not None and comp == AUTOPILOT_COMPID and not self._take_time(tb / 1000.0):
+            self._refuse(mtype, "a time far ahead of the vehicle's clock, not yet confirmed")
+            return True
         handler = _HANDLERS.get(mtype)
         if handler is None:
             return True
@@ -315,6 +321,19 @@ class TelemetryDecoder:
             handler(self, msg, comp)
         except Exception as exc:  # a malformed message must never stop the flight
             self._refuse(mtype, repr(exc))
+        return True
+
+    def _take_time(self, t: float) -> bool:
+        """Move the vehicle's clock to ``t``; False for a jump no second message has confirmed."""
+        tm = self.telemetry
+        if tm.clock_known and t > tm.time_s + CLOCK_JUMP_S:
+            seen = self._clock_jump
+            if seen is None or abs(t - seen) > CLOCK_JUMP_S:
+                self._clock_jump = t
+                return False
+        self._clock_jump = None
+        tm.time_s = max(tm.time_s, t)
+        tm.clock_known = True
         return True
 
     def _refuse(self, mtype: str, why: str) -> None:

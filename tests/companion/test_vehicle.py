@@ -249,6 +249,38 @@ def test_a_pose_that_is_not_finite_is_dropped(
     assert link.telemetry.pos_ned_m == (6.0, 5.0, -10.0)
 
 
+def test_one_far_future_time_does_not_move_the_vehicles_clock(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """A LOCAL_POSITION_NED of time_boot_ms 2^32 - 1 (corrupt, or forged from the vehicle's
+    address) had moved the clock 49 days on for good, and its position was taken."""
+    vehicle.heartbeat()
+    send_pose(vehicle, 1.0, 30.0, 4.0)
+    vehicle.send(mavlink.MAVLink_local_position_ned_message(2**32 - 1, 900.0, 0, -1.0, 0, 0, 0))
+    send_pose(vehicle, 1.2, 40.0, 6.0)
+    vehicle.deliver()
+    tm = link.telemetry
+    assert tm.time_s == pytest.approx(1.2) and tm.position_time_s == pytest.approx(1.2)
+    assert tm.pos_ned_m == (6.0, 5.0, -10.0) and link.bad == 1
+
+
+def test_a_clock_jump_that_the_next_message_confirms_is_taken(
+    link: VehicleLink, vehicle: ScriptedVehicle
+) -> None:
+    """After 39 s with the link down, the first message is held back; the next agrees."""
+    vehicle.heartbeat()
+    send_pose(vehicle, 1.0, 30.0, 4.0)
+    vehicle.deliver()
+    send_pose(vehicle, 40.0, 40.0, 6.0)  # its attitude is held, its position confirms it
+    vehicle.deliver()
+    tm = link.telemetry
+    assert tm.time_s == pytest.approx(40.0) and tm.pos_ned_m == (6.0, 5.0, -10.0)
+    assert link.bad == 1
+    send_pose(vehicle, 40.2, 40.0, 8.0)
+    vehicle.deliver()
+    assert tm.time_s == pytest.approx(40.2) and link.bad == 1
+
+
 def test_a_message_whose_handling_fails_is_counted_not_raised(
     link: VehicleLink, vehicle: ScriptedVehicle, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -522,7 +554,7 @@ def test_every_message_in_and_out_lands_in_the_tlog_on_the_vehicle_clock(
     link = VehicleLink("udpin:127.0.0.1:0", tlog=tlog)
     vehicle = ScriptedVehicle.on(link, mode=GUIDED)
     try:
-        for t in (0.5, 1.25, 7.0):
+        for t in (0.5, 1.25, 4.0):
             vehicle.step(t)
             link.heartbeat()
             link.setpoint((1.0, 2.0, -3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
@@ -553,7 +585,7 @@ def test_every_message_in_and_out_lands_in_the_tlog_on_the_vehicle_clock(
     }
     stamps = [m.timestamp_s for m in logged]
     assert stamps == sorted(stamps)
-    assert stamps[-1] - start_s == pytest.approx(7.0, abs=1e-5)
+    assert stamps[-1] - start_s == pytest.approx(4.0, abs=1e-5)
 
 
 # --- signing ---------------------------------------------------------------------------------

@@ -6,7 +6,14 @@ import os
 import platform
 from typing import Any
 
-from benchmarks import bench_campaign, bench_mission, bench_planning, bench_startup, bench_vehicle
+from benchmarks import (
+    bench_campaign,
+    bench_floor,
+    bench_mission,
+    bench_planning,
+    bench_startup,
+    bench_vehicle,
+)
 
 
 def _cpu() -> str:
@@ -32,6 +39,9 @@ def _summary(r: dict[str, Any]) -> list[str]:
         + ("" if v["compiled"] else " (not built here)"),
         f"mission (companion sim --fast): {min(ratios):.1f}-{max(ratios):.1f}x real time "
         f"(goal 200x)",
+        f"mission floor (its vehicle, round trips, MAVLink bytes, tlog and Ruckig alone, "
+        f"seed {r['floor']['seed']}): {r['floor']['floor_sim_per_wall']:.0f}x real time; the "
+        f"mission took {r['floor']['wall_over_floor']:.1f}x its floor",
         f"planning: default area {p['default_area']['total_per_control_period']:.2f} control "
         f"periods (goal 0.25), 10x area {p['area_x10']['total_per_control_period']:.2f} (goal 1)",
         "start-up: "
@@ -49,6 +59,7 @@ def main() -> None:
         "vehicle": bench_vehicle.run(),
         "planning": bench_planning.run(),
         "mission": bench_mission.run(),
+        "floor": bench_floor.run(),
         "startup": bench_startup.run(),
         "campaign": bench_campaign.scaling(),
     }

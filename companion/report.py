@@ -170,11 +170,16 @@ def load_nav_errors(path: pathlib.Path) -> list[tuple[float, Vec3]] | None:
         TruthError: the file is there but is not the simulator's navigation log.
     """
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return None
     except (OSError, UnicodeDecodeError) as exc:
         raise TruthError(f"{path}: unreadable ({exc})") from None
+    lines = text.splitlines()
+    if not text.endswith("\n"):
+        # Each line is flushed whole: one cut short is the last the simulator could write (its
+        # disk full, or it was killed), not a wrong file.
+        lines = lines[:-1]
     out: list[tuple[float, Vec3]] = []
     for number, line in enumerate(lines[1:], start=2):
         try:

@@ -13,19 +13,26 @@ and AREA_COVERED. SIGINT or SIGTERM during a flight sends the vehicle home (RTL)
 to disarm and writes the report with outcome INTERRUPTED; a second one stops the waiting.
 """
 
+import os
 import signal
 import sys
 
 
 def _interrupted_early(signum: int, frame: object) -> None:
-    """A Ctrl-C while the modules are still being imported (main() handles the later ones):
-    nothing has started yet, so it ends quietly, as main() does, with 130."""
+    """A Ctrl-C or a SIGTERM while the modules are still being imported (main() handles the
+    later ones): nothing has started yet, so it ends quietly, as main() does, with 130."""
     print("companion: interrupted", file=sys.stderr)
     sys.exit(130)
 
 
-if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not ignored by a shell
-    signal.signal(signal.SIGINT, _interrupted_early)
+# Run as the program (not imported by another, which keeps its own signals); a signal a shell
+# left ignored stays ignored. A SIGTERM in start-up had killed it with no word and 143, where
+# Ctrl-C gave 130 and "interrupted".
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "avalanche-companion":
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupted_early)
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _interrupted_early)
 
 # The imports below come after the handler (E402 ignored for this file in pyproject.toml).
 import argparse
@@ -33,7 +40,6 @@ import contextlib
 import dataclasses
 import logging
 import math
-import os
 import pathlib
 import socket
 import subprocess
@@ -377,6 +383,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     _open_standard_streams()
     if signal.getsignal(signal.SIGINT) is _interrupted_early:
         signal.signal(signal.SIGINT, signal.default_int_handler)  # handled below from here on
+    if signal.getsignal(signal.SIGTERM) is _interrupted_early:
+        signal.signal(signal.SIGTERM, _terminated)  # as a Ctrl-C, until a flight takes it over
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,

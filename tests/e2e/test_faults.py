@@ -214,6 +214,46 @@ def test_no_sitl_outlives_companion_sim(tmp_path: pathlib.Path, sig: signal.Sign
         assert _report(out)["outcome"] == "INTERRUPTED"
 
 
+def _importing(pid: int) -> bool:
+    """Whether process ``pid`` has loaded numpy (Linux: its maps), so is past the first lines of
+    its main module (which import nothing heavy) and into its imports."""
+    try:
+        return "_multiarray_umath" in pathlib.Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not pathlib.Path("/proc/self/maps").exists(), reason="needs Linux's /proc")
+@pytest.mark.parametrize("after_s", [0.0, 0.4, 1.4])
+def test_a_sigterm_in_start_up_ends_as_a_ctrl_c_would(
+    tmp_path: pathlib.Path, after_s: float
+) -> None:
+    """During the imports, the checks or the SITL's start: exit 130 and one line, as Ctrl-C
+    gives (it had died of the signal: 143 in a shell, no word), and no SITL left behind."""
+    out = tmp_path / "run"
+    proc = _start(
+        *("sim", "--fast", "--search", str(TINY_SEARCH), "--world", str(TINY_WORLD)),
+        *("--out-dir", str(out)),
+        out=tmp_path,
+    )
+    # From its imports on: before them, the interpreter itself is starting.
+    deadline = time.monotonic() + 30.0
+    while not _importing(proc.pid):
+        assert proc.poll() is None and time.monotonic() < deadline, "no import under way"
+        time.sleep(0.002)
+    time.sleep(after_s)
+    os.kill(proc.pid, signal.SIGTERM)
+    code = _finished(proc, 120.0)
+    err = (tmp_path / "stderr.txt").read_text()
+    assert code == 130, err
+    assert "Traceback" not in err and "internal error" not in err
+    assert "interrupted" in err or "INTERRUPTED" in (tmp_path / "stdout.txt").read_text()
+    deadline = time.monotonic() + 10.0
+    while _sitl_pids(str(out)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _sitl_pids(str(out)) == []
+
+
 def test_a_sitl_killed_mid_search_is_said_to_have_been_killed(tmp_path: pathlib.Path) -> None:
     out = tmp_path / "run"
     with _sim_under_way(tmp_path, out) as proc:

@@ -24,6 +24,7 @@ SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x8000 | 0x200000 | 0x2000000
 GPS_SENSOR = 0x20
 AHRS_SENSOR = 0x200000
 GEOFENCE_SENSOR = 0x100000
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -92,14 +93,22 @@ class Telemetry:
         health = SENSORS
         if not v.estimate.position_ok:
             health &= ~(GPS_SENSOR | AHRS_SENSOR)
-        present = SENSORS | (GEOFENCE_SENSOR if v.params["FENCE_ENABLE"] else 0)
+        present = SENSORS | PREARM_CHECK | (GEOFENCE_SENSOR if v.params["FENCE_ENABLE"] else 0)
         # As ArduPilot: the fence bit is healthy unless breached, present or not (a clear
         # bit without a fence makes MAVProxy announce "fence breach" on connecting).
         if not v.autopilot.fence_breached:
             health |= GEOFENCE_SENSOR
+        # The pre-arm bit, present always, enabled with the checks, healthy when they pass or
+        # the vehicle is armed (GCS_Common.cpp): what MAVSDK's is_armable and QGroundControl's
+        # "Ready To Fly" read.
+        enabled = present
+        if not v.params["ARMING_CHECK"]:
+            enabled &= ~PREARM_CHECK
+        elif v.autopilot.prearm_ok:
+            health |= PREARM_CHECK
         return mavlink.MAVLink_sys_status_message(
             present,
-            present,
+            enabled,
             health,
             150,
             int(bat.voltage_v * 1000),

@@ -382,6 +382,12 @@ class Autopilot:
         self.say(Severity.INFO, "Arming motors")
         return ACCEPTED
 
+    @property
+    def prearm_ok(self) -> bool:
+        """SYS_STATUS's pre-arm bit, as ArduPilot's GCS sets it: healthy when armed or when the
+        pre-arm checks pass (meaningless, and not enabled, with ARMING_CHECK 0)."""
+        return self.armed or self._prearm_failure() is None
+
     def _prearm_failure(self) -> str | None:
         est = self.last_est
         if est is None or not est.position_ok:

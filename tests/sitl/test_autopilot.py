@@ -8,12 +8,14 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from avalanche import TerrainPlane
+from avalanche import Geodetic, TerrainPlane
 from sitl.autopilot import auto, guided
 from sitl.autopilot.auto import MissionItem
 from sitl.autopilot.modes import CommandResult, LandedState, Mode, Severity
 from sitl.autopilot.params import PARAMS, ParamError, ParamStore, ParamType
+from sitl.telemetry import Telemetry
 from sitl.vehicle import GPS_FIX_AFTER_S, Vehicle
 
 HOME_ALT_M = 2600.0
@@ -149,6 +151,36 @@ def test_arming_check_zero_skips_the_checks() -> None:
     v = vehicle(ARMING_CHECK=0)
     v.run_for(0.5)
     assert v.autopilot.arm(v.time_s).ok
+
+
+def _prearm_bits(v: Vehicle) -> tuple[bool, bool, bool]:
+    """SYS_STATUS's pre-arm bit: present, enabled, healthy."""
+    msg = Telemetry(v, Geodetic(47.0, 11.0, HOME_ALT_M), 0).sys_status()
+    bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    return tuple(  # type: ignore[return-value]
+        bool(mask & bit)
+        for mask in (
+            msg.onboard_control_sensors_present,
+            msg.onboard_control_sensors_enabled,
+            msg.onboard_control_sensors_health,
+        )
+    )
+
+
+def test_sys_status_says_when_the_pre_arm_checks_pass() -> None:
+    """As ArduCopter 4.6.3 (seen on its SITL: present and enabled from boot, healthy once its
+    checks pass): MAVSDK's is_armable and QGroundControl's Ready To Fly read this bit, and
+    the SITL had never set it, so a ground station saw a vehicle that would never arm."""
+    v = vehicle()
+    v.run_for(GPS_FIX_AFTER_S - 0.5)
+    assert _prearm_bits(v) == (True, True, False)  # no 3D fix yet
+    v.run_for(1.0)
+    assert _prearm_bits(v) == (True, True, True)
+    assert v.autopilot.arm(v.time_s).ok
+    assert _prearm_bits(v) == (True, True, True)
+    unchecked = vehicle(ARMING_CHECK=0)
+    unchecked.run_for(0.5)
+    assert _prearm_bits(unchecked) == (True, False, False)  # no verdict to give
 
 
 @pytest.mark.parametrize("slope", [(0.0, 0.0), (0.3, -0.2)])

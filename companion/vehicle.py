@@ -8,6 +8,8 @@ the mission runs at the vehicle's pace at any speed-up, and in lockstep it is de
 Every message in either direction is written to the flight's tlog.
 """
 
+import contextlib
+import io
 import logging
 import math
 import os
@@ -540,16 +542,21 @@ class VehicleLink:
         """``sysid``: the companion's own system id (default: the target's, as an onboard
         computer of the vehicle)."""
         os.environ["MAVLINK20"] = "1"
+        said = io.StringIO()  # pymavlink prints its TCP retries ("... refused sleeping")
         try:
-            self.conn = mavutil.mavlink_connection(
-                endpoint,
-                source_system=target_system if sysid is None else sysid,
-                source_component=compid,
-                dialect="ardupilotmega",
-                autoreconnect=True,
-            )
+            with contextlib.redirect_stdout(said):
+                self.conn = mavutil.mavlink_connection(
+                    endpoint,
+                    source_system=target_system if sysid is None else sysid,
+                    source_component=compid,
+                    dialect="ardupilotmega",
+                    autoreconnect=True,
+                )
         except Exception as exc:
             raise LinkError(f"cannot open {endpoint}: {exc}") from None
+        finally:
+            for line in said.getvalue().splitlines():
+                log.info("opening %s: %s", endpoint, line)
         self.conn.mav.robust_parsing = True
         if signing_key is not None:
             # Sign what we send; accept only signed messages (a vehicle with signing on signs

@@ -217,6 +217,20 @@ def test_a_tcp_gcs_with_nothing_listening_is_refused_before_anything_starts(
     assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
 
 
+def test_fly_to_a_tcp_port_nothing_listens_on_is_one_line(workdir: pathlib.Path) -> None:
+    """pymavlink printed its retries ("[Errno 111] Connection refused sleeping") above it."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed below: nothing listens there
+    proc = run(["fly", "--connect", f"tcp:127.0.0.1:{port}"], workdir)
+    assert proc.returncode == 2, proc.stderr
+    assert (proc.stdout, proc.stderr) == (
+        "",
+        f"companion: error: --connect: cannot open tcp:127.0.0.1:{port}: "
+        "[Errno 111] Connection refused\n",
+    )
+
+
 def _run_folder(tmp: pathlib.Path, outcome: str | None, config_path: pathlib.Path) -> pathlib.Path:
     """A fly run folder: its saved state for the config in ``config_path`` (and a report)."""
     run_dir = tmp / "run"

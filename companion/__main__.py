@@ -422,7 +422,7 @@ def _endpoint_error(text: str) -> str | None:
     kind, _, rest = text.partition(":")
     host, _, port_text = rest.rpartition(":")
     if kind not in ("udpout", "udpin", "tcp", "tcpin") or not host:
-        return f"{text!r} is not udpout:HOST:PORT"
+        return f"{text!r} is not udpout:HOST:PORT (or udpin:, tcp:, tcpin:)"
     if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
         return f"{text!r}: port {port_text!r} outside 1..65535"
     try:
@@ -436,6 +436,15 @@ def _endpoint_error(text: str) -> str | None:
             socket.create_connection((host, int(port_text)), timeout=2.0).close()
         except OSError as e:
             return f"{text!r}: no ground station listens there ({e.strerror or e})"
+    if kind == "udpout":
+        # The SITL sends from the one interface that leads there (a connect sends nothing):
+        # with no route, or to a broadcast address, it would stop at start-up, and the flight
+        # end LINK_LOST.
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                s.connect((host, int(port_text)))
+        except OSError as e:
+            return f"{text!r}: cannot send there ({e.strerror or e})"
     return None
 
 

@@ -197,7 +197,22 @@ def test_a_bad_gcs_endpoint_for_sim_is_refused_before_anything_starts(
 ) -> None:
     proc = run(["sim", "--speedup", "2", "--gcs", "bogus"], workdir)
     assert proc.returncode == 2
-    assert proc.stderr.strip() == "companion: error: --gcs: 'bogus' is not udpout:HOST:PORT"
+    assert proc.stderr.strip() == (
+        "companion: error: --gcs: 'bogus' is not udpout:HOST:PORT (or udpin:, tcp:, tcpin:)"
+    )
+
+
+def test_a_gcs_address_that_cannot_be_sent_to_is_refused_before_anything_starts(
+    workdir: pathlib.Path,
+) -> None:
+    # The SITL would stop at start-up on it, and the flight end LINK_LOST (exit 1).
+    proc = run(["sim", "--speedup", "2", "--gcs", "udpout:255.255.255.255:14550"], workdir)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == (
+        "companion: error: --gcs: 'udpout:255.255.255.255:14550': cannot send there "
+        "(Permission denied)"
+    )
+    assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
 
 
 def test_a_tcp_gcs_with_nothing_listening_is_refused_before_anything_starts(

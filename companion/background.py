@@ -51,9 +51,9 @@ at 10x: 84 gaps over 1.5 control periods, 16-34 at nice 10). A fit then takes lo
 loaded machine; the mission holds the vehicle meanwhile, never flies on without it."""
 
 
-def _worker_start() -> None:
+def _worker_start(companion: int) -> None:
     """In the worker process: die with the companion, leave Ctrl-C to it, yield the CPU."""
-    die_with_parent()
+    die_with_parent(companion)
     os.nice(WORKER_NICE)
 
 
@@ -88,6 +88,7 @@ class Background:
                 max_workers=1,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_worker_start,
+                initargs=(os.getpid(),),
             )
             self._pool.submit(_warm_up)
         else:

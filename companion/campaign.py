@@ -74,11 +74,11 @@ def _note_stop(signum: int, frame: object) -> None:
     _stopping = True
 
 
-def _worker_start() -> None:
+def _worker_start(campaign: int) -> None:
     """A pool worker only notes a Ctrl-C (raised between runs, it would end the worker with a
     traceback and break the pool); :func:`run_one` stops at it. A campaign killed outright
     takes its workers with it (and they their SITLs)."""
-    die_with_parent()
+    die_with_parent(campaign)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the campaign's own, forked with it
     signal.signal(signal.SIGINT, _note_stop)
 
@@ -196,7 +196,9 @@ def table(summary: dict[str, Any]) -> str:
 
 
 def _local(specs: Iterable[RunSpec], workers: int) -> Generator[dict[str, Any], None, None]:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
+    pool = ProcessPoolExecutor(
+        max_workers=workers, initializer=_worker_start, initargs=(os.getpid(),)
+    )
     done = False
     todo: Iterator[RunSpec] = iter(specs)
     try:

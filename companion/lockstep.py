@@ -102,7 +102,7 @@ class SitlProcess:
                 stdout=self._log,
                 stderr=subprocess.STDOUT,
                 env=env,
-                preexec_fn=child.die_with_parent,  # noqa: PLW1509 - only prctl and a signal disposition
+                preexec_fn=child.die_with_this_process(),  # noqa: PLW1509 - prctl, getppid, a signal
             )
         except BaseException:
             self._log.close()

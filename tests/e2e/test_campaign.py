@@ -196,7 +196,8 @@ def test_a_stopped_campaign_keeps_the_runs_done_and_leaves_no_process(
         deadline = time.monotonic() + 10.0
         while processes_naming(str(out)) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert processes_naming(str(out)) == []
+        left = processes_naming(str(out))
+        assert left == [], [pathlib.Path(f"/proc/{p}/cmdline").read_bytes()[:300] for p in left]
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

@@ -229,6 +229,10 @@ def write_atomic(path: pathlib.Path, writer: Callable[[pathlib.Path], None]) -> 
         writer(tmp)
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        # Named by the file it was for, not its temporary one or none (a full disk).
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -331,5 +335,8 @@ def write_outputs(
             from companion.figure import plot  # noqa: PLC0415
 
             plot(out_dir / "mission.png", report, plot_data)
-        except Exception:  # the plot is a convenience: never lose the report for it
-            log.exception("plotting failed")
+        except OSError:  # a full disk: named by write_atomic, as the other outputs are
+            raise
+        except Exception as exc:  # the plot is a convenience: never lose the report for it
+            log.error("mission.png not drawn: %r", exc)
+            log.debug("the plot's failure", exc_info=True)

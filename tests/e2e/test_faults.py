@@ -6,10 +6,12 @@ must end with a named outcome and a non-zero exit, the vehicle disarmed, and no 
 """
 
 import contextlib
+import functools
 import json
 import math
 import os
 import pathlib
+import resource
 import shutil
 import signal
 import subprocess
@@ -252,6 +254,39 @@ def test_a_sigterm_in_start_up_ends_as_a_ctrl_c_would(
     while _sitl_pids(str(out)) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _sitl_pids(str(out)) == []
+
+
+def _files_up_to(size: int) -> None:
+    """In the child: no file written beyond ``size`` bytes (EFBIG, as a full disk's ENOSPC)."""
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # an error from write(), not a kill
+
+
+def test_outputs_that_cannot_be_written_are_named_and_the_exit_is_not_zero(
+    tmp_path: pathlib.Path,
+) -> None:
+    """Files limited to 32 kB: the tlog stops early and the flight goes on; report.json is
+    written; mission.png cannot be. The plot's OSError had been a traceback, exit 0."""
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [
+            *(sys.executable, "-m", "companion", "sim", "--fast", "--search", str(TINY_SEARCH)),
+            *("--world", str(TINY_WORLD), "--out-dir", str(out)),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        preexec_fn=functools.partial(_files_up_to, 32_000),
+    )
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and "internal error" not in proc.stderr
+    assert f"cannot write {out / 'mission.png'}: File too large" in proc.stderr
+    assert "flight.tlog cannot be written" in proc.stderr
+    assert _report(out)["outcome"] == "ALL_FOUND"  # what the flight did, whole
+    assert not (out / "mission.png").exists()
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]  # no temporary left
 
 
 def test_a_sitl_killed_mid_search_is_said_to_have_been_killed(tmp_path: pathlib.Path) -> None:

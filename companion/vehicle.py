@@ -360,6 +360,9 @@ class TelemetryDecoder:
 
     def _on_attitude(self, msg: mavlink.MAVLink_message, comp: int) -> None:
         tm = self.telemetry
+        if tm.attitude_history and msg.time_boot_ms / 1000.0 < tm.attitude_history[-1][0]:
+            self._refuse("ATTITUDE", "older than the last one (out of order, or stale)")
+            return
         q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
         tm.attitude = q
         tm.yaw_rad = msg.yaw
@@ -368,6 +371,11 @@ class TelemetryDecoder:
 
     def _on_local_position(self, msg: mavlink.MAVLink_message, comp: int) -> None:
         tm = self.telemetry
+        if msg.time_boot_ms / 1000.0 < tm.position_time_s:
+            # A datagram overtaken on the way, or a stale frame (one of time 0 had set the
+            # position back and, as the vehicle's last fix, ended the flight LINK_LOST).
+            self._refuse("LOCAL_POSITION_NED", "older than the last one (out of order, or stale)")
+            return
         tm.position_time_s = msg.time_boot_ms / 1000.0
         tm.pos_ned_m = (msg.x, msg.y, msg.z)
         tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)

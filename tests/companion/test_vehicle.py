@@ -281,6 +281,25 @@ def test_a_clock_jump_that_the_next_message_confirms_is_taken(
     assert tm.time_s == pytest.approx(40.2) and link.bad == 1
 
 
+def test_a_pose_older_than_the_last_is_dropped(link: VehicleLink, vehicle: ScriptedVehicle) -> None:
+    """A datagram overtaken on the way, or a stale frame: a LOCAL_POSITION_NED of time 0 had
+    set the position and its time back (the flight then ended LINK_LOST, the vehicle heard
+    all along), and an old ATTITUDE went into the history out of order."""
+    vehicle.heartbeat()
+    send_pose(vehicle, 2.0, 30.0, 4.0)
+    vehicle.send(mavlink.MAVLink_local_position_ned_message(0, 900.0, 0, -1.0, 0, 0, 0))
+    vehicle.send(mavlink.MAVLink_attitude_message(1500, 0.0, 0.0, 2.0, 0, 0, 0))
+    vehicle.deliver()
+    tm = link.telemetry
+    assert tm.pos_ned_m == (4.0, 5.0, -10.0) and tm.position_time_s == pytest.approx(2.0)
+    assert [t for t, _ in tm.attitude_history] == [pytest.approx(2.0)]
+    assert link.bad == 2
+    send_pose(vehicle, 2.0, 30.0, 4.0)  # the same instant again (a duplicate): as it was
+    send_pose(vehicle, 2.2, 40.0, 6.0)
+    vehicle.deliver()
+    assert tm.pos_ned_m == (6.0, 5.0, -10.0) and link.bad == 2
+
+
 def test_a_message_whose_handling_fails_is_counted_not_raised(
     link: VehicleLink, vehicle: ScriptedVehicle, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -282,8 +282,9 @@ class TelemetryDecoder:
         """Readings delivered twice (the same bytes), dropped."""
         self._recent_readings: deque[int] = deque(maxlen=RECENT_READINGS)
         self._refused: set[str] = set()
-        self._clock_jump: float | None = None
-        """A time far ahead of the clock, seen once, waiting for a second message to agree."""
+        self._clock_jump: tuple[float, str] | None = None
+        """A time far ahead of the clock and its message's type, seen once, waiting for a
+        message of another type to agree."""
         self.other_systems: set[int] = set()
         """Autopilots of other systems heard (ignored), for a clearer "no heartbeat"."""
 
@@ -308,7 +309,7 @@ class TelemetryDecoder:
             return False
         self.received += 1
         tb = getattr(msg, "time_boot_ms", None)
-        if tb is not None and comp == AUTOPILOT_COMPID and not self._take_time(tb / 1000.0):
+        if tb is not None and comp == AUTOPILOT_COMPID and not self._take_time(tb / 1000.0, mtype):
             self._refuse(mtype, "a time far ahead of the vehicle's clock, not yet confirmed")
             return True
         handler = _HANDLERS.get(mtype)
@@ -325,13 +326,17 @@ class TelemetryDecoder:
             self._refuse(mtype, repr(exc))
         return True
 
-    def _take_time(self, t: float) -> bool:
-        """Move the vehicle's clock to ``t``; False for a jump no second message has confirmed."""
+    def _take_time(self, t: float, mtype: str) -> bool:
+        """Move the vehicle's clock to ``t`` (from a message of type ``mtype``); False for a
+        jump that no message of another type has confirmed. Another type, as the autopilot's
+        streams resuming give at once: a link that repeats a datagram (radios and the SITL's
+        --link-duplicate do) would confirm a corrupt frame with its own copy. A forger on an
+        unsigned link can still send two: signing (``--sign-key``) is what refuses those."""
         tm = self.telemetry
         if tm.clock_known and t > tm.time_s + CLOCK_JUMP_S:
             seen = self._clock_jump
-            if seen is None or abs(t - seen) > CLOCK_JUMP_S:
-                self._clock_jump = t
+            if seen is None or seen[1] == mtype or abs(t - seen[0]) > CLOCK_JUMP_S:
+                self._clock_jump = (t, mtype)
                 return False
         self._clock_jump = None
         tm.time_s = max(tm.time_s, t)

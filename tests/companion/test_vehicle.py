@@ -256,12 +256,14 @@ def test_one_far_future_time_does_not_move_the_vehicles_clock(
     address) had moved the clock 49 days on for good, and its position was taken."""
     vehicle.heartbeat()
     send_pose(vehicle, 1.0, 30.0, 4.0)
-    vehicle.send(mavlink.MAVLink_local_position_ned_message(2**32 - 1, 900.0, 0, -1.0, 0, 0, 0))
+    forged = mavlink.MAVLink_local_position_ned_message(2**32 - 1, 900.0, 0, -1.0, 0, 0, 0)
+    vehicle.send(forged)
+    vehicle.send(forged)  # its copy (a link that repeats datagrams) does not confirm it
     send_pose(vehicle, 1.2, 40.0, 6.0)
     vehicle.deliver()
     tm = link.telemetry
     assert tm.time_s == pytest.approx(1.2) and tm.position_time_s == pytest.approx(1.2)
-    assert tm.pos_ned_m == (6.0, 5.0, -10.0) and link.bad == 1
+    assert tm.pos_ned_m == (6.0, 5.0, -10.0) and link.bad == 2
 
 
 def test_a_clock_jump_that_the_next_message_confirms_is_taken(

@@ -440,6 +440,15 @@ def _endpoint_error(text: str) -> str | None:
             socket.create_connection((host, int(port_text)), timeout=2.0).close()
         except OSError as e:
             return f"{text!r}: no ground station listens there ({e.strerror or e})"
+    if kind in ("udpin", "tcpin"):
+        # The SITL listens there: an address of another machine, or a port in use, would stop
+        # it at start-up, and the flight end LINK_LOST.
+        sock_type = socket.SOCK_DGRAM if kind == "udpin" else socket.SOCK_STREAM
+        try:
+            with socket.socket(socket.AF_INET, sock_type) as s:
+                s.bind((host, int(port_text)))
+        except OSError as e:
+            return f"{text!r}: cannot listen there ({e.strerror or e})"
     if kind == "udpout":
         # The SITL sends from the one interface that leads there (a connect sends nothing):
         # with no route, or to a broadcast address, it would stop at start-up, and the flight

@@ -202,6 +202,21 @@ def test_a_bad_gcs_endpoint_for_sim_is_refused_before_anything_starts(
     )
 
 
+@pytest.mark.parametrize("kind", ["udpin", "tcpin"])
+def test_a_gcs_address_that_is_not_this_machines_is_refused_before_anything_starts(
+    workdir: pathlib.Path, kind: str
+) -> None:
+    # 192.0.2.1 is for documentation (RFC 5737): no machine has it. The SITL could not listen
+    # there and would stop at start-up, the flight ending LINK_LOST.
+    proc = run(["sim", "--speedup", "2", "--gcs", f"{kind}:192.0.2.1:14550"], workdir)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == (
+        f"companion: error: --gcs: '{kind}:192.0.2.1:14550': cannot listen there "
+        "(Cannot assign requested address)"
+    )
+    assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
+
+
 def test_a_gcs_address_that_cannot_be_sent_to_is_refused_before_anything_starts(
     workdir: pathlib.Path,
 ) -> None:

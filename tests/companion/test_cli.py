@@ -202,32 +202,28 @@ def test_a_bad_gcs_endpoint_for_sim_is_refused_before_anything_starts(
     )
 
 
-@pytest.mark.parametrize("kind", ["udpin", "tcpin"])
-def test_a_gcs_address_that_is_not_this_machines_is_refused_before_anything_starts(
-    workdir: pathlib.Path, kind: str
-) -> None:
-    # 192.0.2.1 is for documentation (RFC 5737): no machine has it. The SITL could not listen
-    # there and would stop at start-up, the flight ending LINK_LOST.
-    proc = run(["sim", "--speedup", "2", "--gcs", f"{kind}:192.0.2.1:14550"], workdir)
+def _refused_up_front(workdir: pathlib.Path, gcs: str, why: str) -> None:
+    """``sim --gcs GCS``: one line saying ``why``, exit 2, nothing made."""
+    proc = run(["sim", "--speedup", "2", "--gcs", gcs], workdir)
     assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip() == (
-        f"companion: error: --gcs: '{kind}:192.0.2.1:14550': cannot listen there "
-        "(Cannot assign requested address)"
-    )
+    assert proc.stderr.strip() == f"companion: error: --gcs: {gcs!r}: {why}"
     assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
 
 
-def test_a_gcs_address_that_cannot_be_sent_to_is_refused_before_anything_starts(
-    workdir: pathlib.Path,
+@pytest.mark.parametrize(
+    ("gcs", "why"),
+    [
+        # 192.0.2.1 is for documentation (RFC 5737): no machine has it to listen on.
+        ("udpin:192.0.2.1:14550", "cannot listen there (Cannot assign requested address)"),
+        ("tcpin:192.0.2.1:14550", "cannot listen there (Cannot assign requested address)"),
+        ("udpout:255.255.255.255:14550", "cannot send there (Permission denied)"),
+    ],
+)
+def test_a_gcs_address_the_sitl_cannot_use_is_refused_before_anything_starts(
+    workdir: pathlib.Path, gcs: str, why: str
 ) -> None:
     # The SITL would stop at start-up on it, and the flight end LINK_LOST (exit 1).
-    proc = run(["sim", "--speedup", "2", "--gcs", "udpout:255.255.255.255:14550"], workdir)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip() == (
-        "companion: error: --gcs: 'udpout:255.255.255.255:14550': cannot send there "
-        "(Permission denied)"
-    )
-    assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
+    _refused_up_front(workdir, gcs, why)
 
 
 def test_a_tcp_gcs_with_nothing_listening_is_refused_before_anything_starts(
@@ -238,13 +234,9 @@ def test_a_tcp_gcs_with_nothing_listening_is_refused_before_anything_starts(
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed below: nothing listens there
-    proc = run(["sim", "--speedup", "2", "--gcs", f"tcp:127.0.0.1:{port}"], workdir)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip() == (
-        f"companion: error: --gcs: 'tcp:127.0.0.1:{port}': no ground station listens there "
-        "(Connection refused)"
+    _refused_up_front(
+        workdir, f"tcp:127.0.0.1:{port}", "no ground station listens there (Connection refused)"
     )
-    assert sorted(p.name for p in workdir.iterdir()) == sorted(FILES)
 
 
 def test_fly_to_a_tcp_port_nothing_listens_on_is_one_line(workdir: pathlib.Path) -> None:

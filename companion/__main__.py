@@ -381,20 +381,18 @@ def _open_standard_streams() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     _open_standard_streams()
+    verbose = False
     try:  # a signal from the moment the handlers change is a KeyboardInterrupt, caught here
         if signal.getsignal(signal.SIGINT) is _interrupted_early:
             signal.signal(signal.SIGINT, signal.default_int_handler)  # handled from here on
         if signal.getsignal(signal.SIGTERM) is _interrupted_early:
             signal.signal(signal.SIGTERM, _terminated)  # as a Ctrl-C, until a flight's own
         args = build_parser().parse_args(argv)
+        verbose = args.verbose
         logging.basicConfig(
-            level=logging.INFO if args.verbose else logging.WARNING,
+            level=logging.INFO if verbose else logging.WARNING,
             format="%(levelname)s %(name)s: %(message)s",
         )
-    except KeyboardInterrupt:
-        print("companion: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    try:
         if args.command == "sim":
             return _sim(args)
         if args.command == "fly":
@@ -412,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("companion: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:
-        if args.verbose:
+        if verbose:
             raise
         print(
             f"companion: internal error: {exc!r} (run with -v for the traceback)", file=sys.stderr

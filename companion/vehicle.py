@@ -258,10 +258,11 @@ def _bracket(
 RECENT_READINGS = 32
 """How many readings back a repeat is recognised (a duplicate comes within a few)."""
 CLOCK_JUMP_S = 5.0
-"""A vehicle time this far ahead of its clock is taken only once a second message confirms it.
-The autopilot streams several messages a second, so a longer gap is a link that was down (the
-next message agrees) or one corrupt or forged frame (a time_boot_ms of 2^32 - 1 had moved the
-clock forward for good: every wait and timeout measured from it at once)."""
+"""A vehicle time this far ahead of its clock is taken only once a message of another type
+confirms it (:meth:`TelemetryDecoder._take_time`). The autopilot streams several messages a
+second, so a longer gap is a link that was down (the next message agrees) or one corrupt or
+forged frame (a time_boot_ms of 2^32 - 1 had moved the clock forward for good: every wait and
+timeout measured from it at once)."""
 
 
 class TelemetryDecoder:
@@ -364,27 +365,27 @@ class TelemetryDecoder:
             tm.system_status = msg.system_status
 
     def _on_attitude(self, msg: mavlink.MAVLink_message, comp: int) -> None:
-        tm = self.telemetry
-        if tm.attitude_history and msg.time_boot_ms / 1000.0 < tm.attitude_history[-1][0]:
+        tm, t = self.telemetry, msg.time_boot_ms / 1000.0
+        if tm.attitude_history and t < tm.attitude_history[-1][0]:
             self._refuse("ATTITUDE", "older than the last one (out of order, or stale)")
             return
         q = quat_from_euler(msg.roll, msg.pitch, msg.yaw)
         tm.attitude = q
         tm.yaw_rad = msg.yaw
-        tm.attitude_history.append((msg.time_boot_ms / 1000.0, q))
+        tm.attitude_history.append((t, q))
         self._resolve_readings()
 
     def _on_local_position(self, msg: mavlink.MAVLink_message, comp: int) -> None:
-        tm = self.telemetry
-        if msg.time_boot_ms / 1000.0 < tm.position_time_s:
+        tm, t = self.telemetry, msg.time_boot_ms / 1000.0
+        if t < tm.position_time_s:
             # A datagram overtaken on the way, or a stale frame (one of time 0 had set the
             # position back and, as the vehicle's last fix, ended the flight LINK_LOST).
             self._refuse("LOCAL_POSITION_NED", "older than the last one (out of order, or stale)")
             return
-        tm.position_time_s = msg.time_boot_ms / 1000.0
+        tm.position_time_s = t
         tm.pos_ned_m = (msg.x, msg.y, msg.z)
         tm.vel_ned_m_s = (msg.vx, msg.vy, msg.vz)
-        tm.position_history.append((msg.time_boot_ms / 1000.0, tm.pos_ned_m))
+        tm.position_history.append((t, tm.pos_ned_m))
 
     def _on_gps_raw(self, msg: mavlink.MAVLink_message, comp: int) -> None:
         tm = self.telemetry
